@@ -1,0 +1,413 @@
+"""The `ecd` command line: parse, call the library, print. Errors become one-line messages."""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import inspect
+import json
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Annotated, Any, Optional
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+from ecd_robot.config import SACConfig, TrainConfig, apply_overrides, load_config_file
+from ecd_robot.errors import ConfigError, EcdError
+
+app = typer.Typer(
+    add_completion=False,
+    no_args_is_help=True,
+    help="Continual robot learning with Experience Consistency Distillation.",
+)
+console = Console()
+err_console = Console(stderr=True)
+
+
+def handle_errors(fn: Callable[..., Any]) -> Callable[..., Any]:
+    """Turn EcdError into `error: message` and exit 1; an interrupted run exits 130."""
+
+    @functools.wraps(fn)
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        from ecd_robot.continual.trainer import TrainingInterrupted
+
+        try:
+            return fn(*args, **kwargs)
+        except TrainingInterrupted as exc:
+            err_console.print(f"[yellow]{exc}[/yellow]", highlight=False)
+            raise typer.Exit(130) from None
+        except EcdError as exc:
+            err_console.print(f"[red]error:[/red] {exc}", highlight=False)
+            raise typer.Exit(1) from None
+        except KeyboardInterrupt:
+            err_console.print("[yellow]stopped; the last checkpoint stands[/yellow]")
+            raise typer.Exit(130) from None
+
+    return wrapper
+
+
+# --------------------------------------------------------------------------- config flags
+def _config_fields() -> list[tuple[str, str | None, dataclasses.Field]]:
+    """(flag name, section, field) for every TrainConfig leaf; SAC fields are flat flags."""
+    out: list[tuple[str, str | None, dataclasses.Field]] = []
+    for f in dataclasses.fields(TrainConfig):
+        if f.name != "sac":
+            out.append((f.name, None, f))
+    for f in dataclasses.fields(SACConfig):
+        out.append((f.name, "sac", f))
+    names = [name for name, _, _ in out]
+    assert len(names) == len(set(names)), "config flag names must be unique"
+    return out
+
+
+def _flag_type(f: dataclasses.Field) -> type:
+    kind = {"int": int, "float": float, "str": str, "bool": bool}
+    text = str(f.type).replace(" | None", "")
+    return kind.get(text, str)
+
+
+def _defaults() -> dict[str, Any]:
+    defaults = dataclasses.asdict(TrainConfig())
+    flat = {k: v for k, v in defaults.items() if k != "sac"}
+    flat.update(defaults["sac"])
+    return flat
+
+
+def _overrides_from_flags(values: dict[str, Any]) -> dict[str, Any]:
+    """Nested override dict from the flags that were given (None = not given)."""
+    data: dict[str, Any] = {}
+    for name, section, _ in _config_fields():
+        value = values.get(name)
+        if value is None:
+            continue
+        if section is None:
+            data[name] = value
+        else:
+            data.setdefault(section, {})[name] = value
+    return data
+
+
+def _with_config_flags(fn: Callable[..., Any]) -> Callable[..., Any]:
+    """Give `fn` one `--flag` per config field, collected into its `flags` dict argument."""
+    sig = inspect.signature(fn, eval_str=True)
+    own = [p for p in sig.parameters.values() if p.name != "flags"]
+    defaults = _defaults()
+    extra = []
+    for name, section, f in _config_fields():
+        flag = "--" + name.replace("_", "-")
+        typ = _flag_type(f)
+        where = "sac." if section else ""
+        help_text = f"config {where}{name} (default {defaults[name]})"
+        if typ is bool:
+            option = typer.Option(None, f"{flag}/--no-{flag[2:]}", help=help_text)
+        else:
+            option = typer.Option(None, flag, help=help_text)
+        extra.append(
+            inspect.Parameter(
+                name,
+                inspect.Parameter.KEYWORD_ONLY,
+                default=option,
+                annotation=Optional[typ],  # noqa: UP045
+            )
+        )
+
+    @functools.wraps(fn)
+    def wrapper(**kwargs: Any) -> Any:
+        flags = {k: kwargs.pop(k) for k in list(kwargs) if k in defaults}
+        return fn(flags=flags, **kwargs)
+
+    params = [p.replace(kind=inspect.Parameter.KEYWORD_ONLY) for p in own] + extra
+    wrapper.__signature__ = sig.replace(parameters=params)  # type: ignore[attr-defined]
+    wrapper.__annotations__ = {p.name: p.annotation for p in params}
+    return wrapper
+
+
+# --------------------------------------------------------------------------- train
+def _resolve_config(config_file: Path | None, flags: dict[str, Any]) -> TrainConfig:
+    config = TrainConfig()
+    if config_file is not None:
+        config = apply_overrides(config, load_config_file(config_file))
+    config = apply_overrides(config, _overrides_from_flags(flags))
+    config.validate()
+    return config
+
+
+def _check_resume_flags(saved: TrainConfig, flags: dict[str, Any]) -> None:
+    saved_flat = {k: v for k, v in dataclasses.asdict(saved).items() if k != "sac"}
+    saved_flat.update(dataclasses.asdict(saved.sac))
+    clashes = [
+        f"--{k.replace('_', '-')} {v} (run has {saved_flat[k]})"
+        for k, v in flags.items()
+        if v is not None and v != saved_flat[k]
+    ]
+    if clashes:
+        raise ConfigError(
+            "resuming with settings that contradict the saved run: "
+            + ", ".join(clashes)
+            + "; drop them, or start a new run with --out"
+        )
+
+
+class _ProgressView:
+    """Rich progress display: task, step, steps/s, latest success."""
+
+    def __init__(self) -> None:
+        from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+        self.bar = Progress(
+            TextColumn("[bold]{task.description}"),
+            BarColumn(),
+            TextColumn("{task.completed:>9,.0f}/{task.total:,.0f}"),
+            TextColumn("{task.fields[rate]:>6.0f} steps/s"),
+            TextColumn("{task.fields[success]}"),
+            TimeElapsedColumn(),
+            console=console,
+        )
+        self.ids: dict[int, Any] = {}
+
+    def __call__(self, p: Any) -> None:
+        if p.event == "message":
+            self.bar.console.print(p.message)
+            return
+        if p.task_index >= p.num_tasks:
+            return
+        if p.task_index not in self.ids:
+            label = f"{p.task_index + 1}/{p.num_tasks} {p.task_name}"
+            self.ids[p.task_index] = self.bar.add_task(
+                label, total=p.steps_per_task, rate=0.0, success="success —"
+            )
+        success = "success —"
+        if p.last_success is not None:
+            success = f"success {p.last_success[min(p.task_index, len(p.last_success) - 1)]:.2f}"
+            success += f" | mean {sum(p.last_success) / len(p.last_success):.2f}"
+        self.bar.update(
+            self.ids[p.task_index], completed=p.task_step, rate=p.steps_per_s, success=success
+        )
+
+
+def _print_summary(summary: dict[str, Any]) -> None:
+    table = Table(title=f"{summary.get('method', '')} — evaluations: {summary['evaluations']}")
+    table.add_column("task")
+    table.add_column("final success", justify="right")
+    table.add_column("forgetting", justify="right")
+    table.add_column("kept transitions", justify="right")
+    tasks = summary["tasks"]
+    perf = summary.get("performance_per_task", [float("nan")] * len(tasks))
+    forg = summary.get("forgetting_per_task", [])
+    kept = summary.get("buffer_size_per_task", {})
+    for i, name in enumerate(tasks):
+        f = f"{forg[i]:+.2f}" if i < len(forg) else "—"
+        table.add_row(f"{i}: {name}", f"{perf[i]:.2f}", f, str(kept.get(name, "—")))
+    console.print(table)
+    if summary["evaluations"]:
+        kept_mean = summary["mean_buffer_size_per_task"]
+        line = (
+            f"average performance {summary['average_performance']:.3f} · forgetting "
+            f"{summary['forgetting']:.3f} · mean kept per task {kept_mean:.0f}"
+        )
+        if "forward_transfer" in summary:
+            line += f" · forward transfer {summary['forward_transfer']:.3f}"
+        console.print(line)
+
+
+def _reference_aucs(references: list[Path] | None, tasks: tuple[str, ...]) -> list | None:
+    if not references:
+        return None
+    from ecd_robot.continual.metrics import reference_auc
+    from ecd_robot.continual.run_dir import RunDir
+
+    by_task: dict[str, list[float]] = {}
+    for ref in references:
+        run = RunDir.open(ref)
+        record = run.read_record()
+        if len(record["tasks"]) != 1:
+            raise ConfigError(f"reference run {ref} is not a single-task run")
+        steps = record["config"]["steps_per_task"]
+        by_task.setdefault(record["tasks"][0], []).append(reference_auc(run.read_metrics(), steps))
+    return [sum(by_task[t]) / len(by_task[t]) if t in by_task else None for t in tasks]
+
+
+@app.command()
+@handle_errors
+@_with_config_flags
+def train(
+    out: Annotated[Optional[Path], typer.Option(help="new run directory")] = None,  # noqa: UP045
+    resume: Annotated[
+        Optional[Path], typer.Option(help="continue this interrupted run")  # noqa: UP045
+    ] = None,
+    config_file: Annotated[
+        Optional[Path],  # noqa: UP045
+        typer.Option("--config", help="YAML/JSON file of config fields (flags override it)"),
+    ] = None,
+    reference: Annotated[
+        Optional[list[Path]],  # noqa: UP045
+        typer.Option(help="single-task reference run(s) for forward transfer; repeatable"),
+    ] = None,
+    flags: dict[str, Any] | None = None,
+) -> None:
+    """Train a continual SAC agent on a task sequence (or resume an interrupted run)."""
+    from ecd_robot.continual.run_dir import RunDir
+    from ecd_robot.continual.trainer import Trainer
+    from ecd_robot.envs import resolve_sequence
+
+    flags = flags or {}
+    view = _ProgressView()
+    if resume is not None:
+        if out is not None or config_file is not None:
+            raise ConfigError(
+                "--resume continues a run in place; do not combine it with --out/--config"
+            )
+        run = RunDir.open(resume)
+        saved = run.read_config()
+        _check_resume_flags(saved, flags)
+        refs = _reference_aucs(reference, resolve_sequence(saved.sequence))
+        trainer = Trainer.resume(run, progress=view, reference_aucs=refs)
+        if trainer.state.finished:
+            console.print(f"{resume} has already finished; its summary:")
+            _print_summary(json.loads(run.summary_path.read_text()))
+            return
+        console.print(f"resuming {resume} at step {trainer.state.global_step:,}")
+    else:
+        config = _resolve_config(config_file, flags)
+        tasks = resolve_sequence(config.sequence)
+        if out is None:
+            out = Path("runs") / f"{config.method}-s{config.seed}-{time.strftime('%Y%m%d-%H%M%S')}"
+        refs = _reference_aucs(reference, tasks)
+        run = RunDir.create(out, config, tasks)
+        console.print(f"run directory: {run.path}")
+        trainer = Trainer(config, run, progress=view, reference_aucs=refs)
+    with view.bar:
+        summary = trainer.run()
+    _print_summary(summary)
+    console.print(f"metrics: {run.metrics_path}   policy: {run.policy_path}")
+
+
+# --------------------------------------------------------------------------- eval
+def _policy_path(target: Path, checkpoint: Path | None) -> Path:
+    from ecd_robot.errors import CheckpointError
+
+    if checkpoint is not None:
+        path = checkpoint / "policy.pt" if checkpoint.is_dir() else checkpoint
+    elif target.is_dir():
+        path = target / "policy.pt"
+    else:
+        path = target
+    if not path.is_file():
+        raise CheckpointError(f"no policy checkpoint at {path}")
+    return path
+
+
+@app.command("eval")
+@handle_errors
+def eval_cmd(
+    target: Annotated[Path, typer.Argument(help="run directory or policy.pt file")],
+    checkpoint: Annotated[
+        Optional[Path],  # noqa: UP045
+        typer.Option(help="a policy.pt (or a checkpoints/task-XX directory) to use instead"),
+    ] = None,
+    tasks: Annotated[
+        Optional[str], typer.Option(help="comma-separated subset of the policy's tasks")  # noqa: UP045
+    ] = None,
+    episodes: Annotated[int, typer.Option(help="stochastic episodes per task")] = 10,
+    deterministic_episodes: Annotated[int, typer.Option(help="deterministic episodes")] = 1,
+    seed: Annotated[int, typer.Option(help="evaluation seed")] = 0,
+    workers: Annotated[int, typer.Option(help="evaluation processes (0: in-process)")] = 2,
+    out: Annotated[
+        Optional[Path], typer.Option(help="where to write the JSON table")  # noqa: UP045
+    ] = None,
+) -> None:
+    """Evaluate a policy checkpoint on its tasks and print a per-task success table."""
+    from ecd_robot.continual.evaluation import Evaluator
+    from ecd_robot.policy import load_policy
+
+    if episodes <= 0 or deterministic_episodes < 0 or workers < 0:
+        raise ConfigError("--episodes must be positive; --deterministic-episodes, --workers >= 0")
+    path = _policy_path(target, checkpoint)
+    policy = load_policy(path)
+    indices = list(range(len(policy.tasks)))
+    if tasks:
+        indices = [policy.head_index(name.strip()) for name in tasks.split(",")]
+    evaluator = Evaluator(
+        policy.tasks, policy.meta.obs_layout, episodes, deterministic_episodes, workers
+    )
+    try:
+        results = evaluator.evaluate(policy.actor, seed, indices, policy.meta)
+    finally:
+        evaluator.close()
+    table = Table(title=f"{path} — {episodes} stochastic + {deterministic_episodes} deterministic")
+    for column in ("head", "task", "success", "success (det.)", "return"):
+        table.add_column(column, justify="right" if column != "task" else "left")
+    for r in results:
+        det = "—" if deterministic_episodes == 0 else f"{r.success_deterministic:.2f}"
+        table.add_row(
+            str(r.task_index), r.task_name, f"{r.success:.2f}", det, f"{r.episode_return:.1f}"
+        )
+    console.print(table)
+    mean = sum(r.success for r in results) / len(results)
+    console.print(f"mean success {mean:.3f}")
+    record = {
+        "policy": str(path),
+        "episodes": episodes,
+        "deterministic_episodes": deterministic_episodes,
+        "seed": seed,
+        "mean_success": mean,
+        "tasks": [dataclasses.asdict(r) for r in results],
+    }
+    if out is None:
+        base = target if target.is_dir() else path.parent
+        out = base / f"eval-{time.strftime('%Y%m%d-%H%M%S')}.json"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(record, indent=2) + "\n")
+    console.print(f"written: {out}")
+
+
+# --------------------------------------------------------------------------- summary / tasks
+@app.command()
+@handle_errors
+def summary(
+    run_path: Annotated[Path, typer.Argument(help="run directory")],
+    reference: Annotated[
+        Optional[list[Path]],  # noqa: UP045
+        typer.Option(help="single-task reference run(s) for forward transfer; repeatable"),
+    ] = None,
+) -> None:
+    """Recompute and print a run's Continual World metrics (forward transfer with references)."""
+    from ecd_robot.continual.methods import make_method
+    from ecd_robot.continual.metrics import summarize
+    from ecd_robot.continual.run_dir import RunDir
+
+    run = RunDir.open(run_path)
+    record = run.read_record()
+    config = run.read_config()
+    tasks = tuple(record["tasks"])
+    rows = run.read_metrics()
+    if not rows:
+        raise ConfigError(f"{run_path} has no evaluations yet (metrics.jsonl is empty)")
+    method = make_method(config, len(tasks))
+    finished_tasks = {r["train_task"] for r in rows if r["task_step"] == config.steps_per_task}
+    method.load_state_arrays({"finished": sorted(finished_tasks)})
+    result = summarize(rows, tasks, method.memory_sizes(), _reference_aucs(reference, tasks))
+    result["method"] = config.method
+    _print_summary(result)
+
+
+@app.command("tasks")
+def tasks_cmd() -> None:
+    """List the named sequences and every Meta-World v3 task name."""
+    from ecd_robot.envs import NAMED_SEQUENCES, metaworld_task_names
+
+    for name, seq in NAMED_SEQUENCES.items():
+        console.print(f"[bold]{name}[/bold] ({len(seq)}): {', '.join(seq[:10])}")
+    console.print("[bold]Meta-World v3 tasks[/bold]: " + ", ".join(metaworld_task_names()))
+
+
+def main() -> None:  # pragma: no cover - console script entry
+    app()
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(app())

@@ -1,0 +1,187 @@
+"""Typed run configuration: the dataclasses are the single source of truth for every default.
+
+A YAML/JSON file and CLI flags override fields; the resolved config is saved with every run
+(`config.json`, together with the git commit and package versions).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import subprocess
+from dataclasses import dataclass, field
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+from ecd_robot.errors import ConfigError
+
+# Continual World's target entropy: act_dim * log(sigma_target * sqrt(2*pi*e)), sigma_target=0.089.
+CW_TARGET_SIGMA = 0.089
+
+
+def cw_target_entropy(action_dim: int) -> float:
+    """Continual World's per-task SAC target entropy (about -4 for the 4-D Meta-World action)."""
+    return action_dim * math.log(CW_TARGET_SIGMA * math.sqrt(2 * math.pi * math.e))
+
+
+@dataclass
+class SACConfig:
+    """SAC with Continual World's settings (reference note §2) as defaults."""
+
+    hidden_size: int = 256  # width of each of the 4 trunk layers
+    hidden_layers: int = 4
+    lr: float = 1e-3  # one learning rate for actor, critics and alpha (CW uses a single Adam)
+    batch_size: int = 128
+    gamma: float = 0.99
+    polyak: float = 0.995
+    init_log_alpha: float = 1.0  # CW initialises log alpha to 1 (alpha ~ 2.72)
+    target_entropy: float | None = None  # None: Continual World's value, about -4
+    log_std_min: float = -20.0
+    log_std_max: float = 2.0
+    start_steps: int = 10_000  # uniform-random actions at the start of every task
+    update_after: int = 1_000  # counted per task
+    update_every: int = 50  # ... and then `update_every` gradient steps each time
+    replay_size: int = 1_000_000
+    reset_optimizer_on_task_change: bool = True
+    reset_critic_on_task_change: bool = False
+
+
+@dataclass
+class TrainConfig:
+    """One continual run: which tasks, which method, how long, how it is evaluated and saved."""
+
+    sequence: str = "cw10"  # cw10, cw20, single:TASK, or comma-separated Meta-World v3 names
+    method: str = "finetune"
+    steps_per_task: int = 1_000_000
+    seed: int = 0
+    obs_layout: str = "cw12"  # cw12 (Continual World's 12-D) or full39
+    eval_every: int = 20_000  # global env steps between evaluations of all tasks
+    eval_episodes: int = 10  # stochastic episodes per task per evaluation
+    eval_deterministic_episodes: int = 1
+    eval_workers: int = 2  # evaluation processes; 0 evaluates in the training process
+    checkpoint_every: int = 100_000  # env steps; checkpoints also follow every task
+    device: str = "cpu"  # cpu or cuda
+    torch_threads: int = 1  # measured: one thread is fastest for the CW networks on 2 cores
+    perfect_memory_batch_size: int = 512  # CW's reservoir runs replay with batch 512
+    sac: SACConfig = field(default_factory=SACConfig)
+
+    def validate(self) -> None:
+        """Raise ConfigError naming the first invalid field."""
+        from ecd_robot.continual.methods import METHODS
+        from ecd_robot.envs import observation_dim, resolve_sequence
+
+        resolve_sequence(self.sequence)
+        observation_dim(self.obs_layout)
+        if self.method not in METHODS:
+            from ecd_robot.errors import UnknownNameError
+
+            raise UnknownNameError("method", self.method, sorted(METHODS))
+        positive = {
+            "steps_per_task": self.steps_per_task,
+            "eval_every": self.eval_every,
+            "eval_episodes": self.eval_episodes,
+            "checkpoint_every": self.checkpoint_every,
+            "torch_threads": self.torch_threads,
+            "perfect_memory_batch_size": self.perfect_memory_batch_size,
+            "sac.hidden_size": self.sac.hidden_size,
+            "sac.hidden_layers": self.sac.hidden_layers,
+            "sac.batch_size": self.sac.batch_size,
+            "sac.update_every": self.sac.update_every,
+            "sac.replay_size": self.sac.replay_size,
+        }
+        for name, value in positive.items():
+            if value <= 0:
+                raise ConfigError(f"{name} must be positive, got {value}")
+        non_negative = {
+            "eval_workers": self.eval_workers,
+            "eval_deterministic_episodes": self.eval_deterministic_episodes,
+            "sac.start_steps": self.sac.start_steps,
+            "sac.update_after": self.sac.update_after,
+        }
+        for name, value in non_negative.items():
+            if value < 0:
+                raise ConfigError(f"{name} must be zero or positive, got {value}")
+        if not 0 < self.sac.lr < 1:
+            raise ConfigError(f"sac.lr must be in (0, 1), got {self.sac.lr}")
+        if not 0 <= self.sac.gamma < 1 or not 0 <= self.sac.polyak < 1:
+            raise ConfigError("sac.gamma and sac.polyak must be in [0, 1)")
+        if self.device not in ("cpu", "cuda"):
+            raise ConfigError(f"device must be cpu or cuda, got {self.device!r}")
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> TrainConfig:
+        """Build from a (possibly partial) nested dict; unknown keys are an error naming them."""
+        return apply_overrides(cls(), data)
+
+
+def _field_names(obj: Any) -> set[str]:
+    return {f.name for f in dataclasses.fields(obj)}
+
+
+def apply_overrides(config: TrainConfig, data: dict[str, Any]) -> TrainConfig:
+    """Return a copy of `config` with the nested `data` written over it; unknown keys fail."""
+    config = dataclasses.replace(config, sac=dataclasses.replace(config.sac))
+    unknown = sorted(set(data) - _field_names(config))
+    sac_data = data.get("sac", {})
+    if not isinstance(sac_data, dict):
+        raise ConfigError("config field 'sac' must be a mapping")
+    unknown += sorted(f"sac.{k}" for k in set(sac_data) - _field_names(config.sac))
+    if unknown:
+        raise ConfigError(f"unknown config field(s): {', '.join(unknown)}")
+    for key, value in data.items():
+        if key != "sac":
+            setattr(config, key, value)
+    for key, value in sac_data.items():
+        setattr(config.sac, key, value)
+    return config
+
+
+def load_config_file(path: Path) -> dict[str, Any]:
+    """Read a YAML or JSON config file into a nested dict (no code is executed)."""
+    import yaml
+
+    if not path.is_file():
+        raise ConfigError(f"config file {path} does not exist")
+    try:
+        data = yaml.safe_load(path.read_text()) or {}
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"config file {path} is not valid YAML/JSON: {exc}") from exc
+    if not isinstance(data, dict):
+        raise ConfigError(f"config file {path} must hold a mapping of field names to values")
+    return data
+
+
+def provenance() -> dict[str, Any]:
+    """Git commit and package versions, saved beside every resolved config."""
+    root = Path(__file__).resolve().parent.parent
+    try:
+        commit = subprocess.run(
+            ["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, check=True
+        ).stdout.strip()
+        dirty = bool(
+            subprocess.run(
+                ["git", "status", "--porcelain", "--untracked-files=no"],
+                cwd=root,
+                capture_output=True,
+                text=True,
+                check=True,
+            ).stdout.strip()
+        )
+    except (OSError, subprocess.CalledProcessError):
+        commit, dirty = "unknown", False
+    versions = {}
+    for package in ("ecd-robot", "metaworld", "mujoco", "torch", "numpy", "gymnasium"):
+        try:
+            versions[package] = metadata.version(package)
+        except metadata.PackageNotFoundError:
+            versions[package] = "not installed"
+    return {"git_commit": commit, "git_dirty": dirty, "versions": versions}
+
+
+def dumps(data: dict[str, Any]) -> str:
+    return json.dumps(data, indent=2, sort_keys=True) + "\n"

@@ -1,0 +1,169 @@
+"""Evaluation of a multi-head policy on every task of a sequence (Continual World protocol).
+
+Per task: `n_stochastic` episodes of the stochastic policy plus `n_deterministic` of the
+deterministic one, each from a fresh random initialisation; success if `info["success"]` at any
+step. All episodes of one task run in lockstep so the actor is evaluated in batches. Tasks are
+spread over worker processes so evaluation does not dominate wall time. Seeds depend only on
+(run seed, evaluation index, task, episode), so results do not depend on scheduling or resume.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import signal
+from concurrent.futures import Executor, ProcessPoolExecutor
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from ecd_robot.envs import ContinualWorldEnv
+from ecd_robot.policy import PolicyMeta
+from ecd_robot.rl.networks import MultiHeadActor, NetworkSpec
+
+
+@dataclass(frozen=True)
+class EvalJob:
+    task_index: int  # head to use
+    task_name: str
+    obs_layout: str
+    n_stochastic: int
+    n_deterministic: int
+    seed: int
+    obs_mean: tuple[float, ...] | None = None  # the policy's observation normalisation
+    obs_std: tuple[float, ...] | None = None
+
+
+@dataclass(frozen=True)
+class TaskResult:
+    """Success rates and mean return of one task in one evaluation."""
+
+    task_index: int
+    task_name: str
+    success: float  # stochastic policy: the number every Continual World metric uses
+    success_deterministic: float
+    episode_return: float
+
+
+def episode_seed(run_seed: int, eval_index: int, task_index: int, episode: int) -> int:
+    seq = np.random.SeedSequence([run_seed, eval_index, task_index, episode])
+    return int(seq.generate_state(1)[0])
+
+
+_ENV_CACHE: dict[tuple[str, str], list[ContinualWorldEnv]] = {}
+
+
+def _envs_for(name: str, layout: str, count: int) -> list[ContinualWorldEnv]:
+    envs = _ENV_CACHE.setdefault((name, layout), [])
+    while len(envs) < count:
+        envs.append(ContinualWorldEnv(name, seed=0, obs_layout=layout))
+    return envs[:count]
+
+
+@torch.no_grad()
+def run_job(spec: NetworkSpec, actor_state: dict[str, np.ndarray], job: EvalJob) -> TaskResult:
+    """Run one task's evaluation episodes with the given actor weights."""
+    actor = MultiHeadActor(spec)
+    actor.load_state_dict({k: torch.from_numpy(v) for k, v in actor_state.items()})
+    n = job.n_stochastic + job.n_deterministic
+    envs = _envs_for(job.task_name, job.obs_layout, n)
+    for i, env in enumerate(envs):
+        env.reseed(episode_seed(job.seed, 0, job.task_index, i))
+    obs = np.stack([env.reset() for env in envs])
+    mean = np.zeros(spec.obs_dim, np.float32) if job.obs_mean is None else np.float32(job.obs_mean)
+    std = np.ones(spec.obs_dim, np.float32) if job.obs_std is None else np.float32(job.obs_std)
+    stochastic = torch.zeros(n, 1)
+    stochastic[: job.n_stochastic] = 1.0
+    generator = torch.Generator().manual_seed(episode_seed(job.seed, 1, job.task_index, 0))
+    head = torch.full((n,), job.task_index, dtype=torch.long)
+    returns = np.zeros(n)
+    alive = np.ones(n, dtype=bool)
+    while alive.any():
+        mu, log_std = actor(torch.from_numpy((obs - mean) / std), head)
+        noise = torch.randn(mu.shape, generator=generator) * stochastic
+        actions = torch.tanh(mu + log_std.exp() * noise).numpy()
+        for i in np.flatnonzero(alive):
+            step = envs[i].step(actions[i])
+            obs[i] = step.obs
+            returns[i] += step.reward
+            alive[i] = not (step.truncated or step.terminated)
+    success = np.array([env.episode_success for env in envs], dtype=float)
+    ns = job.n_stochastic
+    return TaskResult(
+        task_index=job.task_index,
+        task_name=job.task_name,
+        success=float(success[:ns].mean()) if ns else float("nan"),
+        success_deterministic=float(success[ns:].mean()) if job.n_deterministic else float("nan"),
+        episode_return=float(returns[:ns].mean()) if ns else float(returns.mean()),
+    )
+
+
+def _init_worker() -> None:
+    # Workers are single-threaded (two of them share the 2 cores) and leave Ctrl-C to the
+    # trainer, which finishes its episode and checkpoints before exiting.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    torch.set_num_threads(1)
+
+
+class Evaluator:
+    """Evaluates an actor on every task; owns the worker pool for the run's lifetime."""
+
+    def __init__(
+        self,
+        tasks: tuple[str, ...],
+        obs_layout: str,
+        n_stochastic: int,
+        n_deterministic: int,
+        workers: int,
+    ) -> None:
+        self.tasks = tasks
+        self.obs_layout = obs_layout
+        self.n_stochastic = n_stochastic
+        self.n_deterministic = n_deterministic
+        self.workers = workers
+        self._pool: Executor | None = None
+
+    def _executor(self) -> Executor:
+        if self._pool is None:
+            ctx = multiprocessing.get_context("spawn")
+            self._pool = ProcessPoolExecutor(
+                max_workers=self.workers, mp_context=ctx, initializer=_init_worker
+            )
+        return self._pool
+
+    def evaluate(
+        self,
+        actor: MultiHeadActor,
+        seed: int,
+        task_indices: list[int] | None = None,
+        meta: PolicyMeta | None = None,
+    ) -> list[TaskResult]:
+        """Evaluate the heads of `task_indices` (default: all) on their tasks.
+
+        `meta` supplies a loaded policy's observation normalisation (training uses none).
+        """
+        indices = list(range(len(self.tasks))) if task_indices is None else task_indices
+        state = {k: v.detach().cpu().numpy().copy() for k, v in actor.state_dict().items()}
+        norm = (meta.obs_mean, meta.obs_std) if meta is not None else (None, None)
+        jobs = [
+            EvalJob(
+                i,
+                self.tasks[i],
+                self.obs_layout,
+                self.n_stochastic,
+                self.n_deterministic,
+                seed,
+                *norm,
+            )
+            for i in indices
+        ]
+        if self.workers == 0:
+            return [run_job(actor.spec, state, job) for job in jobs]
+        pool = self._executor()
+        futures = [pool.submit(run_job, actor.spec, state, job) for job in jobs]
+        return [f.result() for f in futures]
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(cancel_futures=True)
+            self._pool = None

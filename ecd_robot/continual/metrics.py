@@ -1,0 +1,115 @@
+"""Continual World metrics, computed exactly as its `results_processing/tables.py` does.
+
+Input: the evaluation rows of a run (`metrics.jsonl`), each with the global `step`, the index of
+the task being trained (`train_task`) and the stochastic success of every task (`success`).
+
+- average performance: per task, the mean success over the last 5 evaluations of the run,
+  averaged over tasks;
+- forgetting F_i = p_i(end of task i) - p_i(end of run), each the mean of the last 5
+  evaluations in that window; F is the mean over tasks;
+- forward transfer FT_i = (AUC_i - AUC_i^ref) / (1 - AUC_i^ref), AUC_i the mean success of task
+  i over its own training window and AUC_i^ref the same for a single-task reference run.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+LAST_K = 5  # Continual World smooths over the last 5 evaluations (100k steps at the default)
+
+
+def _success_matrix(rows: Sequence[dict[str, Any]]) -> np.ndarray:
+    return np.array([row["success"] for row in rows], dtype=float)
+
+
+def _window(rows: Sequence[dict[str, Any]], task: int) -> list[int]:
+    return [k for k, row in enumerate(rows) if row["train_task"] == task]
+
+
+def average_performance(rows: Sequence[dict[str, Any]]) -> tuple[float, list[float]]:
+    """Mean over tasks of each task's mean success over the last 5 evaluations."""
+    success = _success_matrix(rows)
+    per_task = success[-LAST_K:].mean(axis=0)
+    return float(per_task.mean()), per_task.tolist()
+
+
+def forgetting(rows: Sequence[dict[str, Any]], num_tasks: int) -> tuple[float, list[float]]:
+    """F_i = p_i(i*Delta) - p_i(T) with last-5 smoothing; tasks not yet trained are left out."""
+    success = _success_matrix(rows)
+    final = success[-LAST_K:].mean(axis=0)
+    per_task: list[float] = []
+    for i in range(num_tasks):
+        window = _window(rows, i)
+        if not window:
+            continue
+        at_end = success[window[-LAST_K:], i].mean()
+        per_task.append(float(at_end - final[i]))
+    return (float(np.mean(per_task)) if per_task else float("nan")), per_task
+
+
+def task_auc(rows: Sequence[dict[str, Any]], task: int, column: int | None = None) -> float:
+    """Mean success of task `task` over the evaluations inside its training window."""
+    window = _window(rows, task)
+    if not window:
+        return float("nan")
+    col = task if column is None else column
+    return float(_success_matrix(rows)[window, col].mean())
+
+
+def forward_transfer(
+    rows: Sequence[dict[str, Any]], reference_aucs: Sequence[float | None]
+) -> tuple[float, list[float | None]]:
+    """Normalised-AUC forward transfer; tasks without a usable reference give None."""
+    per_task: list[float | None] = []
+    for i, ref in enumerate(reference_aucs):
+        auc = task_auc(rows, i)
+        if ref is None or math.isnan(auc) or ref >= 1.0:
+            # FT is undefined when the reference solves the task from the first evaluation.
+            per_task.append(None)
+        else:
+            per_task.append((auc - ref) / (1.0 - ref))
+    values = [v for v in per_task if v is not None]
+    return (float(np.mean(values)) if values else float("nan")), per_task
+
+
+def summarize(
+    rows: Sequence[dict[str, Any]],
+    tasks: Sequence[str],
+    memory_sizes: dict[int, int],
+    reference_aucs: Sequence[float | None] | None = None,
+) -> dict[str, Any]:
+    """The run's summary.json: all metrics plus per-task detail."""
+    if not rows:
+        return {"evaluations": 0, "tasks": list(tasks)}
+    perf, perf_tasks = average_performance(rows)
+    forg, forg_tasks = forgetting(rows, len(tasks))
+    summary: dict[str, Any] = {
+        "evaluations": len(rows),
+        "final_step": rows[-1]["step"],
+        "tasks": list(tasks),
+        "average_performance": perf,
+        "performance_per_task": perf_tasks,
+        "forgetting": forg,
+        "forgetting_per_task": forg_tasks,
+        "buffer_size_per_task": {tasks[i]: n for i, n in sorted(memory_sizes.items())},
+        "mean_buffer_size_per_task": (
+            float(np.mean(list(memory_sizes.values()))) if memory_sizes else 0.0
+        ),
+    }
+    if reference_aucs is not None:
+        ft, ft_tasks = forward_transfer(rows, reference_aucs)
+        summary["forward_transfer"] = ft
+        summary["forward_transfer_per_task"] = ft_tasks
+    return summary
+
+
+def reference_auc(rows: Sequence[dict[str, Any]], steps: int) -> float:
+    """AUC of a single-task reference run over its first `steps` steps (head 0)."""
+    window = [row for row in rows if row["step"] <= steps]
+    if not window:
+        return float("nan")
+    return float(np.mean([row["success"][0] for row in window]))

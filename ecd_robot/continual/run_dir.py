@@ -1,0 +1,115 @@
+"""The run directory: everything a run writes, and nothing elsewhere.
+
+config.json       resolved TrainConfig + task list + git commit + package versions
+metrics.jsonl     one JSON row per evaluation of all tasks
+summary.json      the Continual World metrics of the run so far
+policy.pt         the latest policy checkpoint (the deployment contract)
+checkpoints/
+  latest/         full training state: resumable (weights, Adam, alpha, buffer, RNGs)
+  task-XX-NAME/policy.pt   the policy at the end of each task
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+from pathlib import Path
+from typing import Any
+
+from ecd_robot.config import TrainConfig, dumps, provenance
+from ecd_robot.errors import CheckpointError, RunDirectoryError
+
+
+class RunDir:
+    def __init__(self, path: Path) -> None:
+        self.path = Path(path)
+
+    config_path = property(lambda self: self.path / "config.json")
+    metrics_path = property(lambda self: self.path / "metrics.jsonl")
+    summary_path = property(lambda self: self.path / "summary.json")
+    policy_path = property(lambda self: self.path / "policy.pt")
+    checkpoints = property(lambda self: self.path / "checkpoints")
+    latest = property(lambda self: self.path / "checkpoints" / "latest")
+
+    def task_policy_path(self, index: int, name: str) -> Path:
+        return self.checkpoints / f"task-{index:02d}-{name}" / "policy.pt"
+
+    @staticmethod
+    def create(path: Path, config: TrainConfig, tasks: tuple[str, ...]) -> RunDir:
+        """Make a new run directory; an existing non-empty one is never overwritten."""
+        run = RunDir(path)
+        if run.path.exists() and any(run.path.iterdir()):
+            raise RunDirectoryError(
+                f"run directory {run.path} already exists and is not empty; choose another --out "
+                f"or continue it with `ecd train --resume {run.path}`"
+            )
+        run.path.mkdir(parents=True, exist_ok=True)
+        record = {"config": config.to_dict(), "tasks": list(tasks), **provenance()}
+        run.config_path.write_text(dumps(record))
+        return run
+
+    @staticmethod
+    def open(path: Path) -> RunDir:
+        run = RunDir(path)
+        if not run.config_path.is_file():
+            raise RunDirectoryError(f"{run.path} is not a run directory (no config.json)")
+        return run
+
+    def read_record(self) -> dict[str, Any]:
+        try:
+            return json.loads(self.config_path.read_text())
+        except (OSError, json.JSONDecodeError) as exc:
+            raise CheckpointError(f"{self.config_path} is unreadable or corrupt: {exc}") from exc
+
+    def read_config(self) -> TrainConfig:
+        return TrainConfig.from_dict(self.read_record()["config"])
+
+    def append_metrics(self, row: dict[str, Any]) -> None:
+        with self.metrics_path.open("a") as f:
+            f.write(json.dumps(row) + "\n")
+            f.flush()
+            os.fsync(f.fileno())
+
+    def read_metrics(self) -> list[dict[str, Any]]:
+        if not self.metrics_path.is_file():
+            return []
+        rows = []
+        for n, line in enumerate(self.metrics_path.read_text().splitlines(), start=1):
+            if not line.strip():
+                continue
+            try:
+                rows.append(json.loads(line))
+            except json.JSONDecodeError as exc:
+                raise CheckpointError(f"{self.metrics_path} line {n} is corrupt: {exc}") from exc
+        return rows
+
+    def truncate_metrics(self, max_step: int) -> None:
+        """Drop rows written after the checkpoint being resumed (they will be recomputed)."""
+        if not self.metrics_path.is_file():
+            return
+        kept = []
+        for line in self.metrics_path.read_text().splitlines():
+            try:
+                row = json.loads(line)
+            except json.JSONDecodeError:
+                continue  # a line cut by a kill mid-write
+            if row["step"] <= max_step:
+                kept.append(json.dumps(row))
+        self.metrics_path.write_text("".join(k + "\n" for k in kept))
+
+    def write_summary(self, summary: dict[str, Any]) -> None:
+        tmp = self.summary_path.with_suffix(".tmp")
+        tmp.write_text(dumps(summary))
+        tmp.replace(self.summary_path)
+
+    def replace_dir(self, staging: Path, final: Path) -> None:
+        """Swap a fully written staging directory into place, never leaving none behind."""
+        old = final.with_name(final.name + ".old")
+        if old.exists():
+            shutil.rmtree(old)
+        if final.exists():
+            final.rename(old)
+        staging.rename(final)
+        if old.exists():
+            shutil.rmtree(old)

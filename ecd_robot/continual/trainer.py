@@ -1,0 +1,385 @@
+"""The sequential trainer: learns the tasks of a sequence one after another.
+
+For each task: `method.on_task_start` -> interaction and SAC updates (the method may add loss
+terms and mix replay into batches) -> evaluation of *all* tasks every `eval_every` steps ->
+`method.on_task_end` -> checkpoint. Checkpoints are taken only at episode boundaries, so a
+resumed run continues exactly as the uninterrupted one would have.
+"""
+
+from __future__ import annotations
+
+import signal
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+import torch
+
+from ecd_robot.config import TrainConfig
+from ecd_robot.continual.checkpoint import load_training_state, save_training_state
+from ecd_robot.continual.evaluation import Evaluator, episode_seed
+from ecd_robot.continual.methods import ContinualMethod, TaskContext, make_method
+from ecd_robot.continual.metrics import summarize
+from ecd_robot.continual.run_dir import RunDir
+from ecd_robot.envs import ACTION_DIM, ContinualWorldEnv, observation_dim, resolve_sequence
+from ecd_robot.errors import CheckpointError, ConfigError, EcdError, NonFiniteLossError
+from ecd_robot.policy import PolicyMeta, identity_normalisation, save_policy
+from ecd_robot.rl.networks import NetworkSpec
+from ecd_robot.rl.replay import ReplayBuffer
+from ecd_robot.rl.sac import SAC
+
+
+class TrainingInterrupted(EcdError):
+    """Training stopped on request (Ctrl-C, SIGTERM) after writing a checkpoint."""
+
+
+@dataclass
+class TrainerState:
+    """Counters and RNG states; JSON-serialisable, saved with every checkpoint."""
+
+    global_step: int = 0
+    task_index: int = 0
+    task_step: int = 0
+    eval_index: int = 0
+    updates: int = 0
+    episodes: int = 0
+    next_checkpoint: int = 0
+    wall_time_s: float = 0.0
+    rng: dict[str, Any] = field(default_factory=dict)
+    env_rng: dict[str, Any] | None = None
+    accumulator: dict[str, Any] = field(default_factory=dict)
+    finished: bool = False
+
+
+@dataclass
+class Progress:
+    """What the CLI's progress display shows; passed to the callback after every episode."""
+
+    task_index: int
+    task_name: str
+    num_tasks: int
+    task_step: int
+    steps_per_task: int
+    global_step: int
+    steps_per_s: float
+    last_success: list[float] | None
+    event: str = "episode"  # episode | evaluation | task_end | message
+    message: str = ""
+
+
+ProgressCallback = Callable[[Progress], None]
+
+
+@dataclass
+class _Accumulator:
+    """Training statistics between two evaluations."""
+
+    losses: dict[str, float] = field(default_factory=dict)
+    updates: int = 0
+    episode_returns: list[float] = field(default_factory=list)
+    episode_successes: list[float] = field(default_factory=list)
+
+    def add_losses(self, values: dict[str, float]) -> None:
+        for k, v in values.items():
+            self.losses[k] = self.losses.get(k, 0.0) + v
+        self.updates += 1
+
+    def row(self) -> dict[str, float]:
+        out = {k: v / self.updates for k, v in self.losses.items()} if self.updates else {}
+        if self.episode_returns:
+            out["episode_return"] = float(np.mean(self.episode_returns))
+            out["episode_success"] = float(np.mean(self.episode_successes))
+        out["episodes"] = len(self.episode_returns)
+        return out
+
+
+class Trainer:
+    """Runs a continual-learning experiment into a run directory."""
+
+    def __init__(
+        self,
+        config: TrainConfig,
+        run: RunDir,
+        progress: ProgressCallback | None = None,
+        reference_aucs: list[float | None] | None = None,
+    ) -> None:
+        config.validate()
+        self.config = config
+        self.run_dir = run
+        self.progress = progress
+        self.reference_aucs = reference_aucs
+        self.tasks = resolve_sequence(config.sequence)
+        torch.set_num_threads(config.torch_threads)
+        torch.manual_seed(config.seed)
+        if config.device == "cuda" and not torch.cuda.is_available():
+            raise ConfigError("--device cuda was asked for but torch sees no CUDA device")
+        self.obs_dim = observation_dim(config.obs_layout)
+        self.spec = NetworkSpec(
+            obs_dim=self.obs_dim,
+            action_dim=ACTION_DIM,
+            num_tasks=len(self.tasks),
+            hidden_size=config.sac.hidden_size,
+            hidden_layers=config.sac.hidden_layers,
+            log_std_min=config.sac.log_std_min,
+            log_std_max=config.sac.log_std_max,
+        )
+        self.sac = SAC(self.spec, config.sac, config.device)
+        self.method: ContinualMethod = make_method(config, len(self.tasks))
+        self.buffer = ReplayBuffer(self.obs_dim, ACTION_DIM, self.method.buffer_capacity())
+        self.rng = np.random.default_rng(config.seed)
+        self.state = TrainerState(next_checkpoint=config.checkpoint_every)
+        self.evaluator = Evaluator(
+            self.tasks,
+            config.obs_layout,
+            config.eval_episodes,
+            config.eval_deterministic_episodes,
+            config.eval_workers,
+        )
+        self.env: ContinualWorldEnv | None = None
+        self._stop_signal: str | None = None
+        self._acc = _Accumulator()
+
+    # ----------------------------------------------------------------------------- resume
+    @classmethod
+    def resume(
+        cls,
+        run: RunDir,
+        progress: ProgressCallback | None = None,
+        reference_aucs: list[float | None] | None = None,
+    ) -> Trainer:
+        """Rebuild a trainer from a run directory's latest checkpoint."""
+        trainer = cls(run.read_config(), run, progress, reference_aucs)
+        if not trainer.run_dir.latest.is_dir():
+            # Killed before the first checkpoint: start from scratch in the same directory.
+            run.truncate_metrics(0)
+            return trainer
+        saved = load_training_state(run.latest, trainer.sac, trainer.buffer, trainer.method)
+        try:
+            trainer.state = TrainerState(**saved)
+        except TypeError as exc:
+            raise CheckpointError(f"{run.latest / 'trainer.json'} is corrupt: {exc}") from exc
+        trainer.rng.bit_generator.state = trainer.state.rng
+        trainer._acc = _Accumulator(**trainer.state.accumulator)
+        run.truncate_metrics(trainer.state.global_step)
+        return trainer
+
+    # ----------------------------------------------------------------------------- helpers
+    def _context(self, index: int) -> TaskContext:
+        return TaskContext(
+            index, self.tasks[index], self.tasks, self.sac, self.buffer, self.rng, self.config
+        )
+
+    def _emit(self, event: str = "episode", message: str = "", success: list | None = None):
+        if self.progress is None:
+            return
+        s = self.state
+        elapsed = s.wall_time_s + (time.perf_counter() - self._t0)
+        self.progress(
+            Progress(
+                task_index=s.task_index,
+                task_name=self.tasks[min(s.task_index, len(self.tasks) - 1)],
+                num_tasks=len(self.tasks),
+                task_step=s.task_step,
+                steps_per_task=self.config.steps_per_task,
+                global_step=s.global_step,
+                steps_per_s=(s.global_step - self._step0) / max(elapsed - self._wall0, 1e-9),
+                last_success=success if success is not None else self._last_success,
+                event=event,
+                message=message,
+            )
+        )
+
+    def _policy_meta(self) -> PolicyMeta:
+        mean, std = identity_normalisation(self.obs_dim)
+        return PolicyMeta(
+            tasks=self.tasks,
+            obs_layout=self.config.obs_layout,
+            spec=self.spec,
+            obs_mean=mean,
+            obs_std=std,
+            source=f"{self.run_dir.path} step {self.state.global_step}",
+        )
+
+    def _checkpoint(self) -> None:
+        s = self.state
+        s.rng = self.rng.bit_generator.state
+        s.env_rng = self.env.rng_state() if self.env is not None else None
+        s.accumulator = asdict(self._acc)
+        s.wall_time_s += time.perf_counter() - self._t0
+        self._t0 = time.perf_counter()
+        staging = self.run_dir.checkpoints / ".latest.partial"
+        save_training_state(staging, self.sac, self.buffer, self.method, asdict(s))
+        self.run_dir.replace_dir(staging, self.run_dir.latest)
+        save_policy(self.run_dir.policy_path, self.sac.actor, self._policy_meta())
+
+    def _evaluate(self) -> None:
+        s = self.state
+        # Evaluation seeds depend on (run seed, evaluation index) only: resumption-proof.
+        seed = episode_seed(self.config.seed, 7919, s.eval_index, 0)
+        results = self.evaluator.evaluate(self.sac.actor, seed)
+        row: dict[str, Any] = {
+            "step": s.global_step,
+            "train_task": s.task_index,
+            "train_task_name": self.tasks[s.task_index],
+            "task_step": s.task_step,
+            "eval_index": s.eval_index,
+            "wall_time_s": round(s.wall_time_s + time.perf_counter() - self._t0, 3),
+            "success": [r.success for r in results],
+            "success_deterministic": [r.success_deterministic for r in results],
+            "return": [r.episode_return for r in results],
+            "alpha": self.sac.log_alpha.detach().exp().cpu().tolist(),
+            "train": self._acc.row(),
+        }
+        self.run_dir.append_metrics(row)
+        s.eval_index += 1
+        self._acc = _Accumulator()
+        self._last_success = row["success"]
+        self._emit("evaluation", success=row["success"])
+
+    def _summary(self) -> dict[str, Any]:
+        summary = summarize(
+            self.run_dir.read_metrics(), self.tasks, self.method.memory_sizes(), self.reference_aucs
+        )
+        summary["method"] = self.config.method
+        summary["steps_per_task"] = self.config.steps_per_task
+        summary["seed"] = self.config.seed
+        summary["finished"] = self.state.finished
+        return summary
+
+    def _on_signal(self, signum: int, _frame: Any) -> None:
+        if self._stop_signal is not None:
+            raise KeyboardInterrupt  # a second signal: stop now, the last checkpoint stands
+        self._stop_signal = signal.Signals(signum).name
+        self._emit("message", f"{self._stop_signal}: finishing this episode, then checkpointing")
+
+    # ----------------------------------------------------------------------------- main loop
+    def run(self, stop_after_step: int | None = None) -> dict[str, Any]:
+        """Train to the end (or until interrupted) and return the summary.
+
+        `stop_after_step` requests a stop at the first episode boundary at or after that global
+        step, exactly as Ctrl-C would (used by tests of resumption).
+        """
+        self._t0 = time.perf_counter()
+        self._step0, self._wall0 = self.state.global_step, 0.0
+        self._last_success: list[float] | None = None
+        installed = {}
+        try:
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                installed[sig] = signal.signal(sig, self._on_signal)
+        except ValueError:
+            pass  # not the main thread: no signal handling, the caller manages stopping
+        try:
+            while self.state.task_index < len(self.tasks):
+                self._run_task(stop_after_step)
+            self.state.finished = True
+            self._checkpoint()
+            summary = self._summary()
+            self.run_dir.write_summary(summary)
+            return summary
+        finally:
+            for sig, handler in installed.items():
+                signal.signal(sig, handler)
+            self.evaluator.close()
+
+    def _run_task(self, stop_after_step: int | None) -> None:
+        cfg, sac_cfg, s = self.config, self.config.sac, self.state
+        i = s.task_index
+        name = self.tasks[i]
+        ctx = self._context(i)
+        self.env = ContinualWorldEnv(
+            name, seed=episode_seed(cfg.seed, 100_003, i, 0), obs_layout=cfg.obs_layout
+        )
+        if s.task_step == 0:
+            if self.method.resets_buffer_on_task_change:
+                self.buffer.clear()
+            if i > 0 and sac_cfg.reset_optimizer_on_task_change:
+                self.sac.reset_optimizers()
+            if i > 0 and sac_cfg.reset_critic_on_task_change:
+                self.sac.reset_critics()
+            self.method.on_task_start(ctx)
+            self._emit("message", f"task {i + 1}/{len(self.tasks)}: {name}")
+        elif s.env_rng is not None:
+            self.env.set_rng_state(s.env_rng)
+
+        obs: np.ndarray | None = None
+        episode_return = 0.0
+        while s.task_step < cfg.steps_per_task:
+            if obs is None:
+                obs = self.env.reset()
+                episode_return = 0.0
+            if s.task_step < sac_cfg.start_steps:
+                action = self.rng.uniform(-1.0, 1.0, ACTION_DIM).astype(np.float32)
+            else:
+                action = self.sac.act(obs, i)
+            step = self.env.step(action)
+            self.buffer.add(obs, action, step.reward, step.obs, step.terminated, i)
+            obs = step.obs
+            episode_return += step.reward
+            s.task_step += 1
+            s.global_step += 1
+            if s.task_step >= sac_cfg.update_after and s.task_step % sac_cfg.update_every == 0:
+                self._update(sac_cfg.update_every)
+            if s.global_step % cfg.eval_every == 0 or s.task_step == cfg.steps_per_task:
+                self._evaluate()
+            if step.truncated or step.terminated or s.task_step == cfg.steps_per_task:
+                self.env.end_episode()
+                obs = None
+                s.episodes += 1
+                self._acc.episode_returns.append(episode_return)
+                self._acc.episode_successes.append(float(self.env.episode_success))
+                self._emit()
+                if s.task_step < cfg.steps_per_task:
+                    self._at_episode_boundary(stop_after_step)
+
+        self.method.on_task_end(ctx)
+        save_policy(self.run_dir.task_policy_path(i, name), self.sac.actor, self._policy_meta())
+        s.task_index += 1
+        s.task_step = 0
+        self.env = None
+        self._checkpoint()
+        self.run_dir.write_summary(self._summary())
+        self._emit("task_end", f"task {i + 1}/{len(self.tasks)} done: {name}")
+        if self._stop_signal is not None or (
+            stop_after_step is not None and s.global_step >= stop_after_step
+        ):
+            self._raise_interrupted()
+
+    def _at_episode_boundary(self, stop_after_step: int | None) -> None:
+        s = self.state
+        if self._stop_signal is not None or (
+            stop_after_step is not None and s.global_step >= stop_after_step
+        ):
+            self._checkpoint()
+            self._raise_interrupted()
+        if s.global_step >= s.next_checkpoint:
+            self._checkpoint()
+            while s.next_checkpoint <= s.global_step:
+                s.next_checkpoint += self.config.checkpoint_every
+
+    def _raise_interrupted(self) -> None:
+        reason = self._stop_signal or f"stop requested after step {self.state.global_step}"
+        raise TrainingInterrupted(
+            f"training interrupted ({reason}) at step {self.state.global_step}; checkpoint "
+            f"written. Continue with: ecd train --resume {self.run_dir.path}"
+        )
+
+    def _update(self, count: int) -> None:
+        ctx = self._context(self.state.task_index)
+        for _ in range(count):
+            batch = self.method.sample_batch(ctx)
+            try:
+                stats = self.sac.update(batch, self.method)
+            except NonFiniteLossError as exc:
+                where = self.run_dir.checkpoints / f"nonfinite-step-{self.state.global_step}"
+                where.mkdir(parents=True, exist_ok=True)
+                torch.save({"sac": self.sac.state_dict()}, where / "state.pt")
+                raise NonFiniteLossError(
+                    f"{exc} at step {self.state.global_step} (task {self.state.task_index}: "
+                    f"{self.tasks[self.state.task_index]}, update {self.state.updates}); the "
+                    f"offending weights are in {where}; the last resumable checkpoint is "
+                    f"{self.run_dir.latest}"
+                ) from exc
+            self.state.updates += 1
+            self._acc.add_losses(stats.as_floats())

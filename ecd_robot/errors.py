@@ -1,0 +1,32 @@
+"""Errors the user can act on. The CLI prints their message without a traceback and exits 1."""
+
+
+class EcdError(Exception):
+    """Base class: the message says what was wrong and what to do about it."""
+
+
+class ConfigError(EcdError):
+    """A configuration value is invalid, unknown, or contradicts a saved run."""
+
+
+class UnknownNameError(ConfigError):
+    """A task, sequence or method name is not known; the message lists the valid ones."""
+
+    def __init__(self, kind: str, name: str, valid: list[str]) -> None:
+        shown = ", ".join(valid)
+        super().__init__(f"unknown {kind} {name!r}; valid {kind}s: {shown}")
+        self.kind = kind
+        self.name = name
+        self.valid = valid
+
+
+class CheckpointError(EcdError):
+    """A checkpoint or run directory is missing, incomplete or corrupt."""
+
+
+class RunDirectoryError(EcdError):
+    """A run directory cannot be created or used as asked (exists, missing, mismatched)."""
+
+
+class NonFiniteLossError(EcdError):
+    """A loss became NaN or inf during training; the run was checkpointed before stopping."""

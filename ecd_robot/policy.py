@@ -1,0 +1,135 @@
+"""The policy checkpoint: the one contract between learning and everything that runs a policy.
+
+A checkpoint holds the actor's weights, the task list (head order), the observation layout and
+normalisation, and the action scale. It is a `torch.save` file of tensors, strings and numbers
+only, so it loads with `weights_only=True` and never runs code.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ecd_robot.errors import CheckpointError, ConfigError, UnknownNameError
+from ecd_robot.rl.networks import MultiHeadActor, NetworkSpec
+
+FORMAT = "ecd-policy"
+FORMAT_VERSION = 1
+# Meta-World moves the mocap by action * 1/100 m per step (SawyerXYZEnv action_scale).
+METAWORLD_ACTION_SCALE_M = 0.01
+
+
+@dataclass(frozen=True)
+class PolicyMeta:
+    """Everything besides weights that a runner needs to use the policy correctly."""
+
+    tasks: tuple[str, ...]  # head order: head i acts for tasks[i]
+    obs_layout: str
+    spec: NetworkSpec
+    obs_mean: tuple[float, ...]  # observations are normalised as (obs - mean) / std
+    obs_std: tuple[float, ...]
+    action_scale_m: float = METAWORLD_ACTION_SCALE_M
+    source: str = ""  # run directory and step that produced it
+
+    def to_json(self) -> str:
+        data = dataclasses.asdict(self)
+        return json.dumps(data, sort_keys=True)
+
+    @staticmethod
+    def from_json(text: str) -> PolicyMeta:
+        data = json.loads(text)
+        data["spec"] = NetworkSpec(**data["spec"])
+        data["tasks"] = tuple(data["tasks"])
+        data["obs_mean"] = tuple(data["obs_mean"])
+        data["obs_std"] = tuple(data["obs_std"])
+        return PolicyMeta(**data)
+
+
+def identity_normalisation(obs_dim: int) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """SAC in Continual World trains on raw observations: mean 0, std 1."""
+    return (0.0,) * obs_dim, (1.0,) * obs_dim
+
+
+def save_policy(path: Path, actor: MultiHeadActor, meta: PolicyMeta) -> None:
+    """Write a policy checkpoint atomically (a crash never leaves half a file)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    state = {k: v.detach().cpu() for k, v in actor.state_dict().items()}
+    torch.save(
+        {"format": FORMAT, "version": FORMAT_VERSION, "meta": meta.to_json(), "actor": state}, tmp
+    )
+    tmp.replace(path)
+
+
+class Policy:
+    """A loaded policy: `act(obs, task)` maps one observation to one action in [-1, 1]^4."""
+
+    def __init__(self, actor: MultiHeadActor, meta: PolicyMeta) -> None:
+        self.actor = actor.eval()
+        self.meta = meta
+        self._mean = torch.tensor(meta.obs_mean, dtype=torch.float32)
+        self._std = torch.tensor(meta.obs_std, dtype=torch.float32)
+
+    @property
+    def tasks(self) -> tuple[str, ...]:
+        return self.meta.tasks
+
+    def head_index(self, task: str | int) -> int:
+        """The head for a task given by name (first occurrence) or by sequence position."""
+        if isinstance(task, int):
+            if not 0 <= task < len(self.tasks):
+                raise ConfigError(f"task index {task} out of range 0..{len(self.tasks) - 1}")
+            return task
+        if task not in self.tasks:
+            raise UnknownNameError("task", task, list(self.tasks))
+        return self.tasks.index(task)
+
+    @torch.no_grad()
+    def act(self, obs: np.ndarray, task: str | int, deterministic: bool = True) -> np.ndarray:
+        """Action for one observation (or a batch, leading dimension first)."""
+        obs = np.asarray(obs, dtype=np.float32)
+        dim = self.meta.spec.obs_dim
+        if obs.shape[-1] != dim or obs.ndim not in (1, 2):
+            raise ConfigError(
+                f"observation must have shape ({dim},) or (N, {dim}), got {obs.shape}"
+            )
+        if not np.all(np.isfinite(obs)):
+            raise ConfigError("observation contains NaN or inf")
+        batch = torch.from_numpy(obs).reshape(-1, dim)
+        batch = (batch - self._mean) / self._std
+        head = torch.full((batch.shape[0],), self.head_index(task), dtype=torch.long)
+        action, _ = self.actor.sample(batch, head, deterministic=deterministic)
+        out = action.numpy()
+        return out[0] if obs.ndim == 1 else out
+
+
+def load_policy(path: Path) -> Policy:
+    """Load a policy checkpoint; errors name the file and what is wrong with it."""
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"policy checkpoint {path} does not exist")
+    try:
+        blob = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # torch raises many types for truncated/corrupt files
+        raise CheckpointError(
+            f"policy checkpoint {path} is corrupt or not a checkpoint: {exc}"
+        ) from exc
+    if not isinstance(blob, dict) or blob.get("format") != FORMAT:
+        raise CheckpointError(f"{path} is not an ecd policy checkpoint")
+    if blob.get("version") != FORMAT_VERSION:
+        raise CheckpointError(
+            f"{path} has policy format version {blob.get('version')}; this ecd reads "
+            f"version {FORMAT_VERSION}"
+        )
+    try:
+        meta = PolicyMeta.from_json(blob["meta"])
+        actor = MultiHeadActor(meta.spec)
+        actor.load_state_dict(blob["actor"])
+    except (KeyError, TypeError, ValueError, RuntimeError) as exc:
+        raise CheckpointError(f"policy checkpoint {path} is inconsistent: {exc}") from exc
+    return Policy(actor, meta)

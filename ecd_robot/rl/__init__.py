@@ -1,0 +1,1 @@
+"""Soft actor-critic: multi-head networks, replay buffers and the SAC update."""

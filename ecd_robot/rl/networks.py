@@ -1,0 +1,102 @@
+"""Continual World networks: a 4x256 trunk (LayerNorm + tanh first, leaky ReLU after) and
+multi-head outputs, one head per task position. The task index selects a head; it is never an
+input to the trunk (Continual World's `hide_task_id`)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+LOG_SQRT_2PI = 0.5 * math.log(2 * math.pi)
+LOG_2 = math.log(2.0)
+
+
+@dataclass(frozen=True)
+class NetworkSpec:
+    """Everything needed to rebuild an actor or critic: saved in every policy checkpoint."""
+
+    obs_dim: int
+    action_dim: int
+    num_tasks: int
+    hidden_size: int = 256
+    hidden_layers: int = 4
+    log_std_min: float = -20.0
+    log_std_max: float = 2.0
+
+
+def make_trunk(in_dim: int, hidden_size: int, hidden_layers: int) -> nn.Sequential:
+    """Dense -> LayerNorm -> tanh, then (Dense -> leaky ReLU) for the remaining layers."""
+    layers: list[nn.Module] = [nn.Linear(in_dim, hidden_size), nn.LayerNorm(hidden_size), nn.Tanh()]
+    for _ in range(hidden_layers - 1):
+        layers += [nn.Linear(hidden_size, hidden_size), nn.LeakyReLU()]
+    return nn.Sequential(*layers)
+
+
+def select_heads(out: torch.Tensor, task: torch.Tensor, width: int) -> torch.Tensor:
+    """Pick, for each row, the `width` outputs of that row's task head from all heads."""
+    rows = torch.arange(out.shape[0], device=out.device)
+    return out.view(out.shape[0], -1, width)[rows, task]
+
+
+class MultiHeadActor(nn.Module):
+    """Tanh-squashed Gaussian policy with a (mu, log sigma) head pair per task."""
+
+    def __init__(self, spec: NetworkSpec) -> None:
+        super().__init__()
+        self.spec = spec
+        self.trunk = make_trunk(spec.obs_dim, spec.hidden_size, spec.hidden_layers)
+        self.mu = nn.Linear(spec.hidden_size, spec.action_dim * spec.num_tasks)
+        self.log_std = nn.Linear(spec.hidden_size, spec.action_dim * spec.num_tasks)
+
+    def forward(self, obs: torch.Tensor, task: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Pre-tanh Gaussian parameters (mu, log sigma) of each row's task head."""
+        h = self.trunk(obs)
+        a = self.spec.action_dim
+        mu = select_heads(self.mu(h), task, a)
+        log_std = select_heads(self.log_std(h), task, a)
+        return mu, log_std.clamp(self.spec.log_std_min, self.spec.log_std_max)
+
+    def sample(
+        self,
+        obs: torch.Tensor,
+        task: torch.Tensor,
+        deterministic: bool = False,
+        generator: torch.Generator | None = None,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """A squashed action in [-1, 1] and its log-probability (tanh correction included)."""
+        mu, log_std = self(obs, task)
+        if deterministic:
+            u = mu
+            noise = torch.zeros_like(mu)
+        else:
+            noise = torch.randn(mu.shape, generator=generator, device=mu.device, dtype=mu.dtype)
+            u = mu + log_std.exp() * noise
+        # log N(u; mu, sigma) = -eps^2/2 - log sigma - log sqrt(2 pi), with eps the unit noise;
+        # minus log |d tanh(u)/du| = 2 (log 2 - u - softplus(-2u)), numerically stable.
+        gauss = (-0.5 * noise.square() - log_std - LOG_SQRT_2PI).sum(-1)
+        squash = (2.0 * (LOG_2 - u - nn.functional.softplus(-2.0 * u))).sum(-1)
+        return torch.tanh(u), gauss - squash
+
+
+class MultiHeadCritic(nn.Module):
+    """Q(s, a) with one output per task head."""
+
+    def __init__(self, spec: NetworkSpec) -> None:
+        super().__init__()
+        self.spec = spec
+        self.trunk = make_trunk(
+            spec.obs_dim + spec.action_dim, spec.hidden_size, spec.hidden_layers
+        )
+        self.head = nn.Linear(spec.hidden_size, spec.num_tasks)
+
+    def forward(self, obs: torch.Tensor, action: torch.Tensor, task: torch.Tensor) -> torch.Tensor:
+        out = self.head(self.trunk(torch.cat([obs, action], dim=-1)))
+        return select_heads(out, task, 1).squeeze(-1)
+
+
+def head_parameter_names(module: nn.Module) -> list[str]:
+    """Names of the parameters that hold per-task heads (everything outside the trunk)."""
+    return [name for name, _ in module.named_parameters() if not name.startswith("trunk.")]

@@ -1,0 +1,184 @@
+"""Multi-head SAC (Spinning Up / Continual World flavour) with a per-task auto-tuned alpha.
+
+All three losses are computed from the same pre-update parameters, as Continual World's single
+gradient tape does. A continual method can add loss terms and rewrite gradients through
+`UpdateHooks` without touching this file.
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+import torch
+
+from ecd_robot.config import SACConfig, cw_target_entropy
+from ecd_robot.errors import NonFiniteLossError
+from ecd_robot.rl.networks import MultiHeadActor, MultiHeadCritic, NetworkSpec
+from ecd_robot.rl.replay import Batch
+
+
+class UpdateHooks(Protocol):
+    """What a continual method may contribute to one SAC update."""
+
+    def actor_loss(self, sac: SAC, batch: Batch) -> torch.Tensor | None:
+        """An extra term added to the actor loss (e.g. a KL to an old policy)."""
+        ...
+
+    def critic_loss(self, sac: SAC, batch: Batch) -> torch.Tensor | None:
+        """An extra term added to the critic loss."""
+        ...
+
+    def adjust_gradients(self, sac: SAC, batch: Batch) -> None:
+        """Called with gradients in `.grad`, before the optimiser step (e.g. A-GEM's projection)."""
+        ...
+
+
+@dataclass
+class UpdateStats:
+    """Loss values of one update, as floats (computed lazily: `.item()` syncs a GPU)."""
+
+    critic_loss: torch.Tensor
+    actor_loss: torch.Tensor
+    alpha_loss: torch.Tensor
+    extra: dict[str, torch.Tensor] = field(default_factory=dict)
+
+    def as_floats(self) -> dict[str, float]:
+        out = {
+            "critic_loss": float(self.critic_loss),
+            "actor_loss": float(self.actor_loss),
+            "alpha_loss": float(self.alpha_loss),
+        }
+        out.update({k: float(v) for k, v in self.extra.items()})
+        return out
+
+
+class SAC:
+    """Actor, twin critics with polyak targets, and one log-alpha per task head."""
+
+    def __init__(self, spec: NetworkSpec, config: SACConfig, device: str = "cpu") -> None:
+        self.spec = spec
+        self.config = config
+        self.device = torch.device(device)
+        self.actor = MultiHeadActor(spec).to(self.device)
+        self.critic1 = MultiHeadCritic(spec).to(self.device)
+        self.critic2 = MultiHeadCritic(spec).to(self.device)
+        self.target1 = copy.deepcopy(self.critic1).requires_grad_(False)
+        self.target2 = copy.deepcopy(self.critic2).requires_grad_(False)
+        self.log_alpha = torch.nn.Parameter(
+            torch.full((spec.num_tasks,), config.init_log_alpha, device=self.device)
+        )
+        self.target_entropy = (
+            config.target_entropy
+            if config.target_entropy is not None
+            else cw_target_entropy(spec.action_dim)
+        )
+        self.actor_params = list(self.actor.parameters())
+        self.critic_params = list(self.critic1.parameters()) + list(self.critic2.parameters())
+        self._target_params = list(self.target1.parameters()) + list(self.target2.parameters())
+        self._make_optimizers()
+
+    def _make_optimizers(self) -> None:
+        # One Adam over everything, as Continual World has. The fused kernel is measured ~2.7x
+        # faster than the foreach one on the 2-core CPU (bench/sac_throughput.py).
+        params = [*self.actor_params, *self.critic_params, self.log_alpha]
+        self.optimizer = torch.optim.Adam(params, lr=self.config.lr, fused=True)
+
+    def reset_optimizers(self) -> None:
+        """Forget Adam's moment estimates (Continual World does this at every task switch)."""
+        self._make_optimizers()
+
+    def reset_critics(self) -> None:
+        spec = self.spec
+        for critic, target in ((self.critic1, self.target1), (self.critic2, self.target2)):
+            critic.load_state_dict(MultiHeadCritic(spec).to(self.device).state_dict())
+            target.load_state_dict(critic.state_dict())
+
+    def alpha(self, task: torch.Tensor) -> torch.Tensor:
+        return self.log_alpha[task].exp()
+
+    def update(self, batch: Batch, hooks: UpdateHooks | None = None) -> UpdateStats:
+        """One gradient step on actor, critics and alpha from `batch`."""
+        cfg = self.config
+        task = batch.task
+        alpha = self.alpha(task).detach()
+        with torch.no_grad():
+            next_action, next_logp = self.actor.sample(batch.next_obs, task)
+            q_next = torch.min(
+                self.target1(batch.next_obs, next_action, task),
+                self.target2(batch.next_obs, next_action, task),
+            )
+            backup = batch.reward + cfg.gamma * (1.0 - batch.done) * (q_next - alpha * next_logp)
+        q1 = self.critic1(batch.obs, batch.action, task)
+        q2 = self.critic2(batch.obs, batch.action, task)
+        critic_loss = (q1 - backup).square().mean() + (q2 - backup).square().mean()
+
+        action, logp = self.actor.sample(batch.obs, task)
+        q_pi = torch.min(
+            self.critic1(batch.obs, action, task), self.critic2(batch.obs, action, task)
+        )
+        actor_loss = (alpha * logp - q_pi).mean()
+        alpha_loss = -(self.log_alpha[task] * (logp.detach() + self.target_entropy)).mean()
+
+        extra: dict[str, torch.Tensor] = {}
+        total_actor, total_critic = actor_loss, critic_loss
+        if hooks is not None:
+            extra_actor = hooks.actor_loss(self, batch)
+            if extra_actor is not None:
+                extra["method_actor_loss"] = extra_actor.detach()
+                total_actor = total_actor + extra_actor
+            extra_critic = hooks.critic_loss(self, batch)
+            if extra_critic is not None:
+                extra["method_critic_loss"] = extra_critic.detach()
+                total_critic = total_critic + extra_critic
+
+        total = total_actor.detach() + total_critic.detach() + alpha_loss.detach()
+        if not torch.isfinite(total):
+            # Checked before any gradient step, so the weights are still those that produced it.
+            parts = {"critic": critic_loss, "actor": actor_loss, "alpha": alpha_loss, **extra}
+            bad = ", ".join(f"{k}={float(v)}" for k, v in parts.items())
+            raise NonFiniteLossError(f"non-finite SAC loss ({bad})")
+
+        # The actor loss reaches the critics' weights through Q(s, pi(s)); ask autograd only for
+        # the actor's gradients there, so the critics learn from their own loss alone.
+        actor_grads = torch.autograd.grad(total_actor, self.actor_params)
+        self.optimizer.zero_grad(set_to_none=True)
+        (total_critic + alpha_loss).backward()
+        for p, g in zip(self.actor_params, actor_grads, strict=True):
+            p.grad = g
+        if hooks is not None:
+            hooks.adjust_gradients(self, batch)
+        self.optimizer.step()
+        with torch.no_grad():
+            targets = self._target_params
+            torch._foreach_lerp_(targets, self.critic_params, 1.0 - cfg.polyak)
+        return UpdateStats(critic_loss.detach(), actor_loss.detach(), alpha_loss.detach(), extra)
+
+    @torch.no_grad()
+    def act(self, obs: np.ndarray, task: int, deterministic: bool = False) -> np.ndarray:
+        """One action for one observation, through head `task`."""
+        obs_t = torch.as_tensor(obs, dtype=torch.float32, device=self.device).unsqueeze(0)
+        task_t = torch.tensor([task], device=self.device)
+        action, _ = self.actor.sample(obs_t, task_t, deterministic=deterministic)
+        return action[0].cpu().numpy()
+
+    def state_dict(self) -> dict[str, object]:
+        """Weights, targets, alphas and optimiser states (tensors only: loads weights_only)."""
+        return {
+            "actor": self.actor.state_dict(),
+            "critic1": self.critic1.state_dict(),
+            "critic2": self.critic2.state_dict(),
+            "target1": self.target1.state_dict(),
+            "target2": self.target2.state_dict(),
+            "log_alpha": self.log_alpha.detach().clone(),
+            "optimizer": self.optimizer.state_dict(),
+        }
+
+    def load_state_dict(self, state: dict[str, object]) -> None:
+        for name in ("actor", "critic1", "critic2", "target1", "target2"):
+            getattr(self, name).load_state_dict(state[name])
+        with torch.no_grad():
+            self.log_alpha.copy_(state["log_alpha"])
+        self.optimizer.load_state_dict(state["optimizer"])
