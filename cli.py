@@ -38,10 +38,10 @@ def handle_errors(fn: Callable[..., Any]) -> Callable[..., Any]:
         try:
             return fn(*args, **kwargs)
         except TrainingInterrupted as exc:
-            err_console.print(f"[yellow]{exc}[/yellow]", highlight=False)
+            err_console.print(f"[yellow]{exc}[/yellow]", highlight=False, soft_wrap=True)
             raise typer.Exit(130) from None
         except EcdError as exc:
-            err_console.print(f"[red]error:[/red] {exc}", highlight=False)
+            err_console.print(f"[red]error:[/red] {exc}", highlight=False, soft_wrap=True)
             raise typer.Exit(1) from None
         except KeyboardInterrupt:
             err_console.print("[yellow]stopped; the last checkpoint stands[/yellow]")

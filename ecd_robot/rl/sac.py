@@ -138,7 +138,7 @@ class SAC:
         if not torch.isfinite(total):
             # Checked before any gradient step, so the weights are still those that produced it.
             parts = {"critic": critic_loss, "actor": actor_loss, "alpha": alpha_loss, **extra}
-            bad = ", ".join(f"{k}={float(v)}" for k, v in parts.items())
+            bad = ", ".join(f"{k}={float(v.detach())}" for k, v in parts.items())
             raise NonFiniteLossError(f"non-finite SAC loss ({bad})")
 
         # The actor loss reaches the critics' weights through Q(s, pi(s)); ask autograd only for

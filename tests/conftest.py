@@ -1,0 +1,37 @@
+"""Shared fixtures: tiny configurations that exercise the real code paths in seconds."""
+
+from __future__ import annotations
+
+import os
+
+import pytest
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+from ecd_robot.config import SACConfig, TrainConfig
+
+
+def tiny_config(**overrides) -> TrainConfig:
+    """Two real Meta-World tasks, small networks, frequent evaluation and checkpoints."""
+    sac = SACConfig(
+        hidden_size=32, start_steps=300, update_after=200, update_every=50, batch_size=32
+    )
+    base = dict(
+        sequence="window-close-v3,faucet-close-v3",
+        steps_per_task=1000,
+        seed=3,
+        eval_every=400,
+        eval_episodes=1,
+        eval_deterministic_episodes=1,
+        eval_workers=0,
+        checkpoint_every=400,
+        perfect_memory_batch_size=32,
+        sac=sac,
+    )
+    base.update(overrides)
+    return TrainConfig(**base)
+
+
+@pytest.fixture
+def tiny() -> TrainConfig:
+    return tiny_config()

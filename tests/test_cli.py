@@ -1,0 +1,138 @@
+"""The `ecd` command line as users run it: real training and evaluation, one-line errors."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from cli import app
+
+TINY = [
+    "--sequence", "window-close-v3,faucet-close-v3",
+    "--steps-per-task", "600",
+    "--start-steps", "200",
+    "--update-after", "200",
+    "--hidden-size", "32",
+    "--batch-size", "32",
+    "--eval-every", "300",
+    "--eval-episodes", "1",
+    "--eval-workers", "0",
+    "--checkpoint-every", "200",
+    "--seed", "1",
+]  # fmt: skip
+runner = CliRunner()
+
+
+def invoke(*args: str):
+    return runner.invoke(app, list(args), catch_exceptions=False)
+
+
+def assert_clean_error(result, *fragments: str) -> None:
+    assert result.exit_code == 1, result.output
+    assert "Traceback" not in result.output
+    assert "error:" in result.output
+    for fragment in fragments:
+        assert fragment in result.output
+
+
+def test_train_then_eval(tmp_path):
+    out = tmp_path / "run"
+    result = invoke("train", *TINY, "--out", str(out))
+    assert result.exit_code == 0, result.output
+    assert "average performance" in result.output
+    assert (out / "summary.json").is_file() and (out / "policy.pt").is_file()
+    config = json.loads((out / "config.json").read_text())
+    assert (
+        config["config"]["steps_per_task"] == 600 and config["config"]["sac"]["hidden_size"] == 32
+    )
+    assert "git_commit" in config and config["versions"]["metaworld"] == "3.1.1"
+
+    table = tmp_path / "eval.json"
+    result = invoke("eval", str(out), "--episodes", "2", "--workers", "0", "--out", str(table))
+    assert result.exit_code == 0, result.output
+    assert "faucet-close-v3" in result.output and "mean success" in result.output
+    record = json.loads(table.read_text())
+    assert [t["task_name"] for t in record["tasks"]] == ["window-close-v3", "faucet-close-v3"]
+
+    ckpt = out / "checkpoints" / "task-00-window-close-v3"
+    result = invoke(
+        "eval", str(out), "--checkpoint", str(ckpt), "--tasks", "window-close-v3",
+        "--episodes", "1", "--workers", "0", "--out", str(table),
+    )  # fmt: skip
+    assert result.exit_code == 0, result.output
+    assert len(json.loads(table.read_text())["tasks"]) == 1
+
+    result = invoke("train", "--resume", str(out))
+    assert result.exit_code == 0 and "already finished" in result.output
+    result = invoke("summary", str(out))
+    assert result.exit_code == 0 and "average performance" in result.output
+
+
+def test_bad_input_gets_one_line_errors(tmp_path):
+    assert_clean_error(invoke("train", "--sequence", "hamer-v3"), "hamer-v3", "hammer-v3")
+    assert_clean_error(invoke("train", "--method", "magic"), "magic", "finetune", "perfect_memory")
+    assert_clean_error(invoke("train", "--steps-per-task", "0"), "steps_per_task")
+    assert_clean_error(invoke("train", "--resume", str(tmp_path / "none")), "not a run directory")
+    assert_clean_error(invoke("eval", str(tmp_path / "none")), "no policy checkpoint")
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"garbage")
+    assert_clean_error(invoke("eval", str(bad)), "bad.pt", "corrupt")
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text("steps_per_task: 100\nsac:\n  learning_rate: 0.1\n")
+    assert_clean_error(invoke("train", "--config", str(cfg)), "sac.learning_rate")
+
+
+def test_resume_refuses_contradicting_settings(tmp_path):
+    out = tmp_path / "run"
+    (tmp_path / "run").mkdir()
+    args = [a for a in TINY]
+    result = subprocess.run(
+        [sys.executable, "-m", "cli", "train", *args, "--out", str(out), "--steps-per-task", "600"],
+        capture_output=True, text=True, cwd=Path(__file__).parent.parent, timeout=300,
+    )  # fmt: skip
+    assert result.returncode == 0, result.stderr
+    clash = invoke("train", "--resume", str(out), "--seed", "7")
+    assert_clean_error(clash, "--seed 7", "run has 1")
+    same = invoke("train", "--resume", str(out), "--seed", "1")
+    assert same.exit_code == 0
+
+
+def test_sigterm_checkpoints_and_resume_finishes(tmp_path):
+    out = tmp_path / "run"
+    args = [*TINY, "--steps-per-task", "3000", "--out", str(out)]
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "cli", "train", *args],
+        cwd=Path(__file__).parent.parent,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+    )
+    deadline = time.time() + 240
+    while not (out / "metrics.jsonl").is_file() and time.time() < deadline:
+        time.sleep(0.2)  # the first evaluation (step 300) shows training is under way
+    proc.send_signal(signal.SIGTERM)
+    _, stderr = proc.communicate(timeout=240)
+    assert proc.returncode == 130, stderr
+    assert "--resume" in stderr and "Traceback" not in stderr
+    trainer_json = json.loads((out / "checkpoints" / "latest" / "trainer.json").read_text())
+    assert 0 < trainer_json["global_step"] < 6000 and not trainer_json["finished"]
+
+    result = invoke("train", "--resume", str(out))
+    assert result.exit_code == 0, result.output
+    rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+    steps = [r["step"] for r in rows]
+    assert steps == sorted(set(steps)) and steps[-1] == 6000  # no duplicated or lost rows
+
+
+@pytest.mark.parametrize("command", ["train", "eval", "summary", "tasks"])
+def test_help_for_every_command(command):
+    result = invoke(command, "--help")
+    assert result.exit_code == 0 and "Usage" in result.output

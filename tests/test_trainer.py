@@ -1,0 +1,123 @@
+import json
+
+import numpy as np
+import pytest
+import torch
+from conftest import tiny_config
+
+from ecd_robot.continual.run_dir import RunDir
+from ecd_robot.continual.trainer import Trainer, TrainingInterrupted
+from ecd_robot.envs import resolve_sequence
+from ecd_robot.errors import CheckpointError, NonFiniteLossError, RunDirectoryError
+from ecd_robot.policy import load_policy
+
+
+def start(tmp_path, name, config):
+    run = RunDir.create(tmp_path / name, config, resolve_sequence(config.sequence))
+    return run, Trainer(config, run)
+
+
+def successes(run):
+    return [(r["step"], r["success"], r["success_deterministic"]) for r in run.read_metrics()]
+
+
+def final_weights(run):
+    policy = load_policy(run.policy_path)
+    return {k: v.clone() for k, v in policy.actor.state_dict().items()}
+
+
+def test_run_writes_metrics_checkpoints_and_summary(tmp_path, tiny):
+    run, trainer = start(tmp_path, "full", tiny)
+    summary = trainer.run()
+    rows = run.read_metrics()
+    # evaluations at global steps 400, 800, 1000 (task end), 1200, 1600, 2000
+    assert [r["step"] for r in rows] == [400, 800, 1000, 1200, 1600, 2000]
+    assert [r["train_task"] for r in rows] == [0, 0, 0, 1, 1, 1]
+    assert all(len(r["success"]) == 2 for r in rows)
+    assert summary["finished"] and summary["evaluations"] == 6
+    assert summary["buffer_size_per_task"] == {"window-close-v3": 0, "faucet-close-v3": 0}
+    assert json.loads(run.summary_path.read_text())["average_performance"] == pytest.approx(
+        summary["average_performance"]
+    )
+    for i, name in enumerate(resolve_sequence(tiny.sequence)):
+        assert run.task_policy_path(i, name).is_file()
+    policy = load_policy(run.policy_path)
+    assert policy.tasks == ("window-close-v3", "faucet-close-v3")
+    assert policy.act(np.zeros(12), "faucet-close-v3").shape == (4,)
+
+
+@pytest.mark.parametrize("stop_at", [700, 1000])  # mid-task, and exactly at the task boundary
+def test_resume_reaches_the_same_result(tmp_path, tiny, stop_at):
+    run_a, trainer_a = start(tmp_path, "a", tiny)
+    trainer_a.run()
+
+    run_b, trainer_b = start(tmp_path, "b", tiny)
+    with pytest.raises(TrainingInterrupted):
+        trainer_b.run(stop_after_step=stop_at)
+    # A later Trainer (a new process in real use) continues from the checkpoint.
+    torch.manual_seed(12345)  # the resumed run must not depend on the caller's RNG state
+    resumed = Trainer.resume(run_b)
+    assert resumed.state.global_step >= stop_at
+    resumed.run()
+
+    assert successes(run_a) == successes(run_b)
+    wa, wb = final_weights(run_a), final_weights(run_b)
+    for k in wa:
+        torch.testing.assert_close(wa[k], wb[k], rtol=0, atol=0)
+
+
+def test_perfect_memory_keeps_every_transition(tmp_path):
+    config = tiny_config(method="perfect_memory")
+    run, trainer = start(tmp_path, "pm", config)
+    summary = trainer.run()
+    assert len(trainer.buffer) == 2 * config.steps_per_task
+    assert set(np.unique(trainer.buffer.task).tolist()) == {0, 1}
+    assert summary["buffer_size_per_task"] == {"window-close-v3": 1000, "faucet-close-v3": 1000}
+
+
+def test_finetune_resets_the_buffer_per_task(tmp_path, tiny):
+    run, trainer = start(tmp_path, "ft", tiny)
+    trainer.run()
+    assert len(trainer.buffer) == tiny.steps_per_task
+    assert set(np.unique(trainer.buffer.task[: len(trainer.buffer)]).tolist()) == {1}
+
+
+def test_existing_run_directory_is_never_overwritten(tmp_path, tiny):
+    start(tmp_path, "x", tiny)
+    with pytest.raises(RunDirectoryError, match="already exists"):
+        RunDir.create(tmp_path / "x", tiny, resolve_sequence(tiny.sequence))
+
+
+def test_corrupt_checkpoint_names_the_file(tmp_path, tiny):
+    run, trainer = start(tmp_path, "c", tiny)
+    with pytest.raises(TrainingInterrupted):
+        trainer.run(stop_after_step=500)
+    (run.latest / "state.pt").write_bytes(b"not a checkpoint")
+    with pytest.raises(CheckpointError, match="state.pt"):
+        Trainer.resume(run)
+    (run.latest / "buffer.npz").unlink()
+    with pytest.raises(CheckpointError, match="buffer.npz"):
+        Trainer.resume(run)
+
+
+def test_nan_loss_stops_with_location_and_keeps_the_run(tmp_path, tiny, monkeypatch):
+    run, trainer = start(tmp_path, "nan", tiny)
+    original = trainer.method.sample_batch
+    calls = {"n": 0}
+
+    def poisoned(ctx):
+        batch = original(ctx)
+        calls["n"] += 1
+        if calls["n"] == 700:  # an update in the second half of task 0
+            batch.reward[0] = float("nan")
+        return batch
+
+    monkeypatch.setattr(trainer.method, "sample_batch", poisoned)
+    with pytest.raises(NonFiniteLossError) as info:
+        trainer.run()
+    message = str(info.value)
+    assert "window-close-v3" in message and "step" in message
+    assert (run.latest / "state.pt").is_file()  # the periodic checkpoint survives
+    assert any(p.name.startswith("nonfinite-step-") for p in run.checkpoints.iterdir())
+    resumed = Trainer.resume(run)  # and the run can be continued from it
+    assert resumed.state.global_step > 0
