@@ -47,7 +47,7 @@ def test_log_prob_matches_torch_distributions():
     actor = MultiHeadActor(spec)
     obs, task = torch.randn(64, 12), torch.zeros(64, dtype=torch.long)
     torch.manual_seed(0)
-    action, logp = actor.sample(obs, task)
+    _action, logp = actor.sample(obs, task)
     mu, log_std = actor(obs, task)
     torch.manual_seed(0)
     u = mu + log_std.exp() * torch.randn(mu.shape)

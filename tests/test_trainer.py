@@ -68,7 +68,7 @@ def test_resume_reaches_the_same_result(tmp_path, tiny, stop_at):
 
 def test_perfect_memory_keeps_every_transition(tmp_path):
     config = tiny_config(method="perfect_memory")
-    run, trainer = start(tmp_path, "pm", config)
+    _run, trainer = start(tmp_path, "pm", config)
     summary = trainer.run()
     assert len(trainer.buffer) == 2 * config.steps_per_task
     assert set(np.unique(trainer.buffer.task).tolist()) == {0, 1}
@@ -76,7 +76,7 @@ def test_perfect_memory_keeps_every_transition(tmp_path):
 
 
 def test_finetune_resets_the_buffer_per_task(tmp_path, tiny):
-    run, trainer = start(tmp_path, "ft", tiny)
+    _run, trainer = start(tmp_path, "ft", tiny)
     trainer.run()
     assert len(trainer.buffer) == tiny.steps_per_task
     assert set(np.unique(trainer.buffer.task[: len(trainer.buffer)]).tolist()) == {1}
@@ -93,10 +93,10 @@ def test_corrupt_checkpoint_names_the_file(tmp_path, tiny):
     with pytest.raises(TrainingInterrupted):
         trainer.run(stop_after_step=500)
     (run.latest / "state.pt").write_bytes(b"not a checkpoint")
-    with pytest.raises(CheckpointError, match="state.pt"):
+    with pytest.raises(CheckpointError, match=r"state\.pt"):
         Trainer.resume(run)
     (run.latest / "buffer.npz").unlink()
-    with pytest.raises(CheckpointError, match="buffer.npz"):
+    with pytest.raises(CheckpointError, match=r"buffer\.npz"):
         Trainer.resume(run)
 
 
