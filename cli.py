@@ -173,6 +173,14 @@ class _ProgressView:
         if p.event == "message":
             self.bar.console.print(p.message)
             return
+        if p.event == "evaluation" and p.last_success is not None:
+            # One line per evaluation also lands in log files, where the bar does not.
+            shown = " ".join(f"{x:.2f}" for x in p.last_success)
+            self.bar.console.print(
+                f"step {p.global_step:>9,} · task {p.task_index + 1}/{p.num_tasks} · "
+                f"{p.steps_per_s:5.0f} steps/s · success [{shown}]",
+                highlight=False,
+            )
         if p.task_index >= p.num_tasks:
             return
         if p.task_index not in self.ids:
