@@ -403,6 +403,31 @@ def summary(
     _print_summary(result)
 
 
+@app.command()
+@handle_errors
+def plot(
+    run_path: Annotated[Path, typer.Argument(help="run directory")],
+    out: Annotated[
+        Optional[Path], typer.Option(help="PNG path (default RUN/success.png)")  # noqa: UP045
+    ] = None,
+) -> None:
+    """Plot a run's per-task success curves (the paper's Fig. 5 layout) as PNG."""
+    from ecd_robot.continual.curves import plot_success_curves
+    from ecd_robot.continual.run_dir import RunDir
+
+    run = RunDir.open(run_path)
+    record = run.read_record()
+    rows = run.read_metrics()
+    if not rows:
+        raise ConfigError(f"{run_path} has no evaluations yet (metrics.jsonl is empty)")
+    config = record["config"]
+    title = f"{config['method']} · {config['sequence']} · seed {config['seed']}"
+    path = plot_success_curves(
+        rows, record["tasks"], config["steps_per_task"], out or run.path / "success.png", title
+    )
+    console.print(f"written: {path}")
+
+
 @app.command("tasks")
 def tasks_cmd() -> None:
     """List the named sequences and every Meta-World v3 task name."""

@@ -72,6 +72,10 @@ def test_train_then_eval(tmp_path):
     assert result.exit_code == 0 and "already finished" in result.output
     result = invoke("summary", str(out))
     assert result.exit_code == 0 and "average performance" in result.output
+    result = invoke("plot", str(out))
+    assert result.exit_code == 0
+    png = (out / "success.png").read_bytes()
+    assert png.startswith(b"\x89PNG") and len(png) > 10_000
 
 
 def test_bad_input_gets_one_line_errors(tmp_path):
@@ -132,7 +136,7 @@ def test_sigterm_checkpoints_and_resume_finishes(tmp_path):
     assert steps == sorted(set(steps)) and steps[-1] == 6000  # no duplicated or lost rows
 
 
-@pytest.mark.parametrize("command", ["train", "eval", "summary", "tasks"])
+@pytest.mark.parametrize("command", ["train", "eval", "summary", "plot", "tasks"])
 def test_help_for_every_command(command):
     result = invoke(command, "--help")
     assert result.exit_code == 0 and "Usage" in result.output
