@@ -206,10 +206,11 @@ def _print_summary(summary: dict[str, Any]) -> None:
     tasks = summary["tasks"]
     perf = summary.get("performance_per_task", [float("nan")] * len(tasks))
     forg = summary.get("forgetting_per_task", [])
-    kept = summary.get("buffer_size_per_task", {})
+    kept = summary.get("buffer_size_per_task", [None] * len(tasks))
     for i, name in enumerate(tasks):
         f = f"{forg[i]:+.2f}" if i < len(forg) else "—"
-        table.add_row(f"{i}: {name}", f"{perf[i]:.2f}", f, str(kept.get(name, "—")))
+        k = "—" if kept[i] is None else str(kept[i])
+        table.add_row(f"{i}: {name}", f"{perf[i]:.2f}", f, k)
     console.print(table)
     if summary["evaluations"]:
         kept_mean = summary["mean_buffer_size_per_task"]
@@ -384,22 +385,21 @@ def summary(
     ] = None,
 ) -> None:
     """Recompute and print a run's Continual World metrics (forward transfer with references)."""
-    from ecd_robot.continual.methods import make_method
     from ecd_robot.continual.metrics import summarize
     from ecd_robot.continual.run_dir import RunDir
 
     run = RunDir.open(run_path)
     record = run.read_record()
-    config = run.read_config()
     tasks = tuple(record["tasks"])
     rows = run.read_metrics()
     if not rows:
         raise ConfigError(f"{run_path} has no evaluations yet (metrics.jsonl is empty)")
-    method = make_method(config, len(tasks))
-    finished_tasks = {r["train_task"] for r in rows if r["task_step"] == config.steps_per_task}
-    method.load_state_arrays({"finished": sorted(finished_tasks)})
-    result = summarize(rows, tasks, method.memory_sizes(), _reference_aucs(reference, tasks))
-    result["method"] = config.method
+    # Memory sizes are the method's to report; the trainer saved them after every task.
+    saved = json.loads(run.summary_path.read_text()) if run.summary_path.is_file() else {}
+    kept = saved.get("buffer_size_per_task") or []
+    sizes = {i: n for i, n in enumerate(kept) if n is not None}
+    result = summarize(rows, tasks, sizes, _reference_aucs(reference, tasks))
+    result["method"] = record["config"]["method"]
     _print_summary(result)
 
 

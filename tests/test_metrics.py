@@ -67,7 +67,7 @@ def test_reference_auc_uses_the_first_steps_only():
 
 
 def test_summary_includes_buffer_sizes():
-    summary = summarize(rows_for(SUCCESS, TRAIN), ["a", "b"], {0: 1000, 1: 1000})
-    assert summary["buffer_size_per_task"] == {"a": 1000, "b": 1000}
+    summary = summarize(rows_for(SUCCESS, TRAIN), ["a", "a"], {0: 1000})
+    assert summary["buffer_size_per_task"] == [1000, None]  # repeated names stay apart
     assert summary["average_performance"] == pytest.approx(0.44)
     assert "forward_transfer" not in summary

@@ -35,7 +35,7 @@ def test_run_writes_metrics_checkpoints_and_summary(tmp_path, tiny):
     assert [r["train_task"] for r in rows] == [0, 0, 0, 1, 1, 1]
     assert all(len(r["success"]) == 2 for r in rows)
     assert summary["finished"] and summary["evaluations"] == 6
-    assert summary["buffer_size_per_task"] == {"window-close-v3": 0, "faucet-close-v3": 0}
+    assert summary["buffer_size_per_task"] == [0, 0]
     assert json.loads(run.summary_path.read_text())["average_performance"] == pytest.approx(
         summary["average_performance"]
     )
@@ -72,7 +72,7 @@ def test_perfect_memory_keeps_every_transition(tmp_path):
     summary = trainer.run()
     assert len(trainer.buffer) == 2 * config.steps_per_task
     assert set(np.unique(trainer.buffer.task).tolist()) == {0, 1}
-    assert summary["buffer_size_per_task"] == {"window-close-v3": 1000, "faucet-close-v3": 1000}
+    assert summary["buffer_size_per_task"] == [1000, 1000]
 
 
 def test_finetune_resets_the_buffer_per_task(tmp_path, tiny):

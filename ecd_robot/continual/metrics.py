@@ -95,7 +95,8 @@ def summarize(
         "performance_per_task": perf_tasks,
         "forgetting": forg,
         "forgetting_per_task": forg_tasks,
-        "buffer_size_per_task": {tasks[i]: n for i, n in sorted(memory_sizes.items())},
+        # A list aligned with `tasks` (CW20 repeats names); None for tasks not finished yet.
+        "buffer_size_per_task": [memory_sizes.get(i) for i in range(len(tasks))],
         "mean_buffer_size_per_task": (
             float(np.mean(list(memory_sizes.values()))) if memory_sizes else 0.0
         ),

@@ -262,7 +262,7 @@ class Trainer:
         step, exactly as Ctrl-C would (used by tests of resumption).
         """
         self._t0 = time.perf_counter()
-        self._step0, self._wall0 = self.state.global_step, 0.0
+        self._step0, self._wall0 = self.state.global_step, self.state.wall_time_s
         self._last_success: list[float] | None = None
         installed = {}
         try:
