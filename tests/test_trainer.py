@@ -121,3 +121,18 @@ def test_nan_loss_stops_with_location_and_keeps_the_run(tmp_path, tiny, monkeypa
     assert any(p.name.startswith("nonfinite-step-") for p in run.checkpoints.iterdir())
     resumed = Trainer.resume(run)  # and the run can be continued from it
     assert resumed.state.global_step > 0
+
+
+def test_a_kill_between_checkpoint_renames_still_resumes(tmp_path, tiny):
+    run, trainer = start(tmp_path, "k", tiny)
+    with pytest.raises(TrainingInterrupted):
+        trainer.run(stop_after_step=600)
+    run.latest.rename(run.latest.with_name("latest.old"))  # as if killed mid-swap
+    resumed = Trainer.resume(run)
+    assert resumed.state.global_step == 600
+
+
+def test_two_trainers_never_share_a_run(tmp_path, tiny):
+    run, _ = start(tmp_path, "lock", tiny)
+    with run.exclusive(), pytest.raises(RunDirectoryError, match="another process"):
+        Trainer(tiny, run).run()

@@ -48,6 +48,8 @@ def load_training_state(
         blob = torch.load(directory / "state.pt", map_location=sac.device, weights_only=True)
         sac.load_state_dict(blob["sac"])
         torch.set_rng_state(blob["torch_rng"])
+        if "cuda_rng" in blob and sac.device.type == "cuda":
+            torch.cuda.set_rng_state(blob["cuda_rng"].cpu(), sac.device)
     except Exception as exc:  # corrupt zip, wrong keys or shapes: all mean a bad checkpoint
         raise CheckpointError(
             f"checkpoint file {directory / 'state.pt'} is corrupt: {exc}"

@@ -11,9 +11,12 @@ checkpoints/
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import json
 import os
 import shutil
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -31,6 +34,31 @@ class RunDir:
     policy_path = property(lambda self: self.path / "policy.pt")
     checkpoints = property(lambda self: self.path / "checkpoints")
     latest = property(lambda self: self.path / "checkpoints" / "latest")
+
+    def resumable_checkpoint(self) -> Path | None:
+        """The newest complete training state, or None before the first checkpoint.
+
+        A kill between the two renames of `replace_dir` leaves only `latest.old`: use it.
+        """
+        for candidate in (self.latest, self.latest.with_name("latest.old")):
+            if (candidate / "trainer.json").is_file():
+                return candidate
+        return None
+
+    @contextlib.contextmanager
+    def exclusive(self) -> Iterator[None]:
+        """Hold the run's lock: two processes never train one run directory at once."""
+        with (self.path / ".train.lock").open("w") as handle:
+            try:
+                fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                raise RunDirectoryError(
+                    f"{self.path} is being trained by another process; wait for it or stop it"
+                ) from None
+            try:
+                yield
+            finally:
+                fcntl.flock(handle, fcntl.LOCK_UN)
 
     def task_policy_path(self, index: int, name: str) -> Path:
         return self.checkpoints / f"task-{index:02d}-{name}" / "policy.pt"

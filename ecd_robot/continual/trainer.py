@@ -151,15 +151,16 @@ class Trainer:
     ) -> Trainer:
         """Rebuild a trainer from a run directory's latest checkpoint."""
         trainer = cls(run.read_config(), run, progress, reference_aucs)
-        if not trainer.run_dir.latest.is_dir():
+        checkpoint = run.resumable_checkpoint()
+        if checkpoint is None:
             # Killed before the first checkpoint: start from scratch in the same directory.
             run.truncate_metrics(0)
             return trainer
-        saved = load_training_state(run.latest, trainer.sac, trainer.buffer, trainer.method)
+        saved = load_training_state(checkpoint, trainer.sac, trainer.buffer, trainer.method)
         try:
             trainer.state = TrainerState(**saved)
         except TypeError as exc:
-            raise CheckpointError(f"{run.latest / 'trainer.json'} is corrupt: {exc}") from exc
+            raise CheckpointError(f"{checkpoint / 'trainer.json'} is corrupt: {exc}") from exc
         trainer.rng.bit_generator.state = trainer.state.rng
         trainer._acc = _Accumulator(**trainer.state.accumulator)
         run.truncate_metrics(trainer.state.global_step)
@@ -271,13 +272,14 @@ class Trainer:
         except ValueError:
             pass  # not the main thread: no signal handling, the caller manages stopping
         try:
-            while self.state.task_index < len(self.tasks):
-                self._run_task(stop_after_step)
-            self.state.finished = True
-            self._checkpoint()
-            summary = self._summary()
-            self.run_dir.write_summary(summary)
-            return summary
+            with self.run_dir.exclusive():
+                while self.state.task_index < len(self.tasks):
+                    self._run_task(stop_after_step)
+                self.state.finished = True
+                self._checkpoint()
+                summary = self._summary()
+                self.run_dir.write_summary(summary)
+                return summary
         finally:
             for sig, handler in installed.items():
                 signal.signal(sig, handler)
