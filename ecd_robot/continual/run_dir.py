@@ -134,10 +134,11 @@ class RunDir:
     def replace_dir(self, staging: Path, final: Path) -> None:
         """Swap a fully written staging directory into place, never leaving none behind."""
         old = final.with_name(final.name + ".old")
-        if old.exists():
-            shutil.rmtree(old)
         if final.exists():
+            if old.exists():
+                shutil.rmtree(old)
             final.rename(old)
+        # From here until the rename, `old` is the resumable state (see resumable_checkpoint).
         staging.rename(final)
         if old.exists():
             shutil.rmtree(old)
