@@ -140,3 +140,10 @@ def test_sigterm_checkpoints_and_resume_finishes(tmp_path):
 def test_help_for_every_command(command):
     result = invoke(command, "--help")
     assert result.exit_code == 0 and "Usage" in result.output
+
+
+@pytest.mark.parametrize("path", sorted(Path(__file__).parent.parent.glob("configs/*.yaml")))
+def test_shipped_configs_are_valid(path):
+    from ecd_robot.config import TrainConfig, apply_overrides, load_config_file
+
+    apply_overrides(TrainConfig(), load_config_file(path)).validate()
