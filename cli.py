@@ -16,7 +16,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from ecd_robot.config import SACConfig, TrainConfig, apply_overrides, load_config_file
+from ecd_robot.config import SECTIONS, TrainConfig, apply_overrides, load_config_file
 from ecd_robot.errors import ConfigError, EcdError
 
 app = typer.Typer(
@@ -52,13 +52,15 @@ def handle_errors(fn: Callable[..., Any]) -> Callable[..., Any]:
 
 # --------------------------------------------------------------------------- config flags
 def _config_fields() -> list[tuple[str, str | None, dataclasses.Field]]:
-    """(flag name, section, field) for every TrainConfig leaf; SAC fields are flat flags."""
+    """(flag name, section, field) for every TrainConfig leaf; nested fields are flat flags."""
     out: list[tuple[str, str | None, dataclasses.Field]] = []
+    defaults = TrainConfig()
     for f in dataclasses.fields(TrainConfig):
-        if f.name != "sac":
+        if f.name not in SECTIONS:
             out.append((f.name, None, f))
-    for f in dataclasses.fields(SACConfig):
-        out.append((f.name, "sac", f))
+    for section in SECTIONS:
+        for f in dataclasses.fields(getattr(defaults, section)):
+            out.append((f.name, section, f))
     names = [name for name, _, _ in out]
     assert len(names) == len(set(names)), "config flag names must be unique"
     return out
@@ -70,11 +72,16 @@ def _flag_type(f: dataclasses.Field) -> type:
     return kind.get(text, str)
 
 
-def _defaults() -> dict[str, Any]:
-    defaults = dataclasses.asdict(TrainConfig())
-    flat = {k: v for k, v in defaults.items() if k != "sac"}
-    flat.update(defaults["sac"])
+def _flatten(config: TrainConfig) -> dict[str, Any]:
+    nested = dataclasses.asdict(config)
+    flat = {k: v for k, v in nested.items() if k not in SECTIONS}
+    for section in SECTIONS:
+        flat.update(nested[section])
     return flat
+
+
+def _defaults() -> dict[str, Any]:
+    return _flatten(TrainConfig())
 
 
 def _overrides_from_flags(values: dict[str, Any]) -> dict[str, Any]:
@@ -100,7 +107,7 @@ def _with_config_flags(fn: Callable[..., Any]) -> Callable[..., Any]:
     for name, section, f in _config_fields():
         flag = "--" + name.replace("_", "-")
         typ = _flag_type(f)
-        where = "sac." if section else ""
+        where = f"{section}." if section else ""
         help_text = f"config {where}{name} (default {defaults[name]})"
         if typ is bool:
             option = typer.Option(None, f"{flag}/--no-{flag[2:]}", help=help_text)
@@ -137,8 +144,7 @@ def _resolve_config(config_file: Path | None, flags: dict[str, Any]) -> TrainCon
 
 
 def _check_resume_flags(saved: TrainConfig, flags: dict[str, Any]) -> None:
-    saved_flat = {k: v for k, v in dataclasses.asdict(saved).items() if k != "sac"}
-    saved_flat.update(dataclasses.asdict(saved.sac))
+    saved_flat = _flatten(saved)
     clashes = [
         f"--{k.replace('_', '-')} {v} (run has {saved_flat[k]})"
         for k, v in flags.items()

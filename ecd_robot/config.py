@@ -49,6 +49,24 @@ class SACConfig:
 
 
 @dataclass
+class ReplayConfig:
+    """Memories of finished tasks and how they are replayed (methods pd, full, coreset, ...)."""
+
+    memory_size: int = 1000  # transitions kept per finished task (paper: 1000; A-GEM: 10000)
+    kl_weight: float = 1e4  # gamma of Eq. 10
+    kl_direction: str = "old_new"  # KL(old || new) as the paper's Eq. 8; or new_old
+    kl_log_std_floor: float = -5.0  # floor on the stored log sigma: keeps gamma=1e4 stable
+    kl_batch_size: int = 128  # memory states per SAC update for the KL term
+    replay_batch_size: int = 128  # memory transitions mixed into SAC batches (icarl, critic replay)
+    replay_to_critic: bool = False  # policy-distillation methods: also replay tuples to SAC
+    herding_pool: int = 20_000  # candidates herding chooses from (cost is pool x size x 256)
+    agem_memory_size: int = 10_000  # A-GEM's episodic memory per task (Continual World's value)
+
+
+KL_DIRECTIONS = ("old_new", "new_old")
+
+
+@dataclass
 class TrainConfig:
     """One continual run: which tasks, which method, how long, how it is evaluated and saved."""
 
@@ -66,10 +84,11 @@ class TrainConfig:
     torch_threads: int = 1  # measured: one thread is fastest for the CW networks on 2 cores
     perfect_memory_batch_size: int = 512  # CW's reservoir runs replay with batch 512
     sac: SACConfig = field(default_factory=SACConfig)
+    replay: ReplayConfig = field(default_factory=ReplayConfig)
 
     def validate(self) -> None:
         """Raise ConfigError naming the first invalid field."""
-        from ecd_robot.continual.methods import METHODS
+        from ecd_robot.continual.registry import METHODS
         from ecd_robot.envs import observation_dim, resolve_sequence
 
         resolve_sequence(self.sequence)
@@ -90,6 +109,11 @@ class TrainConfig:
             "sac.batch_size": self.sac.batch_size,
             "sac.update_every": self.sac.update_every,
             "sac.replay_size": self.sac.replay_size,
+            "replay.memory_size": self.replay.memory_size,
+            "replay.kl_batch_size": self.replay.kl_batch_size,
+            "replay.replay_batch_size": self.replay.replay_batch_size,
+            "replay.herding_pool": self.replay.herding_pool,
+            "replay.agem_memory_size": self.replay.agem_memory_size,
         }
         for name, value in positive.items():
             if value <= 0:
@@ -107,6 +131,13 @@ class TrainConfig:
             raise ConfigError(f"sac.lr must be in (0, 1), got {self.sac.lr}")
         if not 0 <= self.sac.gamma < 1 or not 0 <= self.sac.polyak < 1:
             raise ConfigError("sac.gamma and sac.polyak must be in [0, 1)")
+        if self.replay.kl_direction not in KL_DIRECTIONS:
+            raise ConfigError(
+                f"replay.kl_direction must be one of {', '.join(KL_DIRECTIONS)}, "
+                f"got {self.replay.kl_direction!r}"
+            )
+        if self.replay.kl_weight < 0:
+            raise ConfigError(f"replay.kl_weight must be >= 0, got {self.replay.kl_weight}")
         if self.device not in ("cpu", "cuda"):
             raise ConfigError(f"device must be cpu or cuda, got {self.device!r}")
 
@@ -119,25 +150,32 @@ class TrainConfig:
         return apply_overrides(cls(), data)
 
 
+SECTIONS = ("sac", "replay")  # nested dataclass fields of TrainConfig
+
+
 def _field_names(obj: Any) -> set[str]:
     return {f.name for f in dataclasses.fields(obj)}
 
 
 def apply_overrides(config: TrainConfig, data: dict[str, Any]) -> TrainConfig:
     """Return a copy of `config` with the nested `data` written over it; unknown keys fail."""
-    config = dataclasses.replace(config, sac=dataclasses.replace(config.sac))
+    config = dataclasses.replace(
+        config, **{name: dataclasses.replace(getattr(config, name)) for name in SECTIONS}
+    )
     unknown = sorted(set(data) - _field_names(config))
-    sac_data = data.get("sac", {})
-    if not isinstance(sac_data, dict):
-        raise ConfigError("config field 'sac' must be a mapping")
-    unknown += sorted(f"sac.{k}" for k in set(sac_data) - _field_names(config.sac))
+    for name in SECTIONS:
+        section = data.get(name, {})
+        if not isinstance(section, dict):
+            raise ConfigError(f"config field {name!r} must be a mapping")
+        unknown += sorted(f"{name}.{k}" for k in set(section) - _field_names(getattr(config, name)))
     if unknown:
         raise ConfigError(f"unknown config field(s): {', '.join(unknown)}")
     for key, value in data.items():
-        if key != "sac":
+        if key in SECTIONS:
+            for sub, sub_value in value.items():
+                setattr(getattr(config, key), sub, sub_value)
+        else:
             setattr(config, key, value)
-    for key, value in sac_data.items():
-        setattr(config.sac, key, value)
     return config
 
 

@@ -18,6 +18,7 @@ import numpy as np
 import torch
 
 from ecd_robot.config import TrainConfig
+from ecd_robot.continual.memory import TaskMemory
 from ecd_robot.rl.replay import Batch, ReplayBuffer
 from ecd_robot.rl.sac import SAC
 
@@ -75,6 +76,10 @@ class ContinualMethod:
         """Transitions kept for each finished task (task index -> count)."""
         return dict.fromkeys(self._finished, 0)
 
+    def task_memory(self, index: int) -> TaskMemory | None:
+        """The memory built for task `index`, for the trainer to save in the run directory."""
+        return None
+
     def state_arrays(self) -> dict[str, np.ndarray]:
         return {"finished": np.asarray(self._finished, dtype=np.int64)}
 
@@ -105,17 +110,3 @@ class PerfectMemory(ContinualMethod):
 
     def memory_sizes(self) -> dict[int, int]:
         return dict.fromkeys(self._finished, self.config.steps_per_task)
-
-
-METHODS: dict[str, type[ContinualMethod]] = {
-    "finetune": Finetune,
-    "perfect_memory": PerfectMemory,
-}
-
-
-def make_method(config: TrainConfig, num_tasks: int) -> ContinualMethod:
-    from ecd_robot.errors import UnknownNameError
-
-    if config.method not in METHODS:
-        raise UnknownNameError("method", config.method, sorted(METHODS))
-    return METHODS[config.method](config, num_tasks)

@@ -60,6 +60,9 @@ class RunDir:
             finally:
                 fcntl.flock(handle, fcntl.LOCK_UN)
 
+    def memory_path(self, index: int, name: str) -> Path:
+        return self.path / "memories" / f"task-{index:02d}-{name}.npz"
+
     def task_policy_path(self, index: int, name: str) -> Path:
         return self.checkpoints / f"task-{index:02d}-{name}" / "policy.pt"
 

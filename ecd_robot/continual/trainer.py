@@ -20,8 +20,9 @@ import torch
 from ecd_robot.config import TrainConfig
 from ecd_robot.continual.checkpoint import load_training_state, save_training_state
 from ecd_robot.continual.evaluation import Evaluator, episode_seed
-from ecd_robot.continual.methods import ContinualMethod, TaskContext, make_method
+from ecd_robot.continual.methods import ContinualMethod, TaskContext
 from ecd_robot.continual.metrics import summarize
+from ecd_robot.continual.registry import make_method
 from ecd_robot.continual.run_dir import RunDir
 from ecd_robot.envs import ACTION_DIM, ContinualWorldEnv, observation_dim, resolve_sequence
 from ecd_robot.errors import CheckpointError, ConfigError, EcdError, NonFiniteLossError
@@ -50,6 +51,7 @@ class TrainerState:
     rng: dict[str, Any] = field(default_factory=dict)
     env_rng: dict[str, Any] | None = None
     accumulator: dict[str, Any] = field(default_factory=dict)
+    memory_build_s: list[float] = field(default_factory=list)  # per finished task
     finished: bool = False
 
 
@@ -220,6 +222,7 @@ class Trainer:
         # Evaluation seeds depend on (run seed, evaluation index) only: resumption-proof.
         seed = episode_seed(self.config.seed, 7919, s.eval_index, 0)
         results = self.evaluator.evaluate(self.sac.actor, seed)
+        sizes = self.method.memory_sizes()
         row: dict[str, Any] = {
             "step": s.global_step,
             "train_task": s.task_index,
@@ -231,6 +234,8 @@ class Trainer:
             "success_deterministic": [r.success_deterministic for r in results],
             "return": [r.episode_return for r in results],
             "alpha": self.sac.log_alpha.detach().exp().cpu().tolist(),
+            "kept_per_task": [sizes.get(i) for i in range(len(self.tasks))],
+            "memory_build_s": list(s.memory_build_s),
             "train": self._acc.row(),
         }
         self.run_dir.append_metrics(row)
@@ -246,6 +251,7 @@ class Trainer:
         summary["method"] = self.config.method
         summary["steps_per_task"] = self.config.steps_per_task
         summary["seed"] = self.config.seed
+        summary["memory_build_s"] = list(self.state.memory_build_s)
         summary["finished"] = self.state.finished
         return summary
 
@@ -335,7 +341,12 @@ class Trainer:
                 if s.task_step < cfg.steps_per_task:
                     self._at_episode_boundary(stop_after_step)
 
+        started = time.perf_counter()
         self.method.on_task_end(ctx)
+        s.memory_build_s.append(round(time.perf_counter() - started, 3))
+        memory = self.method.task_memory(i)
+        if memory is not None:
+            memory.save(self.run_dir.memory_path(i, name))
         save_policy(self.run_dir.task_policy_path(i, name), self.sac.actor, self._policy_meta())
         s.task_index += 1
         s.task_step = 0

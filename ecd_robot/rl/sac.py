@@ -99,8 +99,8 @@ class SAC:
     def alpha(self, task: torch.Tensor) -> torch.Tensor:
         return self.log_alpha[task].exp()
 
-    def update(self, batch: Batch, hooks: UpdateHooks | None = None) -> UpdateStats:
-        """One gradient step on actor, critics and alpha from `batch`."""
+    def sac_losses(self, batch: Batch) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(critic, actor, alpha) SAC losses on `batch`, each row through its own task's head."""
         cfg = self.config
         task = batch.task
         alpha = self.alpha(task).detach()
@@ -121,7 +121,11 @@ class SAC:
         )
         actor_loss = (alpha * logp - q_pi).mean()
         alpha_loss = -(self.log_alpha[task] * (logp.detach() + self.target_entropy)).mean()
+        return critic_loss, actor_loss, alpha_loss
 
+    def update(self, batch: Batch, hooks: UpdateHooks | None = None) -> UpdateStats:
+        """One gradient step on actor, critics and alpha from `batch`."""
+        critic_loss, actor_loss, alpha_loss = self.sac_losses(batch)
         extra: dict[str, torch.Tensor] = {}
         total_actor, total_critic = actor_loss, critic_loss
         if hooks is not None:
@@ -153,7 +157,7 @@ class SAC:
         self.optimizer.step()
         with torch.no_grad():
             targets = self._target_params
-            torch._foreach_lerp_(targets, self.critic_params, 1.0 - cfg.polyak)
+            torch._foreach_lerp_(targets, self.critic_params, 1.0 - self.config.polyak)
         return UpdateStats(critic_loss.detach(), actor_loss.detach(), alpha_loss.detach(), extra)
 
     @torch.no_grad()

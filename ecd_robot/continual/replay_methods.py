@@ -1,0 +1,194 @@
+"""Methods that keep a memory of every finished task and replay it.
+
+- `pd`: a uniform random 1000 per task + the KL policy distillation (the paper's "Random"/"PD");
+- `full`: every transition of every old task + KL (the paper's upper bound);
+- `coreset`: k-center greedy in standardised [s; a] space + KL;
+- `icarl`: herding-selected exemplars (old policy's features), replayed in SAC batches;
+- `agem`: A-GEM, 10k random transitions per task, gradient projection.
+
+The KRR-distilled methods (`pd_krr`, `ecd`) need experience distillation, which is not built yet.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from ecd_robot.continual.memory import MemoryBank, TaskMemory
+from ecd_robot.continual.methods import ContinualMethod, TaskContext
+from ecd_robot.distill.policy_distillation import distillation_loss
+from ecd_robot.distill.selection import herding, k_center_greedy, random_subset, standardise
+from ecd_robot.rl.replay import Batch
+from ecd_robot.rl.sac import SAC
+
+
+class MemoryMethod(ContinualMethod):
+    """Base: at each task end select transitions, store them with the old policy's Gaussian."""
+
+    uses_kl = True  # add the policy-distillation KL to the actor loss
+    replays_transitions = False  # mix memory transitions into SAC batches
+
+    def __init__(self, config, num_tasks: int) -> None:
+        super().__init__(config, num_tasks)
+        self.bank = MemoryBank()
+        self.replay = config.replay
+        # The trainer's generator, captured from the context in `sample_batch` (which precedes
+        # every update, also after a resume) so memory sampling is part of the seeded stream.
+        self._rng: np.random.Generator | None = None
+        self.projections = 0  # A-GEM: updates whose gradient was projected
+
+    def memory_size(self) -> int:
+        return self.replay.memory_size
+
+    def select(self, arrays: dict[str, np.ndarray], ctx: TaskContext) -> np.ndarray:
+        """Indices into the task's transitions (oldest first) to keep."""
+        raise NotImplementedError
+
+    def on_task_end(self, ctx: TaskContext) -> None:
+        super().on_task_end(ctx)
+        arrays = ctx.buffer.arrays()
+        own = arrays["task"] == ctx.index  # perfect-memory style buffers could hold more
+        arrays = {k: v[own] for k, v in arrays.items()}
+        idx = self.select(arrays, ctx)
+        obs = arrays["obs"][idx]
+        with torch.no_grad():
+            obs_t = torch.from_numpy(obs).to(ctx.sac.device)
+            task_t = torch.full((len(obs),), ctx.index, dtype=torch.long, device=ctx.sac.device)
+            mu, log_std = ctx.sac.actor(obs_t, task_t)
+        self.bank.add(
+            TaskMemory(
+                task_index=ctx.index,
+                task_name=ctx.name,
+                obs=obs,
+                action=arrays["action"][idx],
+                next_obs=arrays["next_obs"][idx],
+                reward=arrays["reward"][idx],
+                done=arrays["done"][idx],
+                mu_old=mu.cpu().numpy(),
+                log_std_old=log_std.cpu().numpy(),
+            )
+        )
+
+    def task_memory(self, index: int) -> TaskMemory | None:
+        return next((m for m in self.bank.memories if m.task_index == index), None)
+
+    def memory_sizes(self) -> dict[int, int]:
+        return {m.task_index: len(m) for m in self.bank.memories}
+
+    def sample_batch(self, ctx: TaskContext) -> Batch:
+        batch = super().sample_batch(ctx)
+        if self.bank.memories and (self.replays_transitions or self.replay.replay_to_critic):
+            old = self.bank.sample_batch(ctx.rng, self.replay.replay_batch_size, ctx.sac.device)
+            batch = Batch.concat([batch, old])
+        self._rng = ctx.rng
+        return batch
+
+    def actor_loss(self, sac: SAC, batch: Batch) -> torch.Tensor | None:
+        if not self.uses_kl or not self.bank.memories or self.replay.kl_weight == 0:
+            return None
+        rows = self.bank.sample(self._rng, self.replay.kl_batch_size, sac.device)
+        kl = distillation_loss(
+            sac.actor,
+            rows["obs"],
+            rows["task"],
+            rows["mu_old"],
+            rows["log_std_old"],
+            direction=self.replay.kl_direction,
+            log_std_floor=self.replay.kl_log_std_floor,
+        )
+        return self.replay.kl_weight * kl
+
+    def state_arrays(self) -> dict[str, np.ndarray]:
+        return {**super().state_arrays(), **self.bank.state_arrays()}
+
+    def load_state_arrays(self, arrays: dict[str, np.ndarray]) -> None:
+        super().load_state_arrays(arrays)
+        self.bank.load_state_arrays(arrays)
+
+
+class PolicyDistillation(MemoryMethod):
+    """`pd`: a uniform random subset per task, replayed through the KL (Table II "Random")."""
+
+    name = "pd"
+
+    def select(self, arrays: dict[str, np.ndarray], ctx: TaskContext) -> np.ndarray:
+        return random_subset(len(arrays["obs"]), self.memory_size(), ctx.rng)
+
+
+class FullReplayDistillation(MemoryMethod):
+    """`full`: every transition of every old task, replayed through the KL (the upper bound)."""
+
+    name = "full"
+
+    def select(self, arrays: dict[str, np.ndarray], ctx: TaskContext) -> np.ndarray:
+        return np.arange(len(arrays["obs"]))
+
+
+class CoresetDistillation(MemoryMethod):
+    """`coreset`: k-center greedy in standardised [s; a] space, replayed through the KL."""
+
+    name = "coreset"
+
+    def select(self, arrays: dict[str, np.ndarray], ctx: TaskContext) -> np.ndarray:
+        features = standardise(np.concatenate([arrays["obs"], arrays["action"]], axis=1))
+        return np.sort(k_center_greedy(features, self.memory_size(), ctx.rng))
+
+
+class ICaRL(MemoryMethod):
+    """`icarl`: herding in the old policy's feature space; exemplars replayed in SAC batches."""
+
+    name = "icarl"
+    uses_kl = False
+    replays_transitions = True
+
+    def select(self, arrays: dict[str, np.ndarray], ctx: TaskContext) -> np.ndarray:
+        n = len(arrays["obs"])
+        # Herding costs pool x size x 256 per task: choose from a random pool of candidates.
+        pool = random_subset(n, min(n, max(self.replay.herding_pool, self.memory_size())), ctx.rng)
+        with torch.no_grad():
+            obs = torch.from_numpy(arrays["obs"][pool]).to(ctx.sac.device)
+            features = ctx.sac.actor.trunk(obs).cpu().numpy()
+        return np.sort(pool[herding(features, self.memory_size())])
+
+
+class AGEM(MemoryMethod):
+    """`agem`: A-GEM. If the update's gradient opposes the memory's, project it (actor + critic)."""
+
+    name = "agem"
+    uses_kl = False
+
+    def memory_size(self) -> int:
+        return self.replay.agem_memory_size
+
+    def select(self, arrays: dict[str, np.ndarray], ctx: TaskContext) -> np.ndarray:
+        return random_subset(len(arrays["obs"]), self.memory_size(), ctx.rng)
+
+    def adjust_gradients(self, sac: SAC, batch: Batch) -> None:
+        if not self.bank.memories:
+            return
+        params = [*sac.actor_params, *sac.critic_params]
+        ref_batch = self.bank.sample_batch(self._rng, self.replay.replay_batch_size, sac.device)
+        critic_loss, actor_loss, _ = sac.sac_losses(ref_batch)
+        ref_actor = torch.autograd.grad(actor_loss, sac.actor_params)
+        ref_critic = torch.autograd.grad(critic_loss, sac.critic_params)
+        ref = torch.cat([g.reshape(-1) for g in (*ref_actor, *ref_critic)])
+        grads = [p.grad if p.grad is not None else torch.zeros_like(p) for p in params]
+        current = torch.cat([g.reshape(-1) for g in grads])
+        dot = torch.dot(current, ref)
+        if dot < 0:
+            self.projections += 1
+            projected = current - dot / torch.dot(ref, ref).clamp_min(1e-12) * ref
+            offset = 0
+            for p in params:
+                n = p.numel()
+                p.grad = projected[offset : offset + n].view_as(p).clone()
+                offset += n
+
+
+REPLAY_METHODS: tuple[type[MemoryMethod], ...] = (
+    PolicyDistillation,
+    FullReplayDistillation,
+    CoresetDistillation,
+    ICaRL,
+    AGEM,
+)

@@ -1,0 +1,1 @@
+"""Keeping old tasks: memory selection, policy distillation (KL) and experience distillation."""

@@ -1,0 +1,49 @@
+"""Uncertainty-based policy distillation (paper Eqs. 6-10).
+
+The new policy is pulled towards the old one on memory states by the closed-form KL between
+their pre-tanh diagonal Gaussians. KL is invariant under the shared tanh squashing, so this is
+the exact KL of the squashed action distributions too. The old Gaussian is stored with the
+memory, so old networks need not be kept.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from ecd_robot.rl.networks import MultiHeadActor
+
+
+def gaussian_kl(
+    mu_p: torch.Tensor, log_std_p: torch.Tensor, mu_q: torch.Tensor, log_std_q: torch.Tensor
+) -> torch.Tensor:
+    """KL(N(mu_p, sigma_p) || N(mu_q, sigma_q)) per row, summed over action dimensions (Eq. 9)."""
+    var_p = (2.0 * log_std_p).exp()
+    var_q = (2.0 * log_std_q).exp()
+    per_dim = log_std_q - log_std_p + (var_p + (mu_p - mu_q).square()) / (2.0 * var_q) - 0.5
+    return per_dim.sum(-1)
+
+
+def distillation_loss(
+    actor: MultiHeadActor,
+    obs: torch.Tensor,
+    task: torch.Tensor,
+    mu_old: torch.Tensor,
+    log_std_old: torch.Tensor,
+    direction: str = "old_new",
+    log_std_floor: float = -5.0,
+) -> torch.Tensor:
+    """Mean KL between the stored old policy and the current one, each row through its own head.
+
+    `direction="old_new"` is the paper's KL(old || new) (Eq. 8); `"new_old"` is KL(new || old),
+    which weights mean errors by the *old* policy's confidence. The stored log sigma is floored
+    (SAC lets it reach -20, which would make the penalty explode at weight 1e4).
+    """
+    mu_new, log_std_new = actor(obs, task)
+    log_std_old = log_std_old.clamp_min(log_std_floor)
+    if direction == "old_new":
+        kl = gaussian_kl(mu_old, log_std_old, mu_new, log_std_new)
+    elif direction == "new_old":
+        kl = gaussian_kl(mu_new, log_std_new, mu_old, log_std_old)
+    else:
+        raise ValueError(f"unknown KL direction {direction!r}")
+    return kl.mean()
