@@ -2,6 +2,7 @@
 
 Prints one JSON line:
 - update_per_s: SAC updates/s with the Continual World network (4x256, 10 heads) at batch 128;
+- update_per_s_with_kl, kl_overhead: the same with the `pd` KL term (memory batch 128) added;
 - flops_per_update: counted by torch's FlopCounterMode (GEMMs) for one real update;
 - gemm_gflops: the measured rate of the update's dominant GEMM (128x256 @ 256x256);
 - ceiling_updates_per_s = gemm rate / flops per update; ratio = update_per_s / ceiling;
@@ -25,8 +26,10 @@ import numpy as np
 import torch
 from torch.utils.flop_counter import FlopCounterMode
 
-from ecd_robot.config import SACConfig
+from ecd_robot.config import SACConfig, TrainConfig
 from ecd_robot.continual.evaluation import Evaluator
+from ecd_robot.continual.memory import TaskMemory
+from ecd_robot.continual.replay_methods import PolicyDistillation
 from ecd_robot.envs import ContinualWorldEnv
 from ecd_robot.rl.networks import NetworkSpec
 from ecd_robot.rl.replay import ReplayBuffer
@@ -53,18 +56,45 @@ def filled_buffer(rng: np.random.Generator) -> ReplayBuffer:
     return buf
 
 
-def update_rate(updates: int) -> tuple[float, float]:
+def kl_hooks(rng: np.random.Generator, sac: SAC) -> PolicyDistillation:
+    """The `pd` method's hooks holding one old task's memory of 1000 (as after task 1)."""
+    method = PolicyDistillation(TrainConfig(sequence="cw10", method="pd"), 10)
+    n = 1000
+    with torch.no_grad():
+        obs = torch.randn(n, 12)
+        mu, log_std = sac.actor(obs, torch.zeros(n, dtype=torch.long))
+    arrays = {"obs": obs.numpy(), "next_obs": obs.numpy(), "mu_old": mu.numpy()}
+    arrays["log_std_old"] = log_std.numpy()
+    arrays["action"] = np.zeros((n, 4), np.float32)
+    arrays["reward"] = arrays["done"] = np.zeros(n, np.float32)
+    method.bank.add(TaskMemory(task_index=0, task_name="hammer-v3", **arrays))
+    method._rng = rng
+    return method
+
+
+def update_rate(updates: int) -> tuple[float, float, float]:
+    """(plain updates/s, FLOPs of one update, updates/s with the pd KL term), interleaved."""
     rng = np.random.default_rng(0)
     sac = SAC(NetworkSpec(12, 4, 10), SACConfig())
     buf = filled_buffer(rng)
+    hooks = kl_hooks(rng, sac)
     with FlopCounterMode(display=False) as counter:
         sac.update(buf.sample(rng, 128, sac.device))
     for _ in range(30):
-        sac.update(buf.sample(rng, 128, sac.device))
-    t = time.perf_counter()
-    for _ in range(updates):
-        sac.update(buf.sample(rng, 128, sac.device))
-    return updates / (time.perf_counter() - t), float(counter.get_total_flops())
+        sac.update(buf.sample(rng, 128, sac.device), hooks)
+    plain = with_kl = 0.0
+    for _ in range(3):  # alternate so drifting machine load hits both alike
+        for use_kl in (False, True):
+            t = time.perf_counter()
+            for _ in range(updates // 3):
+                sac.update(buf.sample(rng, 128, sac.device), hooks if use_kl else None)
+            elapsed = time.perf_counter() - t
+            if use_kl:
+                with_kl += elapsed
+            else:
+                plain += elapsed
+    n = 3 * (updates // 3)
+    return n / plain, float(counter.get_total_flops()), n / with_kl
 
 
 def env_rate(steps: int) -> float:
@@ -99,7 +129,7 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     gemm = gemm_rate()
-    updates_per_s, flops = update_rate(args.updates)
+    updates_per_s, flops, kl_updates_per_s = update_rate(args.updates)
     ceiling = gemm / flops
     print(
         json.dumps(
@@ -111,6 +141,8 @@ def main() -> None:
                 "gemm_gflops": round(gemm / 1e9, 1),
                 "ceiling_updates_per_s": round(ceiling, 1),
                 "ratio_to_ceiling": round(updates_per_s / ceiling, 3),
+                "update_per_s_with_kl": round(kl_updates_per_s, 1),
+                "kl_overhead": round(updates_per_s / kl_updates_per_s - 1.0, 3),
                 "env_steps_per_s": round(env_rate(args.env_steps), 1),
                 "eval_workers": args.eval_workers,
                 "eval_episodes_per_s": round(eval_rate(args.eval_workers), 2),
