@@ -434,6 +434,37 @@ def plot(
     console.print(f"written: {path}")
 
 
+@app.command()
+@handle_errors
+def collect(
+    task: Annotated[str, typer.Option(help="Meta-World v3 task name, e.g. hammer-v3")],
+    episodes: Annotated[int, typer.Option(help="200-step episodes to record")] = 100,
+    noise: Annotated[float, typer.Option(help="std of Gaussian noise added to actions")] = 0.0,
+    seed: Annotated[int, typer.Option(help="seed of resets and noise")] = 0,
+    obs_layout: Annotated[str, typer.Option(help="cw12 or full39")] = "cw12",
+    out: Annotated[
+        Optional[Path], typer.Option(help="dataset file (default data/TASK-sSEED.npz)")  # noqa: UP045
+    ] = None,
+) -> None:
+    """Record transitions of Meta-World's scripted expert for a task (offline studies)."""
+    from ecd_robot.envs import observation_dim, validate_task_name
+    from ecd_robot.envs.expert import collect_expert_data
+
+    validate_task_name(task)
+    observation_dim(obs_layout)
+    path = out or Path("data") / f"{task}-s{seed}.npz"
+    if path.exists():
+        raise ConfigError(f"{path} exists; choose another --out (datasets are never overwritten)")
+    started = time.perf_counter()
+    data = collect_expert_data(task, episodes, noise, seed, obs_layout)
+    data.save(path)
+    console.print(
+        f"{len(data):,} transitions from {episodes} episodes of {task} "
+        f"(expert success {data.success_rate:.2f}, noise {noise}) in "
+        f"{time.perf_counter() - started:.1f} s → {path}"
+    )
+
+
 @app.command("tasks")
 def tasks_cmd() -> None:
     """List the named sequences and every Meta-World v3 task name."""

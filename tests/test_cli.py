@@ -8,6 +8,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 from typer.testing import CliRunner
 
@@ -136,7 +137,7 @@ def test_sigterm_checkpoints_and_resume_finishes(tmp_path):
     assert steps == sorted(set(steps)) and steps[-1] == 6000  # no duplicated or lost rows
 
 
-@pytest.mark.parametrize("command", ["train", "eval", "summary", "plot", "tasks"])
+@pytest.mark.parametrize("command", ["train", "eval", "summary", "plot", "collect", "tasks"])
 def test_help_for_every_command(command):
     result = invoke(command, "--help")
     assert result.exit_code == 0 and "Usage" in result.output
@@ -147,3 +148,18 @@ def test_shipped_configs_are_valid(path):
     from ecd_robot.config import TrainConfig, apply_overrides, load_config_file
 
     apply_overrides(TrainConfig(), load_config_file(path)).validate()
+
+
+def test_collect_expert_data(tmp_path):
+    from ecd_robot.envs.expert import ExpertDataset
+
+    out = tmp_path / "wc.npz"
+    result = invoke("collect", "--task", "window-close-v3", "--episodes", "2", "--out", str(out))
+    assert result.exit_code == 0, result.output
+    data = ExpertDataset.load(out)
+    assert len(data) == 400 and data.obs.shape == (400, 12) and data.success_rate == 1.0
+    assert data.meta["task"] == "window-close-v3" and data.episode.max() == 1
+    np.testing.assert_array_equal(data.obs[1:200], data.next_obs[:199])  # consecutive steps
+    again = invoke("collect", "--task", "window-close-v3", "--episodes", "1", "--out", str(out))
+    assert_clean_error(again, "exists")
+    assert_clean_error(invoke("collect", "--task", "nope-v3"), "nope-v3")

@@ -1,0 +1,119 @@
+"""Expert transitions from Meta-World's scripted policies, for offline distillation studies.
+
+A dataset file (`.npz`, loaded without pickle) holds per-transition arrays `obs`, `action`
+(the executed action, noise included), `reward`, `next_obs`, `done`, `episode`, and per-episode
+`episode_success`, plus a JSON `meta` string (task, layout, noise, seed, episodes).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ecd_robot.envs.metaworld_env import ContinualWorldEnv, project_observation
+from ecd_robot.envs.sequences import validate_task_name
+from ecd_robot.errors import CheckpointError, ConfigError
+
+TRANSITION_ARRAYS = ("obs", "action", "reward", "next_obs", "done", "episode")
+
+
+@dataclass
+class ExpertDataset:
+    obs: np.ndarray
+    action: np.ndarray
+    reward: np.ndarray
+    next_obs: np.ndarray
+    done: np.ndarray
+    episode: np.ndarray
+    episode_success: np.ndarray
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return len(self.obs)
+
+    @property
+    def success_rate(self) -> float:
+        return float(self.episode_success.mean()) if len(self.episode_success) else float("nan")
+
+    def save(self, path: Path) -> None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(path.name + ".partial.npz")
+        arrays = {name: getattr(self, name) for name in TRANSITION_ARRAYS}
+        np.savez(
+            tmp,
+            episode_success=self.episode_success,
+            meta=np.str_(json.dumps(self.meta)),
+            **arrays,
+        )
+        tmp.replace(path)
+
+    @staticmethod
+    def load(path: Path) -> ExpertDataset:
+        try:
+            with np.load(path, allow_pickle=False) as data:
+                arrays = {name: data[name] for name in TRANSITION_ARRAYS}
+                success = data["episode_success"]
+                meta = json.loads(str(data["meta"]))
+        except (OSError, KeyError, ValueError) as exc:
+            raise CheckpointError(f"dataset file {path} is missing or corrupt: {exc}") from exc
+        return ExpertDataset(**arrays, episode_success=success, meta=meta)
+
+
+def scripted_policy(task_name: str) -> Any:
+    """Meta-World's hand-written expert for a task (it reads the full 39-D observation)."""
+    from metaworld.policies import ENV_POLICY_MAP
+
+    validate_task_name(task_name)
+    return ENV_POLICY_MAP[task_name]()
+
+
+def collect_expert_data(
+    task_name: str,
+    episodes: int,
+    noise: float = 0.0,
+    seed: int = 0,
+    obs_layout: str = "cw12",
+) -> ExpertDataset:
+    """Roll out the scripted expert for `episodes` 200-step episodes with Gaussian action noise."""
+    if episodes <= 0:
+        raise ConfigError(f"episodes must be positive, got {episodes}")
+    if noise < 0:
+        raise ConfigError(f"noise must be >= 0, got {noise}")
+    env = ContinualWorldEnv(task_name, seed=seed, obs_layout="full39")
+    policy = scripted_policy(task_name)
+    rng = np.random.default_rng(seed)
+    rows: dict[str, list] = {name: [] for name in TRANSITION_ARRAYS}
+    success = []
+    for ep in range(episodes):
+        obs = env.reset()
+        while True:
+            action = policy.get_action(obs.astype(np.float64))
+            if noise > 0:
+                action = action + rng.normal(scale=noise, size=action.shape)
+            action = np.clip(action, -1.0, 1.0).astype(np.float32)
+            step = env.step(action)
+            rows["obs"].append(project_observation(obs.astype(np.float64), obs_layout))
+            rows["action"].append(action)
+            rows["reward"].append(step.reward)
+            rows["next_obs"].append(project_observation(step.obs.astype(np.float64), obs_layout))
+            rows["done"].append(float(step.terminated))
+            rows["episode"].append(ep)
+            obs = step.obs
+            if step.truncated or step.terminated:
+                break
+        success.append(env.episode_success)
+    dtypes = {"reward": np.float32, "done": np.float32, "episode": np.int64}
+    arrays = {k: np.asarray(v, dtype=dtypes.get(k, np.float32)) for k, v in rows.items()}
+    meta = {
+        "task": task_name,
+        "obs_layout": obs_layout,
+        "noise": noise,
+        "seed": seed,
+        "episodes": episodes,
+        "policy": type(policy).__name__,
+    }
+    return ExpertDataset(**arrays, episode_success=np.asarray(success, dtype=bool), meta=meta)
