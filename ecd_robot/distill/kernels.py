@@ -1,0 +1,122 @@
+"""The pieces of the experience-distillation objective (paper Eqs. 1-5).
+
+- conjugate-kernel features: the last hidden layer of freshly drawn random networks with the
+  policy trunk's architecture (Eqs. 2-3), concatenated over networks and scaled so K = Phi Phi^T;
+- kernel ridge regression from the distilled set to the original data (Eq. 1), solved in
+  float64 by Cholesky, in the dual (N_d x N_d) or primal (p x p) form, whichever is smaller;
+- the Frechet distance between Gaussian fits of original and distilled features (Eq. 4), by the
+  symmetric eigenvalue route, whose gradient has no 1/(l_i - l_j) terms and so stays finite.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+import torch
+from torch import nn
+
+
+class RandomTrunk:
+    """A random network with the policy trunk's architecture, used only as a feature map."""
+
+    def __init__(self, in_dim: int, width: int, depth: int, generator: torch.Generator) -> None:
+        dims = [in_dim] + [width] * depth
+        self.weights: list[torch.Tensor] = []
+        self.biases: list[torch.Tensor] = []
+        for fan_in, fan_out in itertools.pairwise(dims):
+            # He-normal weights and small biases (RFAD's initialisation of kernel networks).
+            w = torch.randn(fan_in, fan_out, generator=generator) * math.sqrt(2.0 / fan_in)
+            self.weights.append(w)
+            self.biases.append(torch.randn(fan_out, generator=generator) * 0.1)
+
+    def __call__(self, x: torch.Tensor) -> torch.Tensor:
+        h = x @ self.weights[0] + self.biases[0]
+        h = torch.tanh(nn.functional.layer_norm(h, h.shape[-1:]))
+        for w, b in zip(self.weights[1:], self.biases[1:], strict=True):
+            h = nn.functional.leaky_relu(h @ w + b)
+        return h
+
+
+def draw_networks(
+    count: int, in_dim: int, width: int, depth: int, generator: torch.Generator
+) -> list[RandomTrunk]:
+    return [RandomTrunk(in_dim, width, depth, generator) for _ in range(count)]
+
+
+def conjugate_features(
+    networks: list[RandomTrunk], x: torch.Tensor, kernel_bias: float
+) -> torch.Tensor:
+    """Phi with Phi Phi^T = (1/M) sum_m phi_m phi_m^T / width + c (c as a constant column)."""
+    scale = 1.0 / math.sqrt(len(networks) * networks[0].weights[-1].shape[1])
+    parts = [net(x) * scale for net in networks]
+    parts.append(torch.full((x.shape[0], 1), math.sqrt(kernel_bias), dtype=x.dtype))
+    return torch.cat(parts, dim=1)
+
+
+def krr_fit_predict(
+    phi_d: torch.Tensor, y_d: torch.Tensor, phi_o: torch.Tensor, ridge: float
+) -> torch.Tensor:
+    """Kernel ridge regression trained on (phi_d, y_d), predicting at phi_o.
+
+    The ridge is `ridge * tr(K_dd) / N_d`, so it scales with the kernel. Everything in float64.
+    """
+    phi_d, y_d, phi_o = phi_d.double(), y_d.double(), phi_o.double()
+    n, p = phi_d.shape
+    trace = phi_d.square().sum()  # tr(Phi Phi^T)
+    lam = ridge * trace / n
+    if n <= p:  # dual: alpha = (K_dd + lam I)^-1 y_d ; prediction K_od alpha
+        k_dd = phi_d @ phi_d.T
+        eye = torch.eye(n, dtype=torch.float64)
+        chol = torch.linalg.cholesky(k_dd + lam * eye)
+        alpha = torch.cholesky_solve(y_d, chol)
+        return (phi_o @ phi_d.T) @ alpha
+    # primal: w = (Phi^T Phi + lam I)^-1 Phi^T y_d ; prediction Phi_o w (same function)
+    eye = torch.eye(p, dtype=torch.float64)
+    chol = torch.linalg.cholesky(phi_d.T @ phi_d + lam * eye)
+    w = torch.cholesky_solve(phi_d.T @ y_d, chol)
+    return phi_o @ w
+
+
+def krr_loss(
+    phi_d: torch.Tensor, y_d: torch.Tensor, phi_o: torch.Tensor, y_o: torch.Tensor, ridge: float
+) -> torch.Tensor:
+    """Eq. 1: half the mean over original rows of the squared prediction error, summed over dims."""
+    pred = krr_fit_predict(phi_d, y_d, phi_o, ridge)
+    return 0.5 * (y_o.double() - pred).square().sum(-1).mean()
+
+
+def gaussian_stats(x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Mean and unbiased covariance of rows, in float64."""
+    x = x.double()
+    mean = x.mean(0)
+    centred = x - mean
+    return mean, centred.T @ centred / (x.shape[0] - 1)
+
+
+def sqrtm_psd(matrix: torch.Tensor) -> torch.Tensor:
+    """Square root of a symmetric PSD matrix (eigenvalues clamped at 0)."""
+    values, vectors = torch.linalg.eigh(matrix)
+    return (vectors * values.clamp_min(0).sqrt()) @ vectors.T
+
+
+def frechet_distance(
+    mean_o: torch.Tensor,
+    cov_o_sqrt: torch.Tensor,
+    cov_o_trace: torch.Tensor,
+    x_d: torch.Tensor,
+    eps: float = 1e-8,
+) -> torch.Tensor:
+    """Eq. 4: |mu_o - mu_d|^2 + tr S_o + tr S_d - 2 tr (S_o^1/2 S_d S_o^1/2)^1/2.
+
+    The original side comes precomputed (no gradient); eigenvalues of the symmetrised middle
+    matrix are clamped at eps * its mean eigenvalue, so d sqrt(l)/dl stays finite.
+    """
+    mean_d, cov_d = gaussian_stats(x_d)
+    middle = cov_o_sqrt @ cov_d @ cov_o_sqrt
+    middle = 0.5 * (middle + middle.T)
+    values = torch.linalg.eigvalsh(middle)
+    floor = eps * values.detach().clamp_min(0).mean().clamp_min(1e-30)
+    trace_sqrt = values.clamp_min(floor).sqrt().sum()
+    fd = (mean_o - mean_d).square().sum() + cov_o_trace + torch.trace(cov_d) - 2.0 * trace_sqrt
+    return fd.clamp_min(0.0)
