@@ -465,6 +465,78 @@ def collect(
     )
 
 
+def _distill_source(path: Path, task_index: int | None) -> tuple[Any, Any, dict[str, Any]]:
+    """(obs, actions, description) from an expert dataset or a run's saved replay buffer."""
+    import numpy as np
+
+    from ecd_robot.errors import CheckpointError
+
+    if not path.is_file():
+        raise CheckpointError(f"source file {path} does not exist")
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            files = set(data.files)
+            if not {"obs", "action"} <= files:
+                raise CheckpointError(f"{path} has no obs/action arrays: not a dataset or buffer")
+            obs, action = data["obs"], data["action"]
+            if "size" in files:  # a ReplayBuffer checkpoint (checkpoints/latest/buffer.npz)
+                size = int(data["size"])
+                obs, action, task = obs[:size], action[:size], data["task"][:size]
+                chosen = int(task.max()) if task_index is None and size else task_index
+                keep = task == chosen
+                obs, action = obs[keep], action[keep]
+                return obs, action, {"source": str(path), "task_index": chosen}
+    except (OSError, ValueError) as exc:
+        raise CheckpointError(f"source file {path} is corrupt: {exc}") from exc
+    return obs, action, {"source": str(path)}
+
+
+@app.command()
+@handle_errors
+def distill(
+    source: Annotated[Path, typer.Argument(help="expert dataset (.npz) or a run's buffer.npz")],
+    out: Annotated[Path, typer.Option(help="where to write the distilled set (.npz)")],
+    size: Annotated[int, typer.Option(help="distilled state-action pairs")] = 1000,
+    frechet_weight: Annotated[float, typer.Option(help="weight of the Frechet term")] = 1.0,
+    iterations: Annotated[int, typer.Option(help="outer optimisation steps")] = 500,
+    seed: Annotated[int, typer.Option(help="seed of kernels, batches and init")] = 0,
+    init: Annotated[str, typer.Option(help="random (paper) or subset")] = "random",
+    task_index: Annotated[
+        Optional[int], typer.Option(help="buffer source: which task's rows")  # noqa: UP045
+    ] = None,
+) -> None:
+    """Distill a task's experience into a small synthetic set (KRR + Frechet, Eqs. 1-5)."""
+    import torch
+
+    from ecd_robot.distill.experience import DistillConfig, distill_experience
+
+    if out.exists():
+        raise ConfigError(f"{out} exists; choose another --out")
+    obs, action, described = _distill_source(source, task_index)
+    cfg = DistillConfig(
+        size=size, frechet_weight=frechet_weight, iterations=iterations, seed=seed, init=init
+    )
+    torch.set_num_threads(1)  # measured: small float64 solves are fastest single-threaded
+
+    def show(iteration: int, row: dict[str, float]) -> None:
+        console.print(
+            f"iter {iteration:>5} · krr {row['krr']:.4f} · frechet {row['frechet']:.3f} · "
+            f"held-out krr {row['val_krr']:.4f}",
+            highlight=False,
+        )
+
+    result = distill_experience(obs, action, cfg, progress=show)
+    result.log.update(described)
+    result.save(out)
+    first, last = result.log["initial"], result.log["final"]
+    console.print(
+        f"{len(obs):,} → {size} pairs in {result.log['seconds']:.1f} s "
+        f"(best at iteration {result.log['best_iteration']}); held-out KRR "
+        f"{first['val_krr']:.4f} → {last['val_krr']:.4f}, Frechet "
+        f"{first['val_frechet']:.3f} → {last['val_frechet']:.3f}; written {out}"
+    )
+
+
 @app.command("tasks")
 def tasks_cmd() -> None:
     """List the named sequences and every Meta-World v3 task name."""

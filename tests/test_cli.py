@@ -137,7 +137,9 @@ def test_sigterm_checkpoints_and_resume_finishes(tmp_path):
     assert steps == sorted(set(steps)) and steps[-1] == 6000  # no duplicated or lost rows
 
 
-@pytest.mark.parametrize("command", ["train", "eval", "summary", "plot", "collect", "tasks"])
+@pytest.mark.parametrize(
+    "command", ["train", "eval", "summary", "plot", "collect", "distill", "tasks"]
+)
 def test_help_for_every_command(command):
     result = invoke(command, "--help")
     assert result.exit_code == 0 and "Usage" in result.output
@@ -163,3 +165,28 @@ def test_collect_expert_data(tmp_path):
     again = invoke("collect", "--task", "window-close-v3", "--episodes", "1", "--out", str(out))
     assert_clean_error(again, "exists")
     assert_clean_error(invoke("collect", "--task", "nope-v3"), "nope-v3")
+
+
+def test_distill_an_expert_dataset(tmp_path):
+    from ecd_robot.distill.experience import DistilledSet
+
+    data = tmp_path / "wc.npz"
+    assert (
+        invoke(
+            "collect", "--task", "window-close-v3", "--episodes", "3", "--out", str(data)
+        ).exit_code
+        == 0
+    )
+    out = tmp_path / "d.npz"
+    result = invoke("distill", str(data), "--out", str(out), "--size", "40", "--iterations", "20")
+    assert result.exit_code == 0, result.output
+    assert "held-out KRR" in result.output
+    distilled = DistilledSet.load(out)
+    assert distilled.obs.shape == (40, 12) and distilled.action.shape == (40, 4)
+    assert distilled.log["source"] == str(data)
+    too_big = invoke("distill", str(data), "--out", str(tmp_path / "x.npz"), "--size", "5000")
+    assert_clean_error(too_big, "5000", "smaller --size")
+    assert_clean_error(
+        invoke("distill", str(tmp_path / "none.npz"), "--out", str(tmp_path / "y.npz")),
+        "does not exist",
+    )

@@ -1,0 +1,236 @@
+"""Experience distillation (paper Algorithm 1, Eqs. 1-5): a small synthetic set of (s, a) pairs
+whose kernel-ridge regression reproduces the task's data, with a Frechet term that keeps the
+synthetic states distributed like the original ones.
+
+States are optimised in z-scored space and kept inside the source data's per-dimension box;
+labels (the buffer's actions, centred) are optimised too. Every iteration draws fresh kernel
+networks; early stopping uses held-out KRR error under fixed validation networks that never
+drive the optimisation.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from ecd_robot.distill.kernels import (
+    conjugate_features,
+    draw_networks,
+    frechet_distance,
+    gaussian_stats,
+    krr_loss,
+    sqrtm_psd,
+)
+from ecd_robot.errors import CheckpointError, ConfigError
+
+INITS = ("random", "subset")
+
+
+@dataclass
+class DistillConfig:
+    """Defaults follow the paper (size 1000, Frechet weight 1) and the reference spec (§7.1)."""
+
+    size: int = 1000
+    frechet_weight: float = 1.0
+    iterations: int = 500
+    networks: int = 4  # random kernel networks per iteration
+    width: int = 256  # ... with the policy trunk's architecture
+    depth: int = 4
+    ridge: float = 1e-3  # lambda = ridge * tr(K_dd) / N_d
+    kernel_bias: float = 0.01
+    krr_batch: int = 2048  # original rows per iteration for the KRR term
+    frechet_batch: int = 4096  # original rows per iteration for the Frechet statistics
+    lr: float = 1e-2  # Adam on states (z-scored units) and labels, cosine decay to 0.1x
+    init: str = "random"  # paper: uniform within the source bounds; or "subset"
+    val_fraction: float = 0.05
+    val_rows: int = 8192
+    val_networks: int = 4
+    val_every: int = 50
+    patience: int = 300
+    seed: int = 0
+
+    def validate(self, n_source: int) -> None:
+        if n_source == 0:
+            raise ConfigError("cannot distill an empty buffer")
+        if self.init not in INITS:
+            raise ConfigError(f"init must be one of {', '.join(INITS)}, got {self.init!r}")
+        for name in ("size", "iterations", "networks", "width", "depth", "val_every"):
+            if getattr(self, name) <= 0:
+                raise ConfigError(f"distillation {name} must be positive")
+        if self.frechet_weight < 0 or self.ridge <= 0:
+            raise ConfigError("frechet_weight must be >= 0 and ridge > 0")
+        n_train = n_source - max(1, int(n_source * self.val_fraction))
+        if self.size > n_train:
+            raise ConfigError(
+                f"a memory of {self.size} cannot be distilled from {n_source} transitions "
+                f"({n_train} after holding out validation data); use a smaller --size"
+            )
+
+
+@dataclass
+class DistilledSet:
+    obs: np.ndarray  # (size, obs_dim), in the original units
+    action: np.ndarray  # (size, action_dim) labels
+    log: dict[str, Any] = field(default_factory=dict)
+
+    def save(self, path: Path) -> None:
+        """An npz of `obs`, `action` and a JSON `log` (loaded without pickle)."""
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(path.name + ".partial.npz")
+        np.savez(tmp, obs=self.obs, action=self.action, log=np.str_(json.dumps(self.log)))
+        tmp.replace(path)
+
+    @staticmethod
+    def load(path: Path) -> DistilledSet:
+        try:
+            with np.load(path, allow_pickle=False) as data:
+                return DistilledSet(data["obs"], data["action"], json.loads(str(data["log"])))
+        except (OSError, KeyError, ValueError) as exc:
+            raise CheckpointError(f"distilled set {path} is missing or corrupt: {exc}") from exc
+
+
+class _Source:
+    """The original data, split, z-scored and kept as float32 tensors."""
+
+    def __init__(self, obs: np.ndarray, labels: np.ndarray, cfg: DistillConfig, rng) -> None:
+        n = len(obs)
+        order = rng.permutation(n)
+        n_val = max(1, int(n * cfg.val_fraction))
+        val, train = order[:n_val][: cfg.val_rows], order[n_val:]
+        x = torch.from_numpy(np.asarray(obs, dtype=np.float32))
+        y = torch.from_numpy(np.asarray(labels, dtype=np.float32))
+        self.mean = x[train].mean(0)
+        std = x[train].std(0)
+        self.frozen = std < 1e-6  # constant dimensions (e.g. zero padding) are not optimised
+        self.std = std.clamp_min(1e-3)
+        self.label_mean = y[train].mean(0)
+        z = (x - self.mean) / self.std
+        self.train_x, self.train_y = z[train], y[train] - self.label_mean
+        self.val_x, self.val_y = z[val], y[val] - self.label_mean
+        self.low, self.high = self.train_x.min(0).values, self.train_x.max(0).values
+        self.label_low = -1.0 - self.label_mean  # labels are actions in [-1, 1]
+        self.label_high = 1.0 - self.label_mean
+
+    def batch(self, rng: np.random.Generator, n: int) -> tuple[torch.Tensor, torch.Tensor]:
+        idx = torch.from_numpy(rng.integers(0, len(self.train_x), size=min(n, len(self.train_x))))
+        return self.train_x[idx], self.train_y[idx]
+
+
+def _frechet_term(nets, x_o: torch.Tensor, s_d: torch.Tensor) -> torch.Tensor:
+    """Eq. 4 per kernel network (p = width < N_d keeps S_d full rank), averaged."""
+    total = torch.zeros((), dtype=torch.float64)
+    for net in nets:
+        with torch.no_grad():
+            mean_o, cov_o = gaussian_stats(net(x_o))
+            cov_sqrt, trace = sqrtm_psd(cov_o), torch.trace(cov_o)
+        total = total + frechet_distance(mean_o, cov_sqrt, trace, net(s_d))
+    return total / len(nets)
+
+
+def _evaluate(cfg: DistillConfig, nets, src: _Source, s_d, a_d) -> dict[str, float]:
+    """Held-out KRR error and Frechet distance under the fixed validation networks."""
+    with torch.no_grad():
+        phi_d = conjugate_features(nets, s_d, cfg.kernel_bias)
+        phi_v = conjugate_features(nets, src.val_x, cfg.kernel_bias)
+        krr = float(krr_loss(phi_d, a_d, phi_v, src.val_y, cfg.ridge))
+        fd = float(_frechet_term(nets, src.val_x, s_d)) if len(src.val_x) > 1 else float("nan")
+    return {"val_krr": krr, "val_frechet": fd}
+
+
+def distill_experience(
+    obs: np.ndarray,
+    labels: np.ndarray,
+    cfg: DistillConfig,
+    progress: Callable[[int, dict[str, float]], None] | None = None,
+) -> DistilledSet:
+    """Distill (obs, labels) into `cfg.size` synthetic pairs; see the module docstring."""
+    obs, labels = np.asarray(obs), np.asarray(labels)
+    if obs.ndim != 2 or labels.ndim != 2 or len(obs) != len(labels):
+        raise ConfigError(f"expected obs (N, d) and labels (N, k); got {obs.shape}, {labels.shape}")
+    if not (np.isfinite(obs).all() and np.isfinite(labels).all()):
+        raise ConfigError("the source data contains NaN or inf")
+    cfg.validate(len(obs))
+    started = time.perf_counter()
+    rng = np.random.default_rng(cfg.seed)
+    gen = torch.Generator().manual_seed(cfg.seed)
+    src = _Source(obs, labels, cfg, rng)
+    dim = obs.shape[1]
+
+    if cfg.init == "random":  # the paper: random within the source's bounds
+        u = torch.rand(cfg.size, dim, generator=gen)
+        s_init = src.low + u * (src.high - src.low)
+        a_init = src.train_y[torch.from_numpy(rng.integers(0, len(src.train_y), cfg.size))]
+    else:
+        pick = torch.from_numpy(rng.choice(len(src.train_x), cfg.size, replace=False))
+        s_init, a_init = src.train_x[pick], src.train_y[pick]
+    s_d = s_init.clone().requires_grad_(True)
+    a_d = a_init.clone().requires_grad_(True)
+    optimizer = torch.optim.Adam([s_d, a_d], lr=cfg.lr)
+    schedule = torch.optim.lr_scheduler.LambdaLR(
+        optimizer, lambda t: 0.1 + 0.9 * 0.5 * (1 + math.cos(math.pi * t / cfg.iterations))
+    )
+    val_nets = draw_networks(
+        cfg.val_networks, dim, cfg.width, cfg.depth, torch.Generator().manual_seed(cfg.seed + 7919)
+    )
+    initial = _evaluate(cfg, val_nets, src, s_d.detach(), a_d.detach())
+    best = {"iteration": 0, **initial, "s": s_d.detach().clone(), "a": a_d.detach().clone()}
+    curve = [{"iteration": 0, **initial}]
+    last_train: dict[str, float] = {}
+    iteration = 0
+    for iteration in range(1, cfg.iterations + 1):
+        nets = draw_networks(cfg.networks, dim, cfg.width, cfg.depth, gen)
+        x_o, y_o = src.batch(rng, cfg.krr_batch)
+        with torch.no_grad():
+            phi_o = conjugate_features(nets, x_o, cfg.kernel_bias)
+        loss_krr = krr_loss(
+            conjugate_features(nets, s_d, cfg.kernel_bias), a_d, phi_o, y_o, cfg.ridge
+        )
+        loss = loss_krr
+        loss_fd = torch.zeros((), dtype=torch.float64)
+        if cfg.frechet_weight > 0:
+            x_f, _ = src.batch(rng, cfg.frechet_batch)
+            loss_fd = _frechet_term(nets, x_f, s_d)
+            loss = loss + cfg.frechet_weight * loss_fd
+        if not torch.isfinite(loss):
+            raise ConfigError(f"distillation loss became non-finite at iteration {iteration}")
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        s_d.grad[:, src.frozen] = 0.0
+        optimizer.step()
+        schedule.step()
+        with torch.no_grad():  # stay inside the source data's box; labels stay valid actions
+            s_d.copy_(torch.maximum(torch.minimum(s_d, src.high), src.low))
+            a_d.copy_(torch.maximum(torch.minimum(a_d, src.label_high), src.label_low))
+        last_train = {"krr": float(loss_krr.detach()), "frechet": float(loss_fd.detach())}
+        if iteration % cfg.val_every == 0 or iteration == cfg.iterations:
+            scores = _evaluate(cfg, val_nets, src, s_d.detach(), a_d.detach())
+            curve.append({"iteration": iteration, **last_train, **scores})
+            if progress is not None:
+                progress(iteration, curve[-1])
+            if scores["val_krr"] < best["val_krr"]:
+                best = {"iteration": iteration, **scores}
+                best.update(s=s_d.detach().clone(), a=a_d.detach().clone())
+            elif iteration - best["iteration"] >= cfg.patience:
+                break
+
+    final_obs = best["s"] * src.std + src.mean
+    final_action = best["a"] + src.label_mean
+    log = {
+        "config": asdict(cfg),
+        "source_size": len(obs),
+        "initial": initial,
+        "final": {k: best[k] for k in ("val_krr", "val_frechet")},
+        "best_iteration": best["iteration"],
+        "iterations_run": iteration,
+        "curve": curve,
+        "seconds": round(time.perf_counter() - started, 2),
+    }
+    return DistilledSet(final_obs.numpy(), final_action.numpy(), log)
