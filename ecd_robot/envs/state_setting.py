@@ -1,0 +1,214 @@
+"""Putting a Meta-World task into a given 12-D observation, to complete distilled (s, a) pairs
+into MDP tuples (paper Algorithm 1, line 9).
+
+Generic over tasks, in three stages:
+1. reset with the frozen random vector, from a pool of the task's own valid resets, whose
+   object/goal positions are nearest the target (this places goals and object bases, including
+   the bodies of articulated objects, exactly as the task's own reset does);
+2. move the hand there through the mocap, as Meta-World's own hand reset does;
+3. solve for the object joints (free-joint translations, hinges, slides) by damped Gauss-Newton
+   on the reported object positions.
+What remains is the realisation error: a state that cannot be realised (e.g. a faucet knob away
+from its base) falls back to the nearest realisable one, and is counted.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from ecd_robot.envs.metaworld_env import OBS12_INDICES, ContinualWorldEnv, Step
+from ecd_robot.errors import ConfigError
+
+ARM_QPOS = 9  # Sawyer arm (7) and gripper fingers (2) come first in every Meta-World model
+HAND, OBJECTS, GOAL = slice(0, 3), slice(3, 9), slice(9, 12)
+
+
+@dataclass(frozen=True)
+class Realised:
+    obs: np.ndarray  # the 12-D observation actually reached
+    error: float  # Euclidean distance to the requested one, in metres
+
+
+def _object_dofs(model: mujoco.MjModel) -> np.ndarray:
+    """qpos addresses of object joints: free-joint translations, hinges and slides."""
+    addresses: list[int] = []
+    for j in range(model.njnt):
+        adr = int(model.jnt_qposadr[j])
+        if adr < ARM_QPOS:
+            continue
+        if model.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE:
+            addresses += [adr, adr + 1, adr + 2]
+        elif model.jnt_type[j] in (mujoco.mjtJoint.mjJNT_HINGE, mujoco.mjtJoint.mjJNT_SLIDE):
+            addresses.append(adr)
+    return np.asarray(addresses, dtype=np.int64)
+
+
+class StateSetter:
+    """Realises 12-D Continual World observations in one task's environment."""
+
+    def __init__(self, task_name: str, seed: int = 0, pool_size: int = 300) -> None:
+        self.env = ContinualWorldEnv(task_name, seed=seed, obs_layout="full39")
+        self.raw = self.env.raw
+        self.model, self.data = self.raw.model, self.raw.data
+        self.dofs = _object_dofs(self.model)
+        low = self.model.jnt_range[:, 0]
+        self._limited = self.model.jnt_limited.astype(bool)
+        self._ranges = {}
+        for j in range(self.model.njnt):
+            if self._limited[j] and int(self.model.jnt_qposadr[j]) in set(self.dofs.tolist()):
+                self._ranges[int(self.model.jnt_qposadr[j])] = (low[j], self.model.jnt_range[j, 1])
+        self._pool_vecs, self._pool_obs = self._reset_pool(pool_size)
+        self._search_weights = self._pool_search_weights()
+
+    def _observe(self) -> np.ndarray:
+        mujoco.mj_forward(self.model, self.data)
+        current = self.raw._get_curr_obs_combined_no_goal()
+        return np.concatenate([current[0:3], current[4:7], current[11:14], self.raw._target_pos])
+
+    def _reset_pool(self, size: int) -> tuple[np.ndarray, np.ndarray]:
+        vecs, observations = [], []
+        for _ in range(size):
+            obs = self.env.reset()
+            vecs.append(np.array(self.raw._last_rand_vec, copy=True))
+            observations.append(obs[OBS12_INDICES])
+        return np.stack(vecs), np.stack(observations)
+
+    def _pool_search_weights(self) -> np.ndarray:
+        """Weights of the 9 object+goal dims when choosing a pool reset.
+
+        An object slot whose 3 coordinates its joints fully control (a free object) is set
+        exactly afterwards, so it should not sway the choice; everything else must come from
+        the reset (goals, bases of articulated objects, zero padding).
+        """
+        weights = np.ones(9)
+        if len(self.dofs) == 0:
+            return weights
+        qpos = self.data.qpos
+        base = self._observe()[OBJECTS]
+        jac = np.zeros((6, len(self.dofs)))
+        for k, adr in enumerate(self.dofs):
+            saved = qpos[adr]
+            qpos[adr] = saved + 1e-4
+            jac[:, k] = (self._observe()[OBJECTS] - base) / 1e-4
+            qpos[adr] = saved
+        self._observe()
+        for slot in range(2):
+            rows = jac[3 * slot : 3 * slot + 3]
+            if np.linalg.matrix_rank(rows, tol=1e-3) == 3:
+                weights[3 * slot : 3 * slot + 3] = 0.0
+        return weights
+
+    def _reset_to(self, vec: np.ndarray) -> None:
+        # A frozen vector from the pool passed the task's own rejection loops, so this
+        # reset cannot spin in them.
+        self.raw._freeze_rand_vec = True
+        self.raw._last_rand_vec = vec.copy()
+        try:
+            self.env.reset()
+        finally:
+            self.raw._freeze_rand_vec = False
+
+    def _move_hand(self, target: np.ndarray, rounds: int = 2) -> None:
+        mocap = self.model.body_mocapid[self.data.body("mocap").id]
+        aim = target.copy()
+        for _ in range(rounds):  # the hand body sits slightly off the mocap: correct once
+            for _ in range(50):
+                self.data.mocap_pos[mocap][:] = aim
+                self.data.mocap_quat[mocap][:] = np.array([1, 0, 1, 0])
+                self.raw.do_simulation([-1, 1], self.raw.frame_skip)
+            aim = aim + (target - self.raw.get_endeff_pos())
+
+    def _solve_objects(self, target: np.ndarray, iterations: int = 8) -> None:
+        if len(self.dofs) == 0:
+            return
+        qpos, qvel = self.data.qpos, self.data.qvel
+        qvel[ARM_QPOS:] = 0.0
+        for _ in range(iterations):
+            residual = self._observe()[OBJECTS] - target[OBJECTS]
+            if np.linalg.norm(residual) < 1e-5:
+                break
+            jac = np.zeros((6, len(self.dofs)))
+            for k, adr in enumerate(self.dofs):
+                saved = qpos[adr]
+                qpos[adr] = saved + 1e-4
+                jac[:, k] = (self._observe()[OBJECTS] - target[OBJECTS] - residual) / 1e-4
+                qpos[adr] = saved
+            damping = 1e-6 * np.eye(len(self.dofs))
+            step = np.linalg.solve(jac.T @ jac + damping, jac.T @ residual)
+            qpos[self.dofs] -= step
+            for adr, (lo, hi) in self._ranges.items():
+                qpos[adr] = np.clip(qpos[adr], lo, hi)
+        mujoco.mj_forward(self.model, self.data)
+
+    def realise(self, target: np.ndarray) -> Realised:
+        """Set the env as close as it gets to the 12-D observation `target`."""
+        target = np.asarray(target, dtype=np.float64).reshape(-1)
+        if target.shape != (12,) or not np.all(np.isfinite(target)):
+            raise ConfigError(f"state setting needs a finite 12-D observation, got {target.shape}")
+        # nearest valid reset on objects and goal (the hand is placed separately)
+        gap = (self._pool_obs[:, 3:] - target[3:]) * self._search_weights
+        distance = np.linalg.norm(gap, axis=1)
+        self._reset_to(self._pool_vecs[int(np.argmin(distance))])
+        self._move_hand(target[HAND])
+        self._solve_objects(target)
+        self.raw._prev_obs = self.raw._get_curr_obs_combined_no_goal()  # frame stack = now
+        reached = self._observe()
+        return Realised(reached.astype(np.float32), float(np.linalg.norm(reached - target)))
+
+    def step(self, action: np.ndarray) -> Step:
+        """Step from the realised state; the observation is projected to 12-D."""
+        step = self.env.step(action)
+        return Step(
+            step.obs[OBS12_INDICES], step.reward, step.terminated, step.truncated, step.success
+        )
+
+
+@dataclass
+class CompletedTuples:
+    obs: np.ndarray
+    action: np.ndarray
+    next_obs: np.ndarray
+    reward: np.ndarray
+    done: np.ndarray
+    error: np.ndarray  # per-sample realisation error (m)
+    fallbacks: int  # samples whose error exceeded the tolerance
+
+
+def complete_tuples(
+    task_name: str,
+    states: np.ndarray,
+    actions: np.ndarray,
+    seed: int = 0,
+    tolerance: float = 0.01,
+    pool_size: int = 300,
+) -> CompletedTuples:
+    """For each distilled (s_d, a_d): realise s_d, step a_d, record (s, a, s', r, d)."""
+    states = np.asarray(states, dtype=np.float32)
+    actions = np.asarray(actions, dtype=np.float32)
+    if states.ndim != 2 or states.shape[1] != 12:
+        raise ConfigError(f"tuple completion works on 12-D (cw12) states, got shape {states.shape}")
+    if actions.shape != (len(states), 4):
+        raise ConfigError(f"expected {len(states)} 4-D actions, got shape {actions.shape}")
+    setter = StateSetter(task_name, seed=seed, pool_size=pool_size)
+    rows: dict[str, list] = {k: [] for k in ("obs", "next_obs", "reward", "done", "error")}
+    for s_d, a_d in zip(states, actions, strict=True):
+        realised = setter.realise(s_d)
+        step = setter.step(a_d)
+        rows["obs"].append(realised.obs)
+        rows["next_obs"].append(step.obs)
+        rows["reward"].append(step.reward)
+        rows["done"].append(float(step.terminated))
+        rows["error"].append(realised.error)
+    error = np.asarray(rows["error"], dtype=np.float32)
+    return CompletedTuples(
+        obs=np.stack(rows["obs"]).astype(np.float32),
+        action=actions,
+        next_obs=np.stack(rows["next_obs"]).astype(np.float32),
+        reward=np.asarray(rows["reward"], dtype=np.float32),
+        done=np.asarray(rows["done"], dtype=np.float32),
+        error=error,
+        fallbacks=int((error > tolerance).sum()),
+    )

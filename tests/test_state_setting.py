@@ -1,0 +1,56 @@
+import numpy as np
+import pytest
+
+from ecd_robot.envs import CW10, ContinualWorldEnv
+from ecd_robot.envs.state_setting import StateSetter, complete_tuples
+from ecd_robot.errors import ConfigError
+
+
+def visited_states(task: str, count: int = 3) -> np.ndarray:
+    """Real states reached by random actions: realisable by construction."""
+    env = ContinualWorldEnv(task, seed=5)
+    rng = np.random.default_rng(0)
+    env.reset()
+    states = []
+    for k in range(30 * count):
+        step = env.step(rng.uniform(-1, 1, 4))
+        if k % 30 == 29:
+            states.append(step.obs)
+    return np.stack(states)
+
+
+@pytest.mark.parametrize("task", CW10)
+def test_realised_states_round_trip_on_every_cw10_task(task):
+    setter = StateSetter(task, seed=1, pool_size=120)
+    for target in visited_states(task):
+        realised = setter.realise(target)
+        parts = np.abs(realised.obs - target).reshape(4, 3).max(axis=1)
+        assert parts[0] < 0.002  # hand, through the mocap
+        assert realised.error < 0.03  # goals and articulated bases come from the reset pool
+        step = setter.step(np.zeros(4))
+        assert step.obs.shape == (12,) and np.isfinite(step.reward)
+
+
+@pytest.mark.parametrize("task", ["push-v3", "hammer-v3", "shelf-place-v3"])
+def test_free_objects_are_set_within_millimetres(task):
+    setter = StateSetter(task, seed=1, pool_size=120)
+    for target in visited_states(task):
+        target = target.copy()
+        target[3:5] += np.array([0.02, -0.015])  # move the free object by a couple of cm
+        realised = setter.realise(target)
+        assert np.abs(realised.obs[3:6] - target[3:6]).max() < 0.002
+
+
+def test_unrealisable_states_fall_back_and_are_counted():
+    states = visited_states("faucet-close-v3", 2)
+    far = states.copy()
+    far[:, 3:6] += 0.3  # a knob 30 cm away from any faucet base the task can place
+    both = np.concatenate([states, far])
+    done = complete_tuples("faucet-close-v3", both, np.zeros((4, 4)), tolerance=0.02, pool_size=100)
+    assert done.obs.shape == (4, 12) and done.next_obs.shape == (4, 12)
+    assert done.error[:2].max() < 0.03 and done.error[2:].min() > 0.1
+    assert done.fallbacks == 2
+    with pytest.raises(ConfigError, match="12-D"):
+        complete_tuples("faucet-close-v3", np.zeros((2, 39)), np.zeros((2, 4)))
+    with pytest.raises(ConfigError, match="finite"):
+        StateSetter("push-v3", pool_size=5).realise(np.full(12, np.nan))
