@@ -61,6 +61,10 @@ class ReplayConfig:
     replay_to_critic: bool = False  # policy-distillation methods: also replay tuples to SAC
     herding_pool: int = 20_000  # candidates herding chooses from (cost is pool x size x 256)
     agem_memory_size: int = 10_000  # A-GEM's episodic memory per task (Continual World's value)
+    frechet_weight: float = 1.0  # ecd: weight of the Frechet term (Eq. 5); pd_krr uses 0
+    distill_iterations: int = 500  # pd_krr/ecd: outer steps of experience distillation
+    distill_init: str = "random"  # pd_krr/ecd: random within the data bounds (paper) or subset
+    state_pool: int = 300  # pd_krr/ecd: task resets searched when realising distilled states
 
 
 KL_DIRECTIONS = ("old_new", "new_old")
@@ -114,6 +118,8 @@ class TrainConfig:
             "replay.replay_batch_size": self.replay.replay_batch_size,
             "replay.herding_pool": self.replay.herding_pool,
             "replay.agem_memory_size": self.replay.agem_memory_size,
+            "replay.distill_iterations": self.replay.distill_iterations,
+            "replay.state_pool": self.replay.state_pool,
         }
         for name, value in positive.items():
             if value <= 0:
@@ -136,6 +142,13 @@ class TrainConfig:
                 f"replay.kl_direction must be one of {', '.join(KL_DIRECTIONS)}, "
                 f"got {self.replay.kl_direction!r}"
             )
+        if self.method in ("pd_krr", "ecd") and self.obs_layout != "cw12":
+            raise ConfigError(
+                f"method {self.method} completes distilled states in the env, which works on the "
+                "12-D cw12 layout only; use --obs-layout cw12"
+            )
+        if self.replay.frechet_weight < 0:
+            raise ConfigError("replay.frechet_weight must be >= 0")
         if self.replay.kl_weight < 0:
             raise ConfigError(f"replay.kl_weight must be >= 0, got {self.replay.kl_weight}")
         if self.device not in ("cpu", "cuda"):

@@ -133,12 +133,14 @@ def test_agem_projection_removes_interference():
     assert norm < 1e-3  # -g projected onto the half-space g . g_ref >= 0 is ~0
 
 
-@pytest.mark.parametrize("name", ["pd", "full", "coreset", "icarl", "agem"])
+@pytest.mark.parametrize("name", ["pd", "pd_krr", "ecd", "full", "coreset", "icarl", "agem"])
 def test_each_method_trains_two_tasks_end_to_end(tmp_path, name):
     config = tiny_config(method=name)
     config.replay.memory_size = 50
     config.replay.agem_memory_size = 80
     config.replay.herding_pool = 300
+    config.replay.distill_iterations = 10
+    config.replay.state_pool = 30
     run = RunDir.create(tmp_path / name, config, resolve_sequence(config.sequence))
     summary = Trainer(config, run).run()
     expected = {"full": 1000, "agem": 80}.get(name, 50)
@@ -149,8 +151,19 @@ def test_each_method_trains_two_tasks_end_to_end(tmp_path, name):
     assert len(saved) == expected and saved.mu_old.shape == (expected, 4)
     rows = run.read_metrics()
     assert rows[-1]["kept_per_task"] == [expected, None]  # task 1's memory comes after its eval
-    if name in ("pd", "full", "coreset"):
+    if name in ("pd", "pd_krr", "ecd", "full", "coreset"):
         assert "method_actor_loss" in rows[-1]["train"]  # the KL term ran on task 1
+    if name in ("pd_krr", "ecd"):
+        stats = summary["memory_stats"]["0"]
+        assert stats["krr_final"] <= stats["krr_initial"]
+        assert 0 <= stats["fallbacks"] <= 50 and stats["realisation_error_median_m"] < 0.1
+        # the memory holds realised states and their real successors, not raw distilled ones
+        assert np.isfinite(saved.next_obs).all() and np.abs(saved.obs - saved.next_obs).max() > 0
+
+
+def test_distilled_methods_need_the_12d_layout():
+    with pytest.raises(ConfigError, match="cw12"):
+        tiny_config(method="ecd", obs_layout="full39").validate()
 
 
 def test_pd_resume_reaches_the_same_result(tmp_path):

@@ -76,6 +76,10 @@ class ContinualMethod:
         """Transitions kept for each finished task (task index -> count)."""
         return dict.fromkeys(self._finished, 0)
 
+    def memory_stats(self) -> dict[int, dict[str, float]]:
+        """Scalars about each finished task's memory (e.g. distillation losses) for metrics."""
+        return {}
+
     def task_memory(self, index: int) -> TaskMemory | None:
         """The memory built for task `index`, for the trainer to save in the run directory."""
         return None

@@ -1,15 +1,17 @@
 """Methods that keep a memory of every finished task and replay it.
 
 - `pd`: a uniform random 1000 per task + the KL policy distillation (the paper's "Random"/"PD");
+- `pd_krr`: 1000 KRR-distilled pairs completed into tuples in the env + KL (no Frechet term);
+- `ecd`: the same with the Frechet term (the paper's method);
 - `full`: every transition of every old task + KL (the paper's upper bound);
 - `coreset`: k-center greedy in standardised [s; a] space + KL;
 - `icarl`: herding-selected exemplars (old policy's features), replayed in SAC batches;
 - `agem`: A-GEM, 10k random transitions per task, gradient projection.
-
-The KRR-distilled methods (`pd_krr`, `ecd`) need experience distillation, which is not built yet.
 """
 
 from __future__ import annotations
+
+import json
 
 import numpy as np
 import torch
@@ -44,13 +46,17 @@ class MemoryMethod(ContinualMethod):
         """Indices into the task's transitions (oldest first) to keep."""
         raise NotImplementedError
 
+    def build(self, arrays: dict[str, np.ndarray], ctx: TaskContext) -> dict[str, np.ndarray]:
+        """The (obs, action, next_obs, reward, done) to keep; default: a selected subset."""
+        idx = self.select(arrays, ctx)
+        return {k: arrays[k][idx] for k in ("obs", "action", "next_obs", "reward", "done")}
+
     def on_task_end(self, ctx: TaskContext) -> None:
         super().on_task_end(ctx)
         arrays = ctx.buffer.arrays()
         own = arrays["task"] == ctx.index  # perfect-memory style buffers could hold more
-        arrays = {k: v[own] for k, v in arrays.items()}
-        idx = self.select(arrays, ctx)
-        obs = arrays["obs"][idx]
+        kept = self.build({k: v[own] for k, v in arrays.items()}, ctx)
+        obs = kept["obs"]
         with torch.no_grad():
             obs_t = torch.from_numpy(obs).to(ctx.sac.device)
             task_t = torch.full((len(obs),), ctx.index, dtype=torch.long, device=ctx.sac.device)
@@ -60,10 +66,10 @@ class MemoryMethod(ContinualMethod):
                 task_index=ctx.index,
                 task_name=ctx.name,
                 obs=obs,
-                action=arrays["action"][idx],
-                next_obs=arrays["next_obs"][idx],
-                reward=arrays["reward"][idx],
-                done=arrays["done"][idx],
+                action=kept["action"],
+                next_obs=kept["next_obs"],
+                reward=kept["reward"],
+                done=kept["done"],
                 mu_old=mu.cpu().numpy(),
                 log_std_old=log_std.cpu().numpy(),
             )
@@ -151,6 +157,77 @@ class ICaRL(MemoryMethod):
         return np.sort(pool[herding(features, self.memory_size())])
 
 
+class DistilledMemory(MemoryMethod):
+    """`ecd` (KRR + Frechet, the paper's method): distil the task's experience into
+    `memory_size` synthetic pairs, complete them into MDP tuples in the env, replay with the KL.
+    """
+
+    name = "ecd"
+
+    def frechet_weight(self) -> float:
+        return self.replay.frechet_weight
+
+    def __init__(self, config, num_tasks: int) -> None:
+        super().__init__(config, num_tasks)
+        self.stats: dict[int, dict[str, float]] = {}
+
+    def build(self, arrays: dict[str, np.ndarray], ctx: TaskContext) -> dict[str, np.ndarray]:
+        from ecd_robot.distill.experience import DistillConfig, distill_experience
+        from ecd_robot.envs.state_setting import complete_tuples
+
+        seed = int(ctx.rng.integers(2**31))
+        cfg = DistillConfig(
+            size=self.memory_size(),
+            frechet_weight=self.frechet_weight(),
+            iterations=self.replay.distill_iterations,
+            init=self.replay.distill_init,
+            seed=seed,
+        )
+        distilled = distill_experience(arrays["obs"], arrays["action"], cfg)
+        done = complete_tuples(
+            ctx.name, distilled.obs, distilled.action, seed=seed, pool_size=self.replay.state_pool
+        )
+        log = distilled.log
+        self.stats[ctx.index] = {
+            "krr_initial": log["initial"]["val_krr"],
+            "krr_final": log["final"]["val_krr"],
+            "frechet_initial": log["initial"]["val_frechet"],
+            "frechet_final": log["final"]["val_frechet"],
+            "distill_s": log["seconds"],
+            "realisation_error_median_m": float(np.median(done.error)),
+            "fallbacks": done.fallbacks,
+        }
+        return {
+            "obs": done.obs,
+            "action": done.action,
+            "next_obs": done.next_obs,
+            "reward": done.reward,
+            "done": done.done,
+        }
+
+    def memory_stats(self) -> dict[int, dict[str, float]]:
+        return self.stats
+
+    def state_arrays(self) -> dict[str, np.ndarray]:
+        out = super().state_arrays()
+        out["stats"] = np.str_(json.dumps({str(k): v for k, v in self.stats.items()}))
+        return out
+
+    def load_state_arrays(self, arrays: dict[str, np.ndarray]) -> None:
+        super().load_state_arrays(arrays)
+        raw = json.loads(str(arrays["stats"])) if "stats" in arrays else {}
+        self.stats = {int(k): v for k, v in raw.items()}
+
+
+class KRRDistilledMemory(DistilledMemory):
+    """`pd_krr`: KRR-distilled memory without the Frechet term (Table III's ablation)."""
+
+    name = "pd_krr"
+
+    def frechet_weight(self) -> float:
+        return 0.0
+
+
 class AGEM(MemoryMethod):
     """`agem`: A-GEM. If the update's gradient opposes the memory's, project it (actor + critic)."""
 
@@ -187,6 +264,8 @@ class AGEM(MemoryMethod):
 
 REPLAY_METHODS: tuple[type[MemoryMethod], ...] = (
     PolicyDistillation,
+    KRRDistilledMemory,
+    DistilledMemory,
     FullReplayDistillation,
     CoresetDistillation,
     ICaRL,

@@ -236,6 +236,7 @@ class Trainer:
             "alpha": self.sac.log_alpha.detach().exp().cpu().tolist(),
             "kept_per_task": [sizes.get(i) for i in range(len(self.tasks))],
             "memory_build_s": list(s.memory_build_s),
+            "memory_stats": {str(k): v for k, v in self.method.memory_stats().items()},
             "train": self._acc.row(),
         }
         self.run_dir.append_metrics(row)
@@ -252,6 +253,7 @@ class Trainer:
         summary["steps_per_task"] = self.config.steps_per_task
         summary["seed"] = self.config.seed
         summary["memory_build_s"] = list(self.state.memory_build_s)
+        summary["memory_stats"] = {str(k): v for k, v in self.method.memory_stats().items()}
         summary["finished"] = self.state.finished
         return summary
 
