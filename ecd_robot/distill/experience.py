@@ -22,12 +22,12 @@ import numpy as np
 import torch
 
 from ecd_robot.distill.kernels import (
-    conjugate_features,
     draw_networks,
     frechet_distance,
     gaussian_stats,
     krr_loss,
     sqrtm_psd,
+    stack_features,
 )
 from ecd_robot.errors import CheckpointError, ConfigError
 
@@ -124,24 +124,28 @@ class _Source:
         return self.train_x[idx], self.train_y[idx]
 
 
-def _frechet_term(nets, x_o: torch.Tensor, s_d: torch.Tensor) -> torch.Tensor:
-    """Eq. 4 per kernel network (p = width < N_d keeps S_d full rank), averaged."""
+def _frechet_term(h_o: list[torch.Tensor], h_d: list[torch.Tensor]) -> torch.Tensor:
+    """Eq. 4 per kernel network (p = width < N_d keeps S_d full rank), averaged.
+
+    `h_o` are the networks' features of original rows (no gradient), `h_d` of the distilled set.
+    """
     total = torch.zeros((), dtype=torch.float64)
-    for net in nets:
+    for feat_o, feat_d in zip(h_o, h_d, strict=True):
         with torch.no_grad():
-            mean_o, cov_o = gaussian_stats(net(x_o))
+            mean_o, cov_o = gaussian_stats(feat_o)
             cov_sqrt, trace = sqrtm_psd(cov_o), torch.trace(cov_o)
-        total = total + frechet_distance(mean_o, cov_sqrt, trace, net(s_d))
-    return total / len(nets)
+        total = total + frechet_distance(mean_o, cov_sqrt, trace, feat_d)
+    return total / len(h_o)
 
 
 def _evaluate(cfg: DistillConfig, nets, src: _Source, s_d, a_d) -> dict[str, float]:
     """Held-out KRR error and Frechet distance under the fixed validation networks."""
     with torch.no_grad():
-        phi_d = conjugate_features(nets, s_d, cfg.kernel_bias)
-        phi_v = conjugate_features(nets, src.val_x, cfg.kernel_bias)
+        h_d = [net(s_d) for net in nets]
+        h_v = [net(src.val_x) for net in nets]
+        phi_d, phi_v = stack_features(h_d, cfg.kernel_bias), stack_features(h_v, cfg.kernel_bias)
         krr = float(krr_loss(phi_d, a_d, phi_v, src.val_y, cfg.ridge))
-        fd = float(_frechet_term(nets, src.val_x, s_d)) if len(src.val_x) > 1 else float("nan")
+        fd = float(_frechet_term(h_v, h_d)) if len(src.val_x) > 1 else float("nan")
     return {"val_krr": krr, "val_frechet": fd}
 
 
@@ -187,17 +191,22 @@ def distill_experience(
     iteration = 0
     for iteration in range(1, cfg.iterations + 1):
         nets = draw_networks(cfg.networks, dim, cfg.width, cfg.depth, gen)
-        x_o, y_o = src.batch(rng, cfg.krr_batch)
-        with torch.no_grad():
-            phi_o = conjugate_features(nets, x_o, cfg.kernel_bias)
-        loss_krr = krr_loss(
-            conjugate_features(nets, s_d, cfg.kernel_bias), a_d, phi_o, y_o, cfg.ridge
+        # One source batch serves both terms: its first krr_batch rows for the regression, all
+        # of it for the Frechet statistics (which want more rows than the regression).
+        use_fd = cfg.frechet_weight > 0
+        x_o, y_o = src.batch(
+            rng, max(cfg.krr_batch, cfg.frechet_batch) if use_fd else cfg.krr_batch
         )
+        with torch.no_grad():
+            h_o = [net(x_o) for net in nets]
+            phi_o = stack_features([h[: cfg.krr_batch] for h in h_o], cfg.kernel_bias)
+        h_d = [net(s_d) for net in nets]
+        phi_d = stack_features(h_d, cfg.kernel_bias)
+        loss_krr = krr_loss(phi_d, a_d, phi_o, y_o[: cfg.krr_batch], cfg.ridge)
         loss = loss_krr
         loss_fd = torch.zeros((), dtype=torch.float64)
-        if cfg.frechet_weight > 0:
-            x_f, _ = src.batch(rng, cfg.frechet_batch)
-            loss_fd = _frechet_term(nets, x_f, s_d)
+        if use_fd:
+            loss_fd = _frechet_term(h_o, h_d)
             loss = loss + cfg.frechet_weight * loss_fd
         if not torch.isfinite(loss):
             raise ConfigError(f"distillation loss became non-finite at iteration {iteration}")

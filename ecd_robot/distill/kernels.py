@@ -3,7 +3,7 @@
 - conjugate-kernel features: the last hidden layer of freshly drawn random networks with the
   policy trunk's architecture (Eqs. 2-3), concatenated over networks and scaled so K = Phi Phi^T;
 - kernel ridge regression from the distilled set to the original data (Eq. 1), solved in
-  float64 by Cholesky, in the dual (N_d x N_d) or primal (p x p) form, whichever is smaller;
+  float64, in the dual (N_d x N_d) or primal (p x p) form, whichever is smaller;
 - the Frechet distance between Gaussian fits of original and distilled features (Eq. 4), by the
   symmetric eigenvalue route, whose gradient has no 1/(l_i - l_j) terms and so stays finite.
 """
@@ -48,9 +48,15 @@ def conjugate_features(
     networks: list[RandomTrunk], x: torch.Tensor, kernel_bias: float
 ) -> torch.Tensor:
     """Phi with Phi Phi^T = (1/M) sum_m phi_m phi_m^T / width + c (c as a constant column)."""
-    scale = 1.0 / math.sqrt(len(networks) * networks[0].weights[-1].shape[1])
-    parts = [net(x) * scale for net in networks]
-    parts.append(torch.full((x.shape[0], 1), math.sqrt(kernel_bias), dtype=x.dtype))
+    return stack_features([net(x) for net in networks], kernel_bias)
+
+
+def stack_features(per_network: list[torch.Tensor], kernel_bias: float) -> torch.Tensor:
+    """The conjugate-kernel features from each network's last hidden layer (computed once)."""
+    scale = 1.0 / math.sqrt(len(per_network) * per_network[0].shape[1])
+    parts = [h * scale for h in per_network]
+    rows = per_network[0].shape[0]
+    parts.append(torch.full((rows, 1), math.sqrt(kernel_bias), dtype=per_network[0].dtype))
     return torch.cat(parts, dim=1)
 
 
@@ -65,17 +71,17 @@ def krr_fit_predict(
     n, p = phi_d.shape
     trace = phi_d.square().sum()  # tr(Phi Phi^T)
     lam = ridge * trace / n
+    # LU in float64 on the SPD system: its backward reuses the saved factors for one more
+    # solve, where the Cholesky route's backward runs extra n^3 products (measured: a KRR-only
+    # distillation step went from 0.53 s to 0.44 s, bench/distill_speed.py, loaded machine).
     if n <= p:  # dual: alpha = (K_dd + lam I)^-1 y_d ; prediction K_od alpha
         k_dd = phi_d @ phi_d.T
-        eye = torch.eye(n, dtype=torch.float64)
-        chol = torch.linalg.cholesky(k_dd + lam * eye)
-        alpha = torch.cholesky_solve(y_d, chol)
-        return (phi_o @ phi_d.T) @ alpha
+        alpha = torch.linalg.solve(k_dd + lam * torch.eye(n, dtype=torch.float64), y_d)
+        # K_od alpha = Phi_o (Phi_d^T alpha): never form the (N_o x N_d) cross-kernel.
+        return phi_o @ (phi_d.T @ alpha)
     # primal: w = (Phi^T Phi + lam I)^-1 Phi^T y_d ; prediction Phi_o w (same function)
-    eye = torch.eye(p, dtype=torch.float64)
-    chol = torch.linalg.cholesky(phi_d.T @ phi_d + lam * eye)
-    w = torch.cholesky_solve(phi_d.T @ y_d, chol)
-    return phi_o @ w
+    gram = phi_d.T @ phi_d + lam * torch.eye(p, dtype=torch.float64)
+    return phi_o @ torch.linalg.solve(gram, phi_d.T @ y_d)
 
 
 def krr_loss(
