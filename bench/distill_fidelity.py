@@ -1,0 +1,179 @@
+"""Distillation fidelity (issue 3's offline benchmark): how well does a small memory stand in
+for a task's full expert data?
+
+For each task: collect scripted-expert transitions (with action noise), hold out 20% of the
+episodes, build memories of each size with each selection/distillation rule, train a freshly
+initialised CW policy network by behaviour cloning on the memory alone, and measure success in
+the environment and action error on held-out states. The same network trained on the full data
+is the reference. One JSON line per (task, method, size, seed), then a summary line.
+
+Usage: python bench/distill_fidelity.py --tasks window-close-v3,push-v3 --sizes 100,1000 \
+           --seeds 0 --episodes 500 --distill-iterations 100 --out results/distill_fidelity.jsonl
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+from pathlib import Path
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import numpy as np
+import torch
+
+from ecd_robot.distill.experience import DistillConfig, distill_experience
+from ecd_robot.distill.selection import herding, k_center_greedy, random_subset, standardise
+from ecd_robot.envs import ContinualWorldEnv
+from ecd_robot.envs.expert import ExpertDataset, collect_expert_data
+from ecd_robot.rl.networks import MultiHeadActor, NetworkSpec
+
+METHODS = ("random", "herding", "kcenter", "krr", "krr_frechet")
+
+
+def expert_data(task: str, episodes: int, noise: float, cache: Path) -> ExpertDataset:
+    path = cache / f"{task}-e{episodes}-n{noise}.npz"
+    if path.is_file():
+        return ExpertDataset.load(path)
+    data = collect_expert_data(task, episodes, noise=noise, seed=0)
+    data.save(path)
+    return data
+
+
+def build_memory(method, obs, action, size, seed, iterations):
+    rng = np.random.default_rng(seed)
+    if method == "random":
+        idx = random_subset(len(obs), size, rng)
+    elif method == "kcenter":
+        idx = k_center_greedy(standardise(np.concatenate([obs, action], 1)), size, rng)
+    elif method == "herding":
+        pool = random_subset(len(obs), min(len(obs), 20_000), rng)
+        idx = pool[herding(standardise(np.concatenate([obs, action], 1))[pool], size)]
+    else:
+        weight = 1.0 if method == "krr_frechet" else 0.0
+        cfg = DistillConfig(size=size, frechet_weight=weight, iterations=iterations, seed=seed)
+        result = distill_experience(obs, action, cfg)
+        return result.obs, result.action
+    return obs[idx], action[idx]
+
+
+def behaviour_clone(obs, action, seed, steps, batch=256):
+    torch.manual_seed(seed)
+    actor = MultiHeadActor(NetworkSpec(obs.shape[1], 4, 1))
+    optimizer = torch.optim.Adam(actor.parameters(), lr=1e-3)
+    x, y = torch.from_numpy(obs), torch.from_numpy(action)
+    head = torch.zeros(min(batch, len(x)), dtype=torch.long)
+    gen = torch.Generator().manual_seed(seed)
+    for _ in range(steps):
+        idx = torch.randint(0, len(x), (len(head),), generator=gen)
+        mu, _ = actor(x[idx], head)
+        loss = (torch.tanh(mu) - y[idx]).square().sum(-1).mean()
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+    return actor
+
+
+@torch.no_grad()
+def success_rate(actor, task, episodes, seed):
+    envs = [ContinualWorldEnv(task, seed=seed * 1000 + i) for i in range(episodes)]
+    obs = np.stack([env.reset() for env in envs])
+    head = torch.zeros(episodes, dtype=torch.long)
+    for _ in range(200):
+        mu, _ = actor(torch.from_numpy(obs), head)
+        actions = torch.tanh(mu).numpy()
+        for i, env in enumerate(envs):
+            obs[i] = env.step(actions[i]).obs
+    return float(np.mean([env.episode_success for env in envs]))
+
+
+@torch.no_grad()
+def action_error(actor, obs, action):
+    mu, _ = actor(torch.from_numpy(obs), torch.zeros(len(obs), dtype=torch.long))
+    return float((torch.tanh(mu) - torch.from_numpy(action)).square().sum(-1).mean())
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--tasks", default="window-close-v3,push-v3,faucet-close-v3,hammer-v3")
+    parser.add_argument("--sizes", default="100,500,1000")
+    parser.add_argument("--seeds", default="0,1,2")
+    parser.add_argument("--methods", default=",".join(METHODS))
+    parser.add_argument("--episodes", type=int, default=500)  # 1e5 transitions
+    parser.add_argument("--noise", type=float, default=0.1)
+    parser.add_argument("--distill-iterations", type=int, default=300)
+    parser.add_argument("--bc-steps", type=int, default=3000)
+    parser.add_argument("--eval-episodes", type=int, default=20)
+    parser.add_argument("--cache", type=Path, default=Path("data"))
+    parser.add_argument("--out", type=Path, required=True)
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    sizes = [int(s) for s in args.sizes.split(",")]
+    seeds = [int(s) for s in args.seeds.split(",")]
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    rows = []
+    with args.out.open("a") as sink:
+
+        def emit(row):
+            rows.append(row)
+            sink.write(json.dumps(row) + "\n")
+            sink.flush()
+            print(json.dumps(row), flush=True)
+
+        for task in args.tasks.split(","):
+            data = expert_data(task, args.episodes, args.noise, args.cache)
+            held_out = data.episode >= int(0.8 * args.episodes)
+            train_obs, train_act = data.obs[~held_out], data.action[~held_out]
+            test_obs, test_act = data.obs[held_out], data.action[held_out]
+            for seed in seeds:
+                t = time.perf_counter()
+                actor = behaviour_clone(train_obs, train_act, seed, args.bc_steps)
+                emit(
+                    {
+                        "task": task, "method": "full", "size": len(train_obs), "seed": seed,
+                        "success": success_rate(actor, task, args.eval_episodes, seed),
+                        "action_mse": action_error(actor, test_obs, test_act),
+                        "build_s": 0.0, "total_s": round(time.perf_counter() - t, 1),
+                        "expert_success": data.success_rate,
+                    }
+                )  # fmt: skip
+                for size in sizes:
+                    for method in args.methods.split(","):
+                        t = time.perf_counter()
+                        mem_obs, mem_act = build_memory(
+                            method, train_obs, train_act, size, seed, args.distill_iterations
+                        )
+                        build = time.perf_counter() - t
+                        actor = behaviour_clone(mem_obs, mem_act, seed, args.bc_steps)
+                        emit(
+                            {
+                                "task": task, "method": method, "size": size, "seed": seed,
+                                "success": success_rate(actor, task, args.eval_episodes, seed),
+                                "action_mse": action_error(actor, test_obs, test_act),
+                                "build_s": round(build, 1),
+                                "total_s": round(time.perf_counter() - t, 1),
+                            }
+                        )  # fmt: skip
+    summary: dict[str, dict[str, float]] = {}
+    for row in rows:
+        key = f"{row['method']}@{row['size'] if row['method'] != 'full' else 'all'}"
+        entry = summary.setdefault(key, {"success": [], "action_mse": []})
+        entry["success"].append(row["success"])
+        entry["action_mse"].append(row["action_mse"])
+    print(
+        json.dumps(
+            {
+                "bench": "distill_fidelity",
+                "args": {k: str(v) for k, v in vars(args).items()},
+                "mean": {
+                    k: {m: round(float(np.mean(v[m])), 4) for m in v} for k, v in summary.items()
+                },
+            }
+        )
+    )
+
+
+if __name__ == "__main__":
+    main()
