@@ -110,7 +110,7 @@ def test_resume_refuses_contradicting_settings(tmp_path):
 
 def test_sigterm_checkpoints_and_resume_finishes(tmp_path):
     out = tmp_path / "run"
-    args = [*TINY, "--steps-per-task", "3000", "--out", str(out)]
+    args = [*TINY, "--steps-per-task", "1500", "--out", str(out)]
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     proc = subprocess.Popen(
         [sys.executable, "-m", "cli", "train", *args],
@@ -128,13 +128,13 @@ def test_sigterm_checkpoints_and_resume_finishes(tmp_path):
     assert proc.returncode == 130, stderr
     assert "--resume" in stderr and "Traceback" not in stderr
     trainer_json = json.loads((out / "checkpoints" / "latest" / "trainer.json").read_text())
-    assert 0 < trainer_json["global_step"] < 6000 and not trainer_json["finished"]
+    assert 0 < trainer_json["global_step"] < 3000 and not trainer_json["finished"]
 
     result = invoke("train", "--resume", str(out))
     assert result.exit_code == 0, result.output
     rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
     steps = [r["step"] for r in rows]
-    assert steps == sorted(set(steps)) and steps[-1] == 6000  # no duplicated or lost rows
+    assert steps == sorted(set(steps)) and steps[-1] == 3000  # no duplicated or lost rows
 
 
 @pytest.mark.parametrize(
