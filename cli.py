@@ -229,23 +229,6 @@ def _print_summary(summary: dict[str, Any]) -> None:
         console.print(line)
 
 
-def _reference_aucs(references: list[Path] | None, tasks: tuple[str, ...]) -> list | None:
-    if not references:
-        return None
-    from ecd_robot.continual.metrics import reference_auc
-    from ecd_robot.continual.run_dir import RunDir
-
-    by_task: dict[str, list[float]] = {}
-    for ref in references:
-        run = RunDir.open(ref)
-        record = run.read_record()
-        if len(record["tasks"]) != 1:
-            raise ConfigError(f"reference run {ref} is not a single-task run")
-        steps = record["config"]["steps_per_task"]
-        by_task.setdefault(record["tasks"][0], []).append(reference_auc(run.read_metrics(), steps))
-    return [sum(by_task[t]) / len(by_task[t]) if t in by_task else None for t in tasks]
-
-
 @app.command()
 @handle_errors
 @_with_config_flags
@@ -265,6 +248,7 @@ def train(
     flags: dict[str, Any] | None = None,
 ) -> None:
     """Train a continual SAC agent on a task sequence (or resume an interrupted run)."""
+    from ecd_robot.continual.metrics import reference_aucs
     from ecd_robot.continual.run_dir import RunDir
     from ecd_robot.continual.trainer import Trainer
     from ecd_robot.envs import resolve_sequence
@@ -279,7 +263,7 @@ def train(
         run = RunDir.open(resume)
         saved = run.read_config()
         _check_resume_flags(saved, flags)
-        refs = _reference_aucs(reference, resolve_sequence(saved.sequence))
+        refs = reference_aucs(reference, resolve_sequence(saved.sequence))
         trainer = Trainer.resume(run, progress=view, reference_aucs=refs)
         if trainer.state.finished:
             console.print(f"{resume} has already finished; its summary:")
@@ -291,7 +275,7 @@ def train(
         tasks = resolve_sequence(config.sequence)
         if out is None:
             out = Path("runs") / f"{config.method}-s{config.seed}-{time.strftime('%Y%m%d-%H%M%S')}"
-        refs = _reference_aucs(reference, tasks)
+        refs = reference_aucs(reference, tasks)
         run = RunDir.create(out, config, tasks)
         console.print(f"run directory: {run.path}")
         trainer = Trainer(config, run, progress=view, reference_aucs=refs)
@@ -391,7 +375,7 @@ def summary(
     ] = None,
 ) -> None:
     """Recompute and print a run's Continual World metrics (forward transfer with references)."""
-    from ecd_robot.continual.metrics import summarize
+    from ecd_robot.continual.metrics import reference_aucs, summarize
     from ecd_robot.continual.run_dir import RunDir
 
     run = RunDir.open(run_path)
@@ -404,7 +388,7 @@ def summary(
     saved = json.loads(run.summary_path.read_text()) if run.summary_path.is_file() else {}
     kept = saved.get("buffer_size_per_task") or []
     sizes = {i: n for i, n in enumerate(kept) if n is not None}
-    result = summarize(rows, tasks, sizes, _reference_aucs(reference, tasks))
+    result = summarize(rows, tasks, sizes, reference_aucs(reference, tasks))
     result["method"] = record["config"]["method"]
     _print_summary(result)
 
@@ -465,32 +449,6 @@ def collect(
     )
 
 
-def _distill_source(path: Path, task_index: int | None) -> tuple[Any, Any, dict[str, Any]]:
-    """(obs, actions, description) from an expert dataset or a run's saved replay buffer."""
-    import numpy as np
-
-    from ecd_robot.errors import CheckpointError
-
-    if not path.is_file():
-        raise CheckpointError(f"source file {path} does not exist")
-    try:
-        with np.load(path, allow_pickle=False) as data:
-            files = set(data.files)
-            if not {"obs", "action"} <= files:
-                raise CheckpointError(f"{path} has no obs/action arrays: not a dataset or buffer")
-            obs, action = data["obs"], data["action"]
-            if "size" in files:  # a ReplayBuffer checkpoint (checkpoints/latest/buffer.npz)
-                size = int(data["size"])
-                obs, action, task = obs[:size], action[:size], data["task"][:size]
-                chosen = int(task.max()) if task_index is None and size else task_index
-                keep = task == chosen
-                obs, action = obs[keep], action[keep]
-                return obs, action, {"source": str(path), "task_index": chosen}
-    except (OSError, ValueError) as exc:
-        raise CheckpointError(f"source file {path} is corrupt: {exc}") from exc
-    return obs, action, {"source": str(path)}
-
-
 @app.command()
 @handle_errors
 def distill(
@@ -508,11 +466,11 @@ def distill(
     """Distill a task's experience into a small synthetic set (KRR + Frechet, Eqs. 1-5)."""
     import torch
 
-    from ecd_robot.distill.experience import DistillConfig, distill_experience
+    from ecd_robot.distill.experience import DistillConfig, distill_experience, load_source
 
     if out.exists():
         raise ConfigError(f"{out} exists; choose another --out")
-    obs, action, described = _distill_source(source, task_index)
+    obs, action, described = load_source(source, task_index)
     cfg = DistillConfig(
         size=size, frechet_weight=frechet_weight, iterations=iterations, seed=seed, init=init
     )

@@ -56,3 +56,19 @@ def test_bad_sources_fail_clearly():
         distill_experience(bad, action, DistillConfig(size=10))
     with pytest.raises(ConfigError, match="expected obs"):
         distill_experience(obs, action[:50], DistillConfig(size=10))
+
+
+def test_load_source_from_a_run_buffer(tmp_path):
+    from ecd_robot.distill.experience import load_source
+    from ecd_robot.rl.replay import ReplayBuffer
+
+    buf = ReplayBuffer(12, 4, capacity=10)
+    for i in range(6):
+        buf.add(np.full(12, i), np.zeros(4), 0.0, np.zeros(12), False, task=i // 3)
+    buf.save(tmp_path / "buffer.npz")
+    obs, action, described = load_source(tmp_path / "buffer.npz")
+    assert described["task_index"] == 1 and obs[:, 0].tolist() == [3, 4, 5]
+    obs, _, _ = load_source(tmp_path / "buffer.npz", task_index=0)
+    assert obs[:, 0].tolist() == [0, 1, 2]
+    with pytest.raises(ConfigError, match="task index 4"):
+        load_source(tmp_path / "buffer.npz", task_index=4)

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -114,3 +115,21 @@ def reference_auc(rows: Sequence[dict[str, Any]], steps: int) -> float:
     if not window:
         return float("nan")
     return float(np.mean([row["success"][0] for row in window]))
+
+
+def reference_aucs(references: Sequence[Path] | None, tasks: Sequence[str]) -> list | None:
+    """Per-task reference AUCs from single-task run directories (mean over runs of a task)."""
+    if not references:
+        return None
+    from ecd_robot.continual.run_dir import RunDir
+    from ecd_robot.errors import ConfigError
+
+    by_task: dict[str, list[float]] = {}
+    for ref in references:
+        run = RunDir.open(ref)
+        record = run.read_record()
+        if len(record["tasks"]) != 1:
+            raise ConfigError(f"reference run {ref} is not a single-task run")
+        steps = record["config"]["steps_per_task"]
+        by_task.setdefault(record["tasks"][0], []).append(reference_auc(run.read_metrics(), steps))
+    return [float(np.mean(by_task[t])) if t in by_task else None for t in tasks]

@@ -243,3 +243,30 @@ def distill_experience(
         "seconds": round(time.perf_counter() - started, 2),
     }
     return DistilledSet(final_obs.numpy(), final_action.numpy(), log)
+
+
+def load_source(path: Path, task_index: int | None = None) -> tuple[np.ndarray, np.ndarray, dict]:
+    """(obs, actions, description) from an expert dataset or a run's saved replay buffer.
+
+    A buffer (`checkpoints/latest/buffer.npz`) can hold several tasks: `task_index` picks one
+    (default: the last task in it).
+    """
+    if not Path(path).is_file():
+        raise CheckpointError(f"source file {path} does not exist")
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            files = set(data.files)
+            if not {"obs", "action"} <= files:
+                raise CheckpointError(f"{path} has no obs/action arrays: not a dataset or buffer")
+            obs, action = data["obs"], data["action"]
+            if "size" not in files:
+                return obs, action, {"source": str(path)}
+            size = int(data["size"])
+            obs, action, task = obs[:size], action[:size], data["task"][:size]
+    except (OSError, ValueError) as exc:
+        raise CheckpointError(f"source file {path} is corrupt: {exc}") from exc
+    chosen = int(task.max()) if task_index is None and size else task_index
+    keep = task == chosen
+    if not keep.any():
+        raise ConfigError(f"{path} holds no transitions of task index {chosen}")
+    return obs[keep], action[keep], {"source": str(path), "task_index": chosen}
