@@ -66,7 +66,7 @@ def test_load_source_from_a_run_buffer(tmp_path):
     for i in range(6):
         buf.add(np.full(12, i), np.zeros(4), 0.0, np.zeros(12), False, task=i // 3)
     buf.save(tmp_path / "buffer.npz")
-    obs, action, described = load_source(tmp_path / "buffer.npz")
+    obs, _, described = load_source(tmp_path / "buffer.npz")
     assert described["task_index"] == 1 and obs[:, 0].tolist() == [3, 4, 5]
     obs, _, _ = load_source(tmp_path / "buffer.npz", task_index=0)
     assert obs[:, 0].tolist() == [0, 1, 2]
