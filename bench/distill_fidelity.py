@@ -42,7 +42,7 @@ def expert_data(task: str, episodes: int, noise: float, cache: Path) -> ExpertDa
     return data
 
 
-def build_memory(method, obs, action, size, seed, iterations):
+def build_memory(method, obs, action, size, seed, iterations, init="random"):
     rng = np.random.default_rng(seed)
     if method == "random":
         idx = random_subset(len(obs), size, rng)
@@ -53,7 +53,9 @@ def build_memory(method, obs, action, size, seed, iterations):
         idx = pool[herding(standardise(np.concatenate([obs, action], 1))[pool], size)]
     else:
         weight = 1.0 if method == "krr_frechet" else 0.0
-        cfg = DistillConfig(size=size, frechet_weight=weight, iterations=iterations, seed=seed)
+        cfg = DistillConfig(
+            size=size, frechet_weight=weight, iterations=iterations, seed=seed, init=init
+        )
         result = distill_experience(obs, action, cfg)
         return result.obs, result.action
     return obs[idx], action[idx]
@@ -104,6 +106,7 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=500)  # 1e5 transitions
     parser.add_argument("--noise", type=float, default=0.1)
     parser.add_argument("--distill-iterations", type=int, default=300)
+    parser.add_argument("--init", default="random", help="distillation init: random | subset")
     parser.add_argument("--bc-steps", type=int, default=3000)
     parser.add_argument("--eval-episodes", type=int, default=20)
     parser.add_argument("--cache", type=Path, default=Path("data"))
@@ -143,13 +146,20 @@ def main() -> None:
                     for method in args.methods.split(","):
                         t = time.perf_counter()
                         mem_obs, mem_act = build_memory(
-                            method, train_obs, train_act, size, seed, args.distill_iterations
+                            method,
+                            train_obs,
+                            train_act,
+                            size,
+                            seed,
+                            args.distill_iterations,
+                            args.init,
                         )
                         build = time.perf_counter() - t
                         actor = behaviour_clone(mem_obs, mem_act, seed, args.bc_steps)
                         emit(
                             {
                                 "task": task, "method": method, "size": size, "seed": seed,
+                                "init": args.init if method.startswith("krr") else None,
                                 "success": success_rate(actor, task, args.eval_episodes, seed),
                                 "action_mse": action_error(actor, test_obs, test_act),
                                 "build_s": round(build, 1),
