@@ -43,7 +43,7 @@ def expert(task: str, episodes: int, noise: float, cache: Path) -> ExpertDataset
     return data
 
 
-def memory_states(method, data, size, seed, iterations) -> np.ndarray:
+def memory_states(method, data, size, seed, iterations, init="random") -> np.ndarray:
     rng = np.random.default_rng(seed)
     obs, action = data.obs, data.action
     if method == "full":
@@ -56,7 +56,9 @@ def memory_states(method, data, size, seed, iterations) -> np.ndarray:
         pool = random_subset(len(obs), min(len(obs), 20_000), rng)
         return obs[pool[herding(standardise(np.concatenate([obs, action], 1))[pool], size)]]
     weight = 1.0 if method == "ecd" else 0.0  # "krr": no Frechet term
-    cfg = DistillConfig(size=size, frechet_weight=weight, iterations=iterations, seed=seed)
+    cfg = DistillConfig(
+        size=size, frechet_weight=weight, iterations=iterations, seed=seed, init=init
+    )
     return distill_experience(obs, action, cfg).obs
 
 
@@ -104,7 +106,9 @@ def run_method(method, tasks, datasets, args) -> list[list[float]]:
             optimizer.step()
         started = time.perf_counter()
         if method != "finetune":
-            states = memory_states(method, data, args.size, args.seed + i, args.distill_iterations)
+            states = memory_states(
+                method, data, args.size, args.seed + i, args.distill_iterations, args.init
+            )
             s = torch.from_numpy(np.asarray(states, dtype=np.float32))
             t = torch.full((len(s),), i, dtype=torch.long)
             with torch.no_grad():
@@ -132,6 +136,7 @@ def main() -> None:
     parser.add_argument("--batch", type=int, default=128)
     parser.add_argument("--kl-weight", type=float, default=1.0)
     parser.add_argument("--distill-iterations", type=int, default=100)
+    parser.add_argument("--init", default="random", help="distillation init: random | subset")
     parser.add_argument("--eval-episodes", type=int, default=10)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--cache", type=Path, default=Path("data"))
