@@ -147,6 +147,16 @@ class TrainConfig:
                 f"method {self.method} completes distilled states in the env, which works on the "
                 "12-D cw12 layout only; use --obs-layout cw12"
             )
+        kept = {"pd": self.replay.memory_size, "coreset": self.replay.memory_size,
+                "icarl": self.replay.memory_size, "agem": self.replay.agem_memory_size,
+                "pd_krr": self.replay.memory_size, "ecd": self.replay.memory_size}  # fmt: skip
+        # Checked now, not after a whole task: distillation also holds out 5% for validation.
+        if self.method in kept and kept[self.method] > 0.95 * self.steps_per_task:
+            raise ConfigError(
+                f"method {self.method} keeps {kept[self.method]} transitions per task, more than "
+                f"a task of {self.steps_per_task} steps can supply (with 5% held out); lower "
+                "--memory-size / --agem-memory-size or raise --steps-per-task"
+            )
         if self.replay.frechet_weight < 0:
             raise ConfigError("replay.frechet_weight must be >= 0")
         if self.replay.kl_weight < 0:

@@ -161,6 +161,13 @@ def test_each_method_trains_two_tasks_end_to_end(tmp_path, name):
         assert np.isfinite(saved.next_obs).all() and np.abs(saved.obs - saved.next_obs).max() > 0
 
 
+def test_memory_larger_than_a_task_is_refused_up_front():
+    config = tiny_config(method="pd")
+    config.replay.memory_size = 5000
+    with pytest.raises(ConfigError, match="memory-size"):
+        config.validate()
+
+
 def test_distilled_methods_need_the_12d_layout():
     with pytest.raises(ConfigError, match="cw12"):
         tiny_config(method="ecd", obs_layout="full39").validate()
