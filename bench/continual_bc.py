@@ -26,56 +26,32 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import numpy as np
 import torch
 
+from ecd_robot.continual.evaluation import Evaluator
 from ecd_robot.distill.experience import DistillConfig, distill_experience
 from ecd_robot.distill.policy_distillation import distillation_loss
-from ecd_robot.distill.selection import herding, k_center_greedy, random_subset, standardise
-from ecd_robot.envs import ContinualWorldEnv, resolve_sequence
-from ecd_robot.envs.expert import ExpertDataset, collect_expert_data
+from ecd_robot.distill.selection import SELECTION_RULES, select_memory
+from ecd_robot.envs import resolve_sequence
+from ecd_robot.envs.expert import load_or_collect
 from ecd_robot.rl.networks import MultiHeadActor, NetworkSpec
 
 
-def expert(task: str, episodes: int, noise: float, cache: Path) -> ExpertDataset:
-    path = cache / f"{task}-e{episodes}-n{noise}.npz"
-    if path.is_file():
-        return ExpertDataset.load(path)
-    data = collect_expert_data(task, episodes, noise=noise, seed=0)
-    data.save(path)
-    return data
-
-
 def memory_states(method, data, size, seed, iterations, init="random") -> np.ndarray:
-    rng = np.random.default_rng(seed)
-    obs, action = data.obs, data.action
     if method == "full":
-        return obs
-    if method == "random":
-        return obs[random_subset(len(obs), size, rng)]
-    if method == "kcenter":
-        return obs[k_center_greedy(standardise(np.concatenate([obs, action], 1)), size, rng)]
-    if method == "herding":
-        pool = random_subset(len(obs), min(len(obs), 20_000), rng)
-        return obs[pool[herding(standardise(np.concatenate([obs, action], 1))[pool], size)]]
+        return data.obs
+    if method in SELECTION_RULES:
+        idx = select_memory(method, data.obs, data.action, size, np.random.default_rng(seed))
+        return data.obs[idx]
     weight = 1.0 if method == "ecd" else 0.0  # "krr": no Frechet term
     cfg = DistillConfig(
         size=size, frechet_weight=weight, iterations=iterations, seed=seed, init=init
     )
-    return distill_experience(obs, action, cfg).obs
+    return distill_experience(data.obs, data.action, cfg).obs
 
 
-@torch.no_grad()
 def evaluate(actor, tasks, episodes, seed) -> list[float]:
-    out = []
-    for i, task in enumerate(tasks):
-        envs = [ContinualWorldEnv(task, seed=seed * 7919 + 101 * i + k) for k in range(episodes)]
-        obs = np.stack([env.reset() for env in envs])
-        head = torch.full((episodes,), i, dtype=torch.long)
-        for _ in range(200):
-            mu, _ = actor(torch.from_numpy(obs), head)
-            actions = torch.tanh(mu).numpy()
-            for k, env in enumerate(envs):
-                obs[k] = env.step(actions[k]).obs
-        out.append(float(np.mean([env.episode_success for env in envs])))
-    return out
+    """Deterministic (tanh mu) success of every head on its task."""
+    evaluator = Evaluator(tasks, "cw12", n_stochastic=0, n_deterministic=episodes, workers=0)
+    return [r.success_deterministic for r in evaluator.evaluate(actor, seed)]
 
 
 def run_method(method, tasks, datasets, args) -> list[list[float]]:
@@ -146,7 +122,7 @@ def main() -> None:
     args.out.parent.mkdir(parents=True, exist_ok=True)
     tasks = resolve_sequence(args.sequence)
     started = time.perf_counter()
-    datasets = [expert(task, args.episodes, args.noise, args.cache) for task in tasks]
+    datasets = [load_or_collect(task, args.episodes, args.noise, args.cache) for task in tasks]
     summary = {}
     for method in args.methods.split(","):
         t = time.perf_counter()

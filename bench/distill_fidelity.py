@@ -24,41 +24,25 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import numpy as np
 import torch
 
+from ecd_robot.continual.evaluation import Evaluator
 from ecd_robot.distill.experience import DistillConfig, distill_experience
-from ecd_robot.distill.selection import herding, k_center_greedy, random_subset, standardise
-from ecd_robot.envs import ContinualWorldEnv
-from ecd_robot.envs.expert import ExpertDataset, collect_expert_data
+from ecd_robot.distill.selection import SELECTION_RULES, select_memory
+from ecd_robot.envs.expert import load_or_collect
 from ecd_robot.rl.networks import MultiHeadActor, NetworkSpec
 
 METHODS = ("random", "herding", "kcenter", "krr", "krr_frechet")
 
 
-def expert_data(task: str, episodes: int, noise: float, cache: Path) -> ExpertDataset:
-    path = cache / f"{task}-e{episodes}-n{noise}.npz"
-    if path.is_file():
-        return ExpertDataset.load(path)
-    data = collect_expert_data(task, episodes, noise=noise, seed=0)
-    data.save(path)
-    return data
-
-
 def build_memory(method, obs, action, size, seed, iterations, init="random"):
-    rng = np.random.default_rng(seed)
-    if method == "random":
-        idx = random_subset(len(obs), size, rng)
-    elif method == "kcenter":
-        idx = k_center_greedy(standardise(np.concatenate([obs, action], 1)), size, rng)
-    elif method == "herding":
-        pool = random_subset(len(obs), min(len(obs), 20_000), rng)
-        idx = pool[herding(standardise(np.concatenate([obs, action], 1))[pool], size)]
-    else:
-        weight = 1.0 if method == "krr_frechet" else 0.0
-        cfg = DistillConfig(
-            size=size, frechet_weight=weight, iterations=iterations, seed=seed, init=init
-        )
-        result = distill_experience(obs, action, cfg)
-        return result.obs, result.action
-    return obs[idx], action[idx]
+    if method in SELECTION_RULES:
+        idx = select_memory(method, obs, action, size, np.random.default_rng(seed))
+        return obs[idx], action[idx]
+    weight = 1.0 if method == "krr_frechet" else 0.0
+    cfg = DistillConfig(
+        size=size, frechet_weight=weight, iterations=iterations, seed=seed, init=init
+    )
+    result = distill_experience(obs, action, cfg)
+    return result.obs, result.action
 
 
 def behaviour_clone(obs, action, seed, steps, batch=256):
@@ -78,17 +62,10 @@ def behaviour_clone(obs, action, seed, steps, batch=256):
     return actor
 
 
-@torch.no_grad()
 def success_rate(actor, task, episodes, seed):
-    envs = [ContinualWorldEnv(task, seed=seed * 1000 + i) for i in range(episodes)]
-    obs = np.stack([env.reset() for env in envs])
-    head = torch.zeros(episodes, dtype=torch.long)
-    for _ in range(200):
-        mu, _ = actor(torch.from_numpy(obs), head)
-        actions = torch.tanh(mu).numpy()
-        for i, env in enumerate(envs):
-            obs[i] = env.step(actions[i]).obs
-    return float(np.mean([env.episode_success for env in envs]))
+    """Deterministic (tanh mu) success over `episodes` fresh initialisations."""
+    evaluator = Evaluator((task,), "cw12", n_stochastic=0, n_deterministic=episodes, workers=0)
+    return evaluator.evaluate(actor, seed)[0].success_deterministic
 
 
 @torch.no_grad()
@@ -126,7 +103,7 @@ def main() -> None:
             print(json.dumps(row), flush=True)
 
         for task in args.tasks.split(","):
-            data = expert_data(task, args.episodes, args.noise, args.cache)
+            data = load_or_collect(task, args.episodes, args.noise, args.cache)
             held_out = data.episode >= int(0.8 * args.episodes)
             train_obs, train_act = data.obs[~held_out], data.action[~held_out]
             test_obs, test_act = data.obs[held_out], data.action[held_out]

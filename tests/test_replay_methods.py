@@ -63,6 +63,12 @@ def test_selection_rules():
     herd_err = np.linalg.norm(data[herding(data, 20)].mean(0) - data.mean(0))
     rand_err = np.linalg.norm(data[random_subset(2000, 20, rng)].mean(0) - data.mean(0))
     assert herd_err < 0.2 * rand_err
+    from ecd_robot.distill.selection import select_memory
+
+    for rule in ("random", "herding", "kcenter"):
+        assert len(set(select_memory(rule, data, data[:, :4], 20, rng).tolist())) == 20
+    with pytest.raises(ConfigError, match="valid: random"):
+        select_memory("magic", data, data[:, :4], 20, rng)
     with pytest.raises(ConfigError, match="only 5"):
         random_subset(5, 10, rng)
     with pytest.raises(ConfigError, match="empty"):

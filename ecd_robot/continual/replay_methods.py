@@ -19,7 +19,7 @@ import torch
 from ecd_robot.continual.memory import MemoryBank, TaskMemory
 from ecd_robot.continual.methods import ContinualMethod, TaskContext
 from ecd_robot.distill.policy_distillation import distillation_loss
-from ecd_robot.distill.selection import herding, k_center_greedy, random_subset, standardise
+from ecd_robot.distill.selection import herding, random_subset, select_memory
 from ecd_robot.rl.replay import Batch
 from ecd_robot.rl.sac import SAC
 
@@ -136,8 +136,8 @@ class CoresetDistillation(MemoryMethod):
     name = "coreset"
 
     def select(self, arrays: dict[str, np.ndarray], ctx: TaskContext) -> np.ndarray:
-        features = standardise(np.concatenate([arrays["obs"], arrays["action"]], axis=1))
-        return np.sort(k_center_greedy(features, self.memory_size(), ctx.rng))
+        idx = select_memory("kcenter", arrays["obs"], arrays["action"], self.memory_size(), ctx.rng)
+        return np.sort(idx)
 
 
 class ICaRL(MemoryMethod):

@@ -62,3 +62,30 @@ def herding(features: np.ndarray, k: int) -> np.ndarray:
         available[i] = False
         running += x[i]
     return chosen
+
+
+SELECTION_RULES = ("random", "herding", "kcenter")
+
+
+def select_memory(
+    rule: str,
+    obs: np.ndarray,
+    action: np.ndarray,
+    size: int,
+    rng: np.random.Generator,
+    herding_pool: int = 20_000,
+) -> np.ndarray:
+    """Indices of `size` transitions chosen by a rule, in standardised [s; a] space.
+
+    Herding chooses from a random pool of `herding_pool` candidates (its cost is
+    pool x size x width).
+    """
+    if rule == "random":
+        return random_subset(len(obs), size, rng)
+    features = standardise(np.concatenate([obs, action], axis=1))
+    if rule == "kcenter":
+        return k_center_greedy(features, size, rng)
+    if rule == "herding":
+        pool = random_subset(len(obs), min(len(obs), max(herding_pool, size)), rng)
+        return pool[herding(features[pool], size)]
+    raise ConfigError(f"unknown selection rule {rule!r}; valid: {', '.join(SELECTION_RULES)}")

@@ -117,3 +117,15 @@ def collect_expert_data(
         "policy": type(policy).__name__,
     }
     return ExpertDataset(**arrays, episode_success=np.asarray(success, dtype=bool), meta=meta)
+
+
+def load_or_collect(
+    task_name: str, episodes: int, noise: float, cache: Path, seed: int = 0
+) -> ExpertDataset:
+    """The expert dataset for these settings, collected once and cached as an npz in `cache`."""
+    path = Path(cache) / f"{task_name}-e{episodes}-n{noise}-s{seed}.npz"
+    if path.is_file():
+        return ExpertDataset.load(path)
+    data = collect_expert_data(task_name, episodes, noise=noise, seed=seed)
+    data.save(path)
+    return data
