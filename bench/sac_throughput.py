@@ -6,6 +6,8 @@ Prints one JSON line:
 - flops_per_update: counted by torch's FlopCounterMode (GEMMs) for one real update;
 - gemm_gflops: the measured rate of the update's dominant GEMM (128x256 @ 256x256);
 - ceiling_updates_per_s = gemm rate / flops per update; ratio = update_per_s / ceiling;
+- gemm_only_ms_per_update: the update's own mm/addmm calls (same shapes and transpositions)
+  replayed alone, and gemm_share_of_update = that time x update_per_s;
 - env_steps_per_s: Meta-World v3 steps (random actions) through ContinualWorldEnv;
 - eval_episodes_per_s: 200-step evaluation episodes through the real Evaluator (workers given).
 
@@ -24,6 +26,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 import numpy as np
 import torch
+from torch.utils._python_dispatch import TorchDispatchMode
 from torch.utils.flop_counter import FlopCounterMode
 
 from ecd_robot.config import SACConfig, TrainConfig
@@ -49,6 +52,37 @@ def gemm_rate(repeats: int = 3000) -> float:
     return best
 
 
+class _RecordGemms(TorchDispatchMode):
+    """Records every mm/addmm of one update with its operands' shapes and strides."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.calls: list[tuple] = []
+
+    def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+        if func in (torch.ops.aten.mm.default, torch.ops.aten.addmm.default):
+            layout = [(a.shape, a.stride()) for a in args if isinstance(a, torch.Tensor)]
+            self.calls.append((func, layout))
+        return func(*args, **(kwargs or {}))
+
+
+def gemm_only_seconds(sac: SAC, batch, repeats: int = 20) -> float:
+    """Time of the update's own GEMMs alone (same shapes and transpositions), per update."""
+    with _RecordGemms() as recorder:
+        sac.update(batch)
+    operands = [
+        (func, [torch.empty_strided(shape, stride).normal_() for shape, stride in layout])
+        for func, layout in recorder.calls
+    ]
+    for func, tensors in operands:
+        func(*tensors)
+    t = time.perf_counter()
+    for _ in range(repeats):
+        for func, tensors in operands:
+            func(*tensors)
+    return (time.perf_counter() - t) / repeats
+
+
 def filled_buffer(rng: np.random.Generator) -> ReplayBuffer:
     buf = ReplayBuffer(12, 4, 20_000)
     for _ in range(20_000):
@@ -72,12 +106,13 @@ def kl_hooks(rng: np.random.Generator, sac: SAC) -> PolicyDistillation:
     return method
 
 
-def update_rate(updates: int) -> tuple[float, float, float]:
-    """(plain updates/s, FLOPs of one update, updates/s with the pd KL term), interleaved."""
+def update_rate(updates: int) -> tuple[float, float, float, float]:
+    """(plain updates/s, FLOPs of one update, updates/s with the pd KL term, GEMM-only s)."""
     rng = np.random.default_rng(0)
     sac = SAC(NetworkSpec(12, 4, 10), SACConfig())
     buf = filled_buffer(rng)
     hooks = kl_hooks(rng, sac)
+    gemm_s = gemm_only_seconds(sac, buf.sample(rng, 128, sac.device))
     with FlopCounterMode(display=False) as counter:
         sac.update(buf.sample(rng, 128, sac.device))
     for _ in range(30):
@@ -94,7 +129,7 @@ def update_rate(updates: int) -> tuple[float, float, float]:
             else:
                 plain += elapsed
     n = 3 * (updates // 3)
-    return n / plain, float(counter.get_total_flops()), n / with_kl
+    return n / plain, float(counter.get_total_flops()), n / with_kl, gemm_s
 
 
 def env_rate(steps: int) -> float:
@@ -129,7 +164,7 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     gemm = gemm_rate()
-    updates_per_s, flops, kl_updates_per_s = update_rate(args.updates)
+    updates_per_s, flops, kl_updates_per_s, gemm_s = update_rate(args.updates)
     ceiling = gemm / flops
     print(
         json.dumps(
@@ -141,6 +176,8 @@ def main() -> None:
                 "gemm_gflops": round(gemm / 1e9, 1),
                 "ceiling_updates_per_s": round(ceiling, 1),
                 "ratio_to_ceiling": round(updates_per_s / ceiling, 3),
+                "gemm_only_ms_per_update": round(gemm_s * 1e3, 2),
+                "gemm_share_of_update": round(gemm_s * updates_per_s, 3),
                 "update_per_s_with_kl": round(kl_updates_per_s, 1),
                 "kl_overhead": round(updates_per_s / kl_updates_per_s - 1.0, 3),
                 "env_steps_per_s": round(env_rate(args.env_steps), 1),
