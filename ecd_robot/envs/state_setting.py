@@ -54,12 +54,12 @@ class StateSetter:
         self.raw = self.env.raw
         self.model, self.data = self.raw.model, self.raw.data
         self.dofs = _object_dofs(self.model)
-        low = self.model.jnt_range[:, 0]
-        self._limited = self.model.jnt_limited.astype(bool)
-        self._ranges = {}
-        for j in range(self.model.njnt):
-            if self._limited[j] and int(self.model.jnt_qposadr[j]) in set(self.dofs.tolist()):
-                self._ranges[int(self.model.jnt_qposadr[j])] = (low[j], self.model.jnt_range[j, 1])
+        dof_set = set(self.dofs.tolist())
+        self._ranges = {  # limits of limited object joints, by qpos address
+            int(self.model.jnt_qposadr[j]): tuple(self.model.jnt_range[j])
+            for j in range(self.model.njnt)
+            if self.model.jnt_limited[j] and int(self.model.jnt_qposadr[j]) in dof_set
+        }
         self._pool_vecs, self._pool_obs = self._reset_pool(pool_size)
         self._search_weights = self._pool_search_weights()
 

@@ -95,8 +95,3 @@ class MultiHeadCritic(nn.Module):
     def forward(self, obs: torch.Tensor, action: torch.Tensor, task: torch.Tensor) -> torch.Tensor:
         out = self.head(self.trunk(torch.cat([obs, action], dim=-1)))
         return select_heads(out, task, 1).squeeze(-1)
-
-
-def head_parameter_names(module: nn.Module) -> list[str]:
-    """Names of the parameters that hold per-task heads (everything outside the trunk)."""
-    return [name for name, _ in module.named_parameters() if not name.startswith("trunk.")]
