@@ -74,6 +74,60 @@ def action_error(actor, obs, action):
     return float((torch.tanh(mu) - torch.from_numpy(action)).square().sum(-1).mean())
 
 
+def bench_task(task: str, args, sizes: list[int], seeds: list[int], done: set, emit) -> None:
+    """Every (seed, size, method) row of one task not already in `done`."""
+    data = load_or_collect(task, args.episodes, args.noise, args.cache)
+    held_out = data.episode >= int(0.8 * args.episodes)
+    train_obs, train_act = data.obs[~held_out], data.action[~held_out]
+    test_obs, test_act = data.obs[held_out], data.action[held_out]
+
+    def measure(method, size, seed, mem_obs, mem_act, build_s, started):
+        actor = behaviour_clone(mem_obs, mem_act, seed, args.bc_steps)
+        emit(
+            {
+                "task": task, "method": method, "size": size, "seed": seed,
+                "init": args.init if method.startswith("krr") else None,
+                "success": success_rate(actor, task, args.eval_episodes, seed),
+                "action_mse": action_error(actor, test_obs, test_act),
+                "build_s": round(build_s, 1),
+                "total_s": round(time.perf_counter() - started, 1),
+                "expert_success": data.success_rate,
+            }
+        )  # fmt: skip
+
+    for seed in seeds:
+        if (task, "full", "all", seed) not in done:
+            t = time.perf_counter()
+            measure("full", len(train_obs), seed, train_obs, train_act, 0.0, t)
+        for size in sizes:
+            for method in args.methods.split(","):
+                if (task, method, size, seed) in done:
+                    continue
+                t = time.perf_counter()
+                mem_obs, mem_act = build_memory(
+                    method, train_obs, train_act, size, seed, args.distill_iterations, args.init
+                )
+                measure(method, size, seed, mem_obs, mem_act, time.perf_counter() - t, t)
+
+
+def row_key(row: dict) -> tuple:
+    size = "all" if row["method"] == "full" else row["size"]
+    return row["task"], row["method"], size, row["seed"]
+
+
+def finished_rows(path: Path) -> list[dict]:
+    """Rows already in `path` (a truncated last line from a kill is dropped)."""
+    if not path.exists():
+        return []
+    rows = []
+    for line in path.read_text().splitlines():
+        try:
+            rows.append(json.loads(line))
+        except json.JSONDecodeError:
+            continue
+    return [r for r in rows if "task" in r]
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--tasks", default="window-close-v3,push-v3,faucet-close-v3,hammer-v3")
@@ -93,7 +147,8 @@ def main() -> None:
     sizes = [int(s) for s in args.sizes.split(",")]
     seeds = [int(s) for s in args.seeds.split(",")]
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    rows = []
+    rows = finished_rows(args.out)  # an interrupted benchmark resumes: finished rows are kept
+    done = {row_key(row) for row in rows}
     with args.out.open("a") as sink:
 
         def emit(row):
@@ -103,46 +158,7 @@ def main() -> None:
             print(json.dumps(row), flush=True)
 
         for task in args.tasks.split(","):
-            data = load_or_collect(task, args.episodes, args.noise, args.cache)
-            held_out = data.episode >= int(0.8 * args.episodes)
-            train_obs, train_act = data.obs[~held_out], data.action[~held_out]
-            test_obs, test_act = data.obs[held_out], data.action[held_out]
-            for seed in seeds:
-                t = time.perf_counter()
-                actor = behaviour_clone(train_obs, train_act, seed, args.bc_steps)
-                emit(
-                    {
-                        "task": task, "method": "full", "size": len(train_obs), "seed": seed,
-                        "success": success_rate(actor, task, args.eval_episodes, seed),
-                        "action_mse": action_error(actor, test_obs, test_act),
-                        "build_s": 0.0, "total_s": round(time.perf_counter() - t, 1),
-                        "expert_success": data.success_rate,
-                    }
-                )  # fmt: skip
-                for size in sizes:
-                    for method in args.methods.split(","):
-                        t = time.perf_counter()
-                        mem_obs, mem_act = build_memory(
-                            method,
-                            train_obs,
-                            train_act,
-                            size,
-                            seed,
-                            args.distill_iterations,
-                            args.init,
-                        )
-                        build = time.perf_counter() - t
-                        actor = behaviour_clone(mem_obs, mem_act, seed, args.bc_steps)
-                        emit(
-                            {
-                                "task": task, "method": method, "size": size, "seed": seed,
-                                "init": args.init if method.startswith("krr") else None,
-                                "success": success_rate(actor, task, args.eval_episodes, seed),
-                                "action_mse": action_error(actor, test_obs, test_act),
-                                "build_s": round(build, 1),
-                                "total_s": round(time.perf_counter() - t, 1),
-                            }
-                        )  # fmt: skip
+            bench_task(task, args, sizes, seeds, done, emit)
     summary: dict[str, dict[str, float]] = {}
     for row in rows:
         key = f"{row['method']}@{row['size'] if row['method'] != 'full' else 'all'}"
