@@ -1,0 +1,265 @@
+"""A simulated UR5e that behaves like the real controller behind ur_rtde's servoJ.
+
+Our MJCF at 2 ms physics steps. Like servoJ, each streamed target is followed with a lag of about
+`lookahead_time` (a first-order filter on the target, with its velocity fed forward to the joint
+servos so the filter, not the servo, sets the lag). Like the controller, it protective-stops on a
+collision (an arm link touching anything, or a contact force above the limit) and on a target it
+cannot follow (a joint step beyond what the joints can do in one period); a protective stop holds
+the arm and refuses commands until `clear_protective_stop` is called, which is a person's action.
+
+`FaultInjection` reproduces what goes wrong on a real network and host: latency spikes (the
+controller keeps running on the last target meanwhile), dropped cycles, a frozen state stream
+and a disconnect, so every safety path can be exercised in tests.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+from ecd_robot.drivers.base import (
+    DriverError,
+    ProtectiveStopError,
+    RobotState,
+    ServoSettings,
+    check_joint_target,
+)
+from ecd_robot.robot import ur5e_description as desc
+from ecd_robot.robot.kinematics import HOME_Q, load_mujoco_model
+from ecd_robot.robot.trajectory import JointTrajectory, TrajectoryLimits
+
+# Bodies whose contacts are a collision whatever the force (the gripper may touch objects).
+ARM_BODIES = ("base", *desc.LINK_NAMES)
+GRIPPER_BODIES = ("gripper", "finger_left", "finger_right")
+
+
+@dataclass
+class FaultInjection:
+    """Faults keyed by servo cycle index (the n-th `servo_joint` call, from 0)."""
+
+    latency_spikes: dict[int, float] = field(default_factory=dict)  # cycle -> extra seconds
+    dropped_cycles: set[int] = field(default_factory=set)  # commands lost on the way
+    freeze_state: tuple[int, int] | None = None  # [first, last] cycles serving a stale state
+    disconnect_at: int | None = None  # from this cycle on the link is gone
+
+
+class MujocoUR5eDriver:
+    """`RobotDriver` on our MuJoCo UR5e (or any scene containing it under the same names)."""
+
+    def __init__(
+        self,
+        settings: ServoSettings | None = None,
+        *,
+        model: mujoco.MjModel | None = None,
+        faults: FaultInjection | None = None,
+        max_contact_force: float = 150.0,  # N, a UR-like default collision-detection force
+        realtime: bool = False,
+        scene: Path | None = None,
+    ) -> None:
+        settings = settings if settings is not None else ServoSettings()
+        self.settings = settings
+        self.model = model if model is not None else load_mujoco_model(scene or desc.SCENE_PATH)
+        self.data = mujoco.MjData(self.model)
+        self.faults = faults or FaultInjection()
+        self.max_contact_force = max_contact_force
+        self.realtime = realtime
+        substeps = settings.period / self.model.opt.timestep
+        if abs(substeps - round(substeps)) > 1e-6 or round(substeps) < 1:
+            raise DriverError(
+                f"servo period {settings.period} s is not a multiple of the physics step "
+                f"{self.model.opt.timestep} s"
+            )
+        self._substeps = round(substeps)
+        m = self.model
+        self._qadr = np.array([m.joint(n).qposadr[0] for n in desc.JOINT_NAMES])
+        self._dadr = np.array([m.joint(n).dofadr[0] for n in desc.JOINT_NAMES])
+        self._act = np.array([m.actuator(n).id for n in desc.ACTUATOR_NAMES])
+        self._gripper_act = m.actuator("gripper").id
+        self._tcp = m.site("tcp").id
+        # Velocity feed-forward through the position servos: ctrl = q + (kv / kp) qd_target.
+        self._ff = np.array(desc.SERVO_KV) / np.array(desc.SERVO_KP)
+        self._arm_bodies = {m.body(n).id for n in ARM_BODIES}
+        self._robot_bodies = self._arm_bodies | {m.body(n).id for n in GRIPPER_BODIES}
+        # The joints move at most this far in one period; a bigger step is "cannot follow".
+        self._max_step = 2.0 * np.array(desc.JOINT_VELOCITY_LIMIT) * settings.period
+        self.connected = False
+        self.protective_stop = False
+        self.protective_stop_reason = ""
+        self.cycle = 0
+        self._gripper_closed = False
+        self._frozen: RobotState | None = None
+        self._reset_servo(HOME_Q)
+
+    # -- lifecycle -------------------------------------------------------------------------------
+    def connect(self) -> None:
+        """Start at the model's `home` keyframe (or HOME_Q), servos holding it."""
+        key = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_KEY, "home")
+        if key >= 0:
+            mujoco.mj_resetDataKeyframe(self.model, self.data, key)
+        else:
+            mujoco.mj_resetData(self.model, self.data)
+            self.data.qpos[self._qadr] = HOME_Q
+        mujoco.mj_forward(self.model, self.data)
+        self._reset_servo(self.data.qpos[self._qadr].copy())
+        self.connected, self.protective_stop, self.cycle = True, False, 0
+        self._wall_start = time.monotonic() - self.data.time
+
+    def disconnect(self) -> None:
+        self.stop()
+        self.connected = False
+
+    def __enter__(self) -> MujocoUR5eDriver:
+        self.connect()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+        self.disconnect()
+
+    def _require_link(self) -> None:
+        if not self.connected:
+            raise DriverError("the simulated UR5e is not connected; call connect() first")
+        if self.faults.disconnect_at is not None and self.cycle >= self.faults.disconnect_at:
+            self.connected = False
+            raise DriverError(f"lost the connection to the robot at cycle {self.cycle} (injected)")
+
+    # -- state -----------------------------------------------------------------------------------
+    def now(self) -> float:
+        return float(self.data.time)
+
+    def _state(self) -> RobotState:
+        pose = np.eye(4)
+        pose[:3, :3] = self.data.site_xmat[self._tcp].reshape(3, 3)
+        pose[:3, 3] = self.data.site_xpos[self._tcp]
+        return RobotState(
+            timestamp=float(self.data.time),
+            q=self.data.qpos[self._qadr].copy(),
+            qd=self.data.qvel[self._dadr].copy(),
+            tcp_pose=pose,
+            gripper_closed=self._gripper_closed,
+            protective_stop=self.protective_stop,
+            extra={"protective_stop_reason": self.protective_stop_reason},
+        )
+
+    def read_state(self) -> RobotState:
+        self._require_link()
+        frozen = self.faults.freeze_state
+        if frozen is not None and frozen[0] <= self.cycle <= frozen[1]:
+            if self._frozen is None:
+                self._frozen = self._state()
+            return self._frozen
+        self._frozen = None
+        return self._state()
+
+    # -- commands --------------------------------------------------------------------------------
+    def servo_joint(self, q: np.ndarray) -> None:
+        """Stream one target; the simulation advances one servo period."""
+        q = check_joint_target(q)
+        self._require_link()
+        if self.protective_stop:
+            raise ProtectiveStopError(
+                f"the robot is protective-stopped ({self.protective_stop_reason}); clear it "
+                "deliberately (clear_protective_stop) before streaming again"
+            )
+        cycle, self.cycle = self.cycle, self.cycle + 1
+        spike = self.faults.latency_spikes.get(cycle, 0.0)
+        if spike > 0:  # the controller keeps servoing the previous target meanwhile
+            self._advance(max(1, round(spike / self.settings.period)))
+        if cycle not in self.faults.dropped_cycles:
+            jump = float(np.abs(q - self._last_command).max())
+            if jump > self._max_step.max():
+                self._trip(f"joint target jumped {jump:.3f} rad in one period")
+                return
+            self._last_command = q
+        self._advance(1)
+
+    def idle(self) -> None:
+        """One servo period without a new target (the controller holds the last one)."""
+        self._require_link()
+        self._advance(1)
+
+    def _reset_servo(self, q: np.ndarray) -> None:
+        self._last_command = np.array(q, dtype=float)
+        self._servo_q = np.array(q, dtype=float)
+        self._servo_qd = np.zeros(6)
+
+    def _advance(self, periods: int) -> None:
+        alpha = 1.0 - math.exp(-self.settings.period / self.settings.lookahead_time)
+        for _ in range(periods):
+            if not self.protective_stop:
+                previous = self._servo_q.copy()
+                self._servo_q += alpha * (self._last_command - self._servo_q)
+                self._servo_qd = (self._servo_q - previous) / self.settings.period
+            self.data.ctrl[self._act] = self._servo_q + self._ff * self._servo_qd
+            for _ in range(self._substeps):
+                mujoco.mj_step(self.model, self.data)
+            if not self.protective_stop:
+                self._check_collision()
+        if self.realtime:
+            lag = self.data.time - (time.monotonic() - self._wall_start)
+            if lag > 0:
+                time.sleep(lag)
+
+    def _check_collision(self) -> None:
+        force = np.zeros(6)
+        for i in range(self.data.ncon):
+            contact = self.data.contact[i]
+            bodies = {self.model.geom_bodyid[contact.geom1], self.model.geom_bodyid[contact.geom2]}
+            if not bodies & self._robot_bodies or contact.dist > 0:
+                continue
+            mujoco.mj_contactForce(self.model, self.data, i, force)
+            if bodies & self._arm_bodies:
+                self._trip(f"arm collision (contact {self._contact_names(contact)})")
+                return
+            if abs(force[0]) > self.max_contact_force:
+                self._trip(f"contact force {abs(force[0]):.0f} N at {self._contact_names(contact)}")
+                return
+
+    def _contact_names(self, contact) -> str:
+        names = [
+            self.model.body(self.model.geom_bodyid[g]).name for g in (contact.geom1, contact.geom2)
+        ]
+        return " / ".join(names)
+
+    def _trip(self, reason: str) -> None:
+        """Protective stop: hold where the arm is now, refuse commands until cleared."""
+        self.protective_stop, self.protective_stop_reason = True, reason
+        self._servo_q = self.data.qpos[self._qadr].copy()
+        self._servo_qd = np.zeros(6)
+        self._last_command = self._servo_q.copy()
+
+    def clear_protective_stop(self) -> None:
+        """The person's action (the dashboard's unlockProtectiveStop); never called by ecd."""
+        self.protective_stop, self.protective_stop_reason = False, ""
+        self._reset_servo(self.data.qpos[self._qadr].copy())
+
+    def move_home(self, q_home: np.ndarray = HOME_Q) -> None:
+        """A planned joint move (like moveJ): a slow ruckig trajectory streamed to the servo."""
+        q_home = check_joint_target(q_home)
+        self._require_link()
+        limits = TrajectoryLimits(max_velocity=0.5, max_acceleration=0.5, max_jerk=5.0)
+        trajectory = JointTrajectory(self.data.qpos[self._qadr].copy(), self.now(), limits)
+        trajectory.set_target(q_home, self.now())
+        while True:
+            sample = trajectory.sample(self.now() + self.settings.period)
+            self.servo_joint(sample.position)
+            if sample.finished and np.abs(self.data.qpos[self._qadr] - q_home).max() < 1e-3:
+                return
+            if self.now() > trajectory.end_time + 5.0:
+                raise DriverError("move_home did not settle within 5 s of the planned duration")
+
+    def set_gripper(self, closed: bool) -> None:
+        self._require_link()
+        self._gripper_closed = bool(closed)
+        self.data.ctrl[self._gripper_act] = 0.0 if closed else desc.FINGER_TRAVEL
+
+    def stop(self) -> None:
+        """Like servoStop: hold the current position with zero velocity."""
+        if self.connected:
+            self._reset_servo(self.data.qpos[self._qadr].copy())
+            self._last_command = self._servo_q.copy()

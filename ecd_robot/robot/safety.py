@@ -1,0 +1,283 @@
+"""The safety layer: independent of the policy, in front of every driver.
+
+Three places are guarded. TCP targets (policy rate): NaN rejected with a stop, clipped into the
+workspace box, rate-limited per step. Joint commands (every servo cycle): joint-limit margins,
+joint velocity and acceleration caps, a TCP speed cap through forward kinematics. Measured state
+(every cycle): controller protective/emergency stop, a frozen state stream, tracking error, a TCP
+outside the workspace, stale targets (hold, then stop) and a watchdog on the loop itself.
+
+Every limit that acts appends a `SafetyEvent` with its reason. A stop latches: nothing here resets
+it except `acknowledge`, which a person must call (the CLI asks); a controller protective stop
+must also be cleared on the robot itself.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ecd_robot.errors import ConfigError
+from ecd_robot.robot.kinematics import JOINT_LOWER, JOINT_UPPER, dh_forward, tcp_from_tool0
+
+# Reachable with the tool pointing down (checked by the IK tests), in the UR base frame.
+WORKSPACE_LOW = (-0.40, 0.30, 0.02)
+WORKSPACE_HIGH = (0.15, 0.62, 0.40)
+
+
+@dataclass(frozen=True)
+class SafetyConfig:
+    workspace_low: tuple[float, float, float] = WORKSPACE_LOW
+    workspace_high: tuple[float, float, float] = WORKSPACE_HIGH
+    workspace_tolerance: float = 0.01  # m a *measured* TCP may be outside before a stop
+    max_target_step: float = 0.02  # m per TCP target (per policy step)
+    max_tcp_speed: float = 0.25  # m/s on the commanded stream
+    max_joint_velocity: float = 1.0  # rad/s
+    max_joint_acceleration: float = 3.0  # rad/s^2 (velocity change per cycle / dt)
+    joint_limit_margin: float = 0.1  # rad
+    max_joint_tracking_error: float = 0.15  # rad, commanded vs measured
+    max_tcp_tracking_error: float = 0.03  # m
+    tracking_error_duration: float = 0.2  # s the error must persist before a stop
+    stale_target_hold: float = 0.3  # s without a new target: hold the position
+    stale_target_stop: float = 1.0  # s without a new target: stop
+    stale_state_stop: float = 0.1  # s without a new robot state timestamp: stop
+    watchdog_timeout: float = 0.05  # s between loop cycles before a stop
+    dry_run: bool = False  # compute and log everything, send nothing
+
+    def __post_init__(self) -> None:
+        low, high = np.array(self.workspace_low), np.array(self.workspace_high)
+        if low.shape != (3,) or high.shape != (3,) or not (low < high).all():
+            raise ConfigError(f"workspace box must have low < high on x, y, z: {low} / {high}")
+        for name, value in vars(self).items():
+            if isinstance(value, float) and not value > 0:
+                raise ConfigError(f"safety {name} must be positive, got {value}")
+        if self.stale_target_hold >= self.stale_target_stop:
+            raise ConfigError("stale_target_hold must be shorter than stale_target_stop")
+
+
+@dataclass(frozen=True)
+class SafetyEvent:
+    time: float
+    rule: str  # e.g. "workspace", "tcp_speed", "tracking_error"
+    action: str  # clip | hold | stop
+    detail: str
+
+
+def tcp_position(q: np.ndarray) -> np.ndarray:
+    return tcp_from_tool0(dh_forward(q))[:3, 3]
+
+
+@dataclass
+class SafetyLayer:
+    cfg: SafetyConfig = field(default_factory=SafetyConfig)
+    on_event: Callable[[SafetyEvent], None] | None = None
+
+    def __post_init__(self) -> None:
+        self.events: list[SafetyEvent] = []
+        self.stopped = False
+        self.stop_reason = ""
+        self._low, self._high = np.array(self.cfg.workspace_low), np.array(self.cfg.workspace_high)
+        self._q_lower = JOINT_LOWER + self.cfg.joint_limit_margin
+        self._q_upper = JOINT_UPPER - self.cfg.joint_limit_margin
+        self._last_q: np.ndarray | None = None
+        self._last_qd = np.zeros(6)
+        self._last_tcp: np.ndarray | None = None
+        self._last_command_time: float | None = None
+        self._last_target_time: float | None = None
+        self._last_tick: float | None = None
+        self._last_state_stamp: tuple[float, float] | None = None  # (stamp, when first seen)
+        self._tracking_since: float | None = None
+        self.holding = False
+
+    # -- events -------------------------------------------------------------------------------
+    def _event(self, now: float, rule: str, action: str, detail: str) -> None:
+        event = SafetyEvent(now, rule, action, detail)
+        self.events.append(event)
+        if self.on_event is not None:
+            self.on_event(event)
+
+    def trigger_stop(self, now: float, rule: str, detail: str) -> None:
+        """Latch a stop (once); the loop must stop the driver and send nothing more."""
+        if not self.stopped:
+            self.stopped, self.stop_reason = True, f"{rule}: {detail}"
+            self._event(now, rule, "stop", detail)
+
+    def acknowledge(self, now: float, who: str) -> None:
+        """A person clears the latched stop; the motion state restarts from scratch."""
+        self._event(now, "acknowledge", "clear", f"stop cleared by {who} ({self.stop_reason})")
+        self.stopped, self.stop_reason = False, ""
+        self._last_q = self._last_tcp = self._last_command_time = None
+        self._last_tick = self._last_target_time = self._tracking_since = None
+        self._last_state_stamp = None
+        self._last_qd = np.zeros(6)
+
+    def clip_to_workspace(self, p: np.ndarray) -> np.ndarray:
+        return np.clip(p, self._low, self._high)
+
+    # -- TCP targets ----------------------------------------------------------------------------
+    def guard_target(
+        self, p_target: np.ndarray, p_previous: np.ndarray, now: float
+    ) -> np.ndarray | None:
+        """A safe TCP target: finite, in the workspace, at most max_target_step from the last."""
+        p = np.asarray(p_target, dtype=float)
+        if p.shape != (3,) or not np.isfinite(p).all():
+            self.trigger_stop(
+                now, "invalid_target", f"TCP target {p_target!r} is not 3 finite numbers"
+            )
+            return None
+        self._last_target_time = now
+        clipped = np.clip(p, self._low, self._high)
+        if np.any(clipped != p):
+            self._event(
+                now,
+                "workspace",
+                "clip",
+                f"target {np.round(p, 4)} clipped to {np.round(clipped, 4)}",
+            )
+        step = clipped - np.asarray(p_previous, dtype=float)
+        distance = float(np.linalg.norm(step))
+        if distance > self.cfg.max_target_step:
+            clipped = p_previous + step * (self.cfg.max_target_step / distance)
+            self._event(
+                now,
+                "target_step",
+                "clip",
+                f"target step {distance:.4f} m capped to {self.cfg.max_target_step} m",
+            )
+        return clipped
+
+    def input_status(self, now: float) -> str:
+        """'ok', 'hold' (targets stale: keep still) or 'stop' (targets gone)."""
+        if self._last_target_time is None:
+            return "ok"
+        age = now - self._last_target_time
+        if age > self.cfg.stale_target_stop:
+            self.trigger_stop(now, "stale_target", f"no TCP target for {age:.2f} s")
+            return "stop"
+        if age > self.cfg.stale_target_hold:
+            if not self.holding:
+                self._event(now, "stale_target", "hold", f"no TCP target for {age:.2f} s: holding")
+            self.holding = True
+            return "hold"
+        self.holding = False
+        return "ok"
+
+    # -- joint commands -------------------------------------------------------------------------
+    def guard_command(self, q: np.ndarray, now: float) -> np.ndarray | None:
+        """The joint command actually allowed this cycle, or None once stopped."""
+        if self.stopped:
+            return None
+        q = np.asarray(q, dtype=float)
+        if q.shape != (6,) or not np.isfinite(q).all():
+            self.trigger_stop(
+                now, "invalid_command", f"joint command {q!r} is not 6 finite numbers"
+            )
+            return None
+        safe = np.clip(q, self._q_lower, self._q_upper)
+        if np.any(safe != q):
+            joints = np.flatnonzero(safe != q).tolist()
+            self._event(now, "joint_limit", "clip", f"joints {joints} clipped to the limit margin")
+        if self._last_q is not None:
+            safe = self._cap_motion(safe, now)
+        self._remember(safe, now)
+        return safe
+
+    def _cap_motion(self, q: np.ndarray, now: float) -> np.ndarray:
+        dt = max(now - self._last_command_time, 1e-4)
+        step = q - self._last_q
+        # Joint speed, then acceleration (the velocity change), then TCP speed: each only shrinks.
+        scale = min(1.0, self.cfg.max_joint_velocity * dt / max(np.abs(step).max(), 1e-12))
+        if scale < 1.0:
+            self._event(
+                now,
+                "joint_velocity",
+                "clip",
+                f"joint speed {np.abs(step).max() / dt:.3f} rad/s capped",
+            )
+        qd = step * scale / dt
+        dv = qd - self._last_qd
+        max_dv = self.cfg.max_joint_acceleration * dt
+        if np.abs(dv).max() > max_dv:
+            qd = self._last_qd + dv * (max_dv / np.abs(dv).max())
+            self._event(
+                now,
+                "joint_acceleration",
+                "clip",
+                f"joint acceleration {np.abs(dv).max() / dt:.2f} rad/s^2 capped",
+            )
+        capped = self._last_q + qd * dt
+        tcp_step = tcp_position(capped) - self._last_tcp
+        speed = float(np.linalg.norm(tcp_step)) / dt
+        if speed > self.cfg.max_tcp_speed:
+            capped = self._last_q + (capped - self._last_q) * (self.cfg.max_tcp_speed / speed)
+            self._event(
+                now,
+                "tcp_speed",
+                "clip",
+                f"TCP speed {speed:.3f} m/s capped to {self.cfg.max_tcp_speed}",
+            )
+        return capped
+
+    def _remember(self, q: np.ndarray, now: float) -> None:
+        if self._last_q is not None:
+            self._last_qd = (q - self._last_q) / max(now - self._last_command_time, 1e-4)
+        self._last_q, self._last_tcp, self._last_command_time = q, tcp_position(q), now
+
+    def rebase(self, q: np.ndarray, now: float) -> None:
+        """Continue from q at rest (after a planned move the layer did not stream)."""
+        self._last_q, self._last_tcp, self._last_command_time = q.copy(), tcp_position(q), now
+        self._last_qd = np.zeros(6)
+
+    # -- measured state and the loop ------------------------------------------------------------
+    def tick(self, now: float) -> None:
+        """Called once per loop cycle; a gap longer than the watchdog timeout stops."""
+        if self._last_tick is not None and now - self._last_tick > self.cfg.watchdog_timeout:
+            self.trigger_stop(
+                now, "watchdog", f"control loop silent for {now - self._last_tick:.3f} s"
+            )
+        self._last_tick = now
+
+    def check_state(self, state, q_commanded: np.ndarray | None, now: float) -> None:
+        """Stops on controller stops, a frozen state stream, tracking error, TCP out of the box."""
+        if state.protective_stop or state.emergency_stop:
+            kind = "protective" if state.protective_stop else "emergency"
+            self.trigger_stop(now, "controller_stop", f"the controller reports a {kind} stop")
+        elif not state.program_running:
+            self.trigger_stop(now, "controller_stop", "the controller stopped executing commands")
+        if self._last_state_stamp is None or state.timestamp != self._last_state_stamp[0]:
+            self._last_state_stamp = (state.timestamp, now)
+        elif now - self._last_state_stamp[1] > self.cfg.stale_state_stop:
+            self.trigger_stop(
+                now,
+                "stale_state",
+                f"robot state frozen for {now - self._last_state_stamp[1]:.3f} s",
+            )
+        outside = np.maximum(self._low - state.tcp_position, state.tcp_position - self._high).max()
+        if outside > self.cfg.workspace_tolerance:
+            self.trigger_stop(
+                now,
+                "workspace",
+                f"measured TCP {np.round(state.tcp_position, 4)} is {outside:.3f} m outside",
+            )
+        if q_commanded is not None:
+            self._check_tracking(state, q_commanded, now)
+
+    def _check_tracking(self, state, q_commanded: np.ndarray, now: float) -> None:
+        joint_error = float(np.abs(q_commanded - state.q).max())
+        tcp_error = float(np.linalg.norm(tcp_position(q_commanded) - state.tcp_position))
+        if (
+            joint_error <= self.cfg.max_joint_tracking_error
+            and tcp_error <= self.cfg.max_tcp_tracking_error
+        ):
+            self._tracking_since = None
+            return
+        if self._tracking_since is None:
+            self._tracking_since = now
+        elif now - self._tracking_since >= self.cfg.tracking_error_duration:
+            self.trigger_stop(
+                now,
+                "tracking_error",
+                f"joint error {joint_error:.3f} rad, TCP error {tcp_error:.4f} m "
+                f"for {now - self._tracking_since:.2f} s",
+            )
