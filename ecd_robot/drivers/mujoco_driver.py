@@ -4,7 +4,7 @@ Our MJCF at 2 ms physics steps. Like servoJ, each streamed target is followed wi
 `lookahead_time` (a first-order filter on the target, with its velocity fed forward to the joint
 servos so the filter, not the servo, sets the lag). Like the controller, it protective-stops on a
 collision (an arm link touching anything, or a contact force above the limit) and on a target it
-cannot follow (a joint step beyond what the joints can do in one period); a protective stop holds
+cannot follow (one that needs more than the joints' speed limit); a protective stop holds
 the arm and refuses commands until `clear_protective_stop` is called, which is a person's action.
 
 `FaultInjection` reproduces what goes wrong on a real network and host: latency spikes (the
@@ -85,8 +85,7 @@ class MujocoUR5eDriver:
         self._ff = np.array(desc.SERVO_KV) / np.array(desc.SERVO_KP)
         self._arm_bodies = {m.body(n).id for n in ARM_BODIES}
         self._robot_bodies = self._arm_bodies | {m.body(n).id for n in GRIPPER_BODIES}
-        # The joints move at most this far in one period; a bigger step is "cannot follow".
-        self._max_step = 2.0 * np.array(desc.JOINT_VELOCITY_LIMIT) * settings.period
+        self._joint_speed_limit = np.array(desc.JOINT_VELOCITY_LIMIT)
         self.connected = False
         self.protective_stop = False
         self.protective_stop_reason = ""
@@ -171,10 +170,6 @@ class MujocoUR5eDriver:
         if spike > 0:  # the controller keeps servoing the previous target meanwhile
             self._advance(max(1, round(spike / self.settings.period)))
         if cycle not in self.faults.dropped_cycles:
-            jump = float(np.abs(q - self._last_command).max())
-            if jump > self._max_step.max():
-                self._trip(f"joint target jumped {jump:.3f} rad in one period")
-                return
             self._last_command = q
         self._advance(1)
 
@@ -195,6 +190,9 @@ class MujocoUR5eDriver:
                 previous = self._servo_q.copy()
                 self._servo_q += alpha * (self._last_command - self._servo_q)
                 self._servo_qd = (self._servo_q - previous) / self.settings.period
+                speed = float(np.abs(self._servo_qd / self._joint_speed_limit).max())
+                if speed > 1.0:  # a target the arm cannot follow: the controller's own stop
+                    self._trip(f"target needs {speed:.1f}x the joint speed limit")
             self.data.ctrl[self._act] = self._servo_q + self._ff * self._servo_qd
             for _ in range(self._substeps):
                 mujoco.mj_step(self.model, self.data)

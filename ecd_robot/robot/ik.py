@@ -52,6 +52,7 @@ class IkStep:
     q_cmd: np.ndarray  # the new commanded arm configuration
     position_error: float  # m, |target - TCP(q_cmd)|
     resynced: bool  # the commanded configuration was reset to the measured one
+    blocked: bool = False  # the step would have brought the gripper too close to the table
 
 
 class TcpIk:
@@ -68,12 +69,13 @@ class TcpIk:
         )
         self.posture_task = mink.PostureTask(self.model, cost=cfg.posture_cost)
         self.posture_task.set_target(HOME_Q)
+        self._clearance, self._table = self._clearance_geoms(), self.model.geom("table").id
         self.limits = [
             mink.ConfigurationLimit(self.model, min_distance_from_limits=cfg.limit_margin),
             mink.VelocityLimit(self.model, dict.fromkeys(desc.JOINT_NAMES, cfg.max_joint_velocity)),
             mink.CollisionAvoidanceLimit(
                 self.model,
-                [(self._clearance_geoms(), ["table"])],
+                [(self._clearance, [self._table])],
                 minimum_distance_from_collisions=cfg.table_clearance,
                 collision_detection_distance=cfg.table_clearance + 0.05,
             ),
@@ -120,9 +122,25 @@ class TcpIk:
             damping=1e-3,
             limits=self.limits,
         )
+        q_before, clearance_before = self.q_cmd, self.table_clearance()
         self.configuration.integrate_inplace(velocity, self.cfg.dt)
+        # The QP's collision constraint is first order: against an unreachable target below the
+        # table a rotating fingertip creeps through it. A step that ends below the clearance and
+        # closer than before is refused, so the IK stops at the boundary instead.
+        clearance = self.table_clearance()
+        blocked = clearance < self.cfg.table_clearance - 1e-3 and clearance < clearance_before
+        if blocked:
+            self.configuration.update(q_before)
         error = float(np.linalg.norm(self.tcp_position() - p_target))
-        return IkStep(self.q_cmd, error, resynced)
+        return IkStep(self.q_cmd, error, resynced, blocked)
+
+    def table_clearance(self) -> float:
+        """Smallest distance (m) between the clearance geoms and the table (capped at 0.1)."""
+        data, fromto = self.configuration.data, np.empty(6)
+        return min(
+            mujoco.mj_geomDistance(self.model, data, g, self._table, 0.1, fromto)
+            for g in self._clearance
+        )
 
     def solve(self, p_target: np.ndarray, tolerance: float = 1e-4, max_steps: int = 2000) -> IkStep:
         """Iterate `step` until the TCP is within `tolerance` of p_target (or max_steps)."""

@@ -1,0 +1,522 @@
+"""The real UR5e over ur_rtde 1.6.5: `RTDEReceiveInterface` for state, `RTDEControlInterface` for
+servoJ/moveJ and the watchdog, `RTDEIOInterface` for a digital-output gripper.
+
+The library is imported only inside `connect`, so this module (and the tests, which inject the
+double in `tests/rtde_double.py`) never needs it. Protective stops are never reset from here: UR
+requires a person to acknowledge them (deployment reference §1.3).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import socket
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from ecd_robot.drivers.base import (
+    DriverError,
+    ProtectiveStopError,
+    RobotState,
+    ServoSettings,
+    check_joint_target,
+)
+
+log = logging.getLogger(__name__)
+
+RTDE_PORT = 30004
+FLAG_UPLOAD_SCRIPT = 1  # rtde_control.RTDEControlInterface.FLAG_UPLOAD_SCRIPT, the library default
+
+# getRobotMode numbering (ur_rtde docstring).
+ROBOT_MODES = {
+    -1: "NO_CONTROLLER",
+    0: "DISCONNECTED",
+    1: "CONFIRM_SAFETY",
+    2: "BOOTING",
+    3: "POWER_OFF",
+    4: "POWER_ON",
+    5: "IDLE",
+    6: "BACKDRIVE",
+    7: "RUNNING",
+    8: "UPDATING_FIRMWARE",
+}
+ROBOT_MODE_RUNNING = 7
+
+# getSafetyMode numbering: ur_rtde does not document it; these are the RTDE `safety_mode` values
+# of UR's RTDE guide (1 NORMAL, 3 PROTECTIVE_STOP, 7 ROBOT_EMERGENCY_STOP as in the reference).
+SAFETY_MODES = {
+    1: "NORMAL",
+    2: "REDUCED",
+    3: "PROTECTIVE_STOP",
+    4: "RECOVERY",
+    5: "SAFEGUARD_STOP",
+    6: "SYSTEM_EMERGENCY_STOP",
+    7: "ROBOT_EMERGENCY_STOP",
+    8: "VIOLATION",
+    9: "FAULT",
+    10: "VALIDATE_JOINT_ID",
+    11: "UNDEFINED_SAFETY_MODE",
+    12: "AUTOMATIC_MODE_SAFEGUARD_STOP",
+    13: "SYSTEM_THREE_POSITION_ENABLING_STOP",
+}
+SAFETY_MODE_NORMAL = 1
+SAFETY_MODE_PROTECTIVE_STOP = 3
+
+# pybind11 turns the library's std::runtime_error into RuntimeError and its argument range checks
+# (std::range_error, e.g. a servo gain outside [100, 2000]) into ValueError.
+LIBRARY_ERRORS = (RuntimeError, ValueError)
+
+PROTECTIVE_STOP_ADVICE = (
+    "clear the protective stop on the teach pendant once the cause is understood; "
+    "ecd never resets it automatically"
+)
+CHECK_NETWORK = (
+    "check the robot's IP address, that this computer is on the robot's network, that the robot "
+    "is powered on, and that the teach pendant is in Remote Control mode"
+)
+
+
+def mode_name(table: dict[int, str], mode: int) -> str:
+    return f"{table.get(mode, 'UNKNOWN')} ({mode})"
+
+
+def pose_to_matrix(pose: list[float] | np.ndarray) -> np.ndarray:
+    """UR pose (x, y, z, rx, ry, rz; rotation as an axis-angle vector) as a 4x4 transform."""
+    pose = np.asarray(pose, dtype=float)
+    if pose.shape != (6,):
+        raise DriverError(f"TCP pose from the robot must have 6 values, got shape {pose.shape}")
+    r = pose[3:]
+    theta = float(np.linalg.norm(r))
+    k = r / theta if theta > 1e-12 else r
+    skew = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
+    t = np.eye(4)
+    if theta > 1e-12:  # Rodrigues' formula
+        t[:3, :3] += math.sin(theta) * skew + (1.0 - math.cos(theta)) * (skew @ skew)
+    else:  # first order is exact to machine precision here
+        t[:3, :3] += skew
+    t[:3, 3] = pose[:3]
+    return t
+
+
+class RtdeUR5eDriver:
+    """`RobotDriver` for a UR5e (e-Series) controller over ur_rtde."""
+
+    def __init__(
+        self,
+        host: str,
+        settings: ServoSettings = ServoSettings(),  # noqa: B008 - frozen, so sharing is safe
+        *,
+        port: int = RTDE_PORT,
+        watchdog_hz: float = 20.0,
+        connect_timeout: float = 2.0,
+        gripper_output: int | None = 0,
+        program_check_every: int = 50,
+        probe: bool | None = None,
+        control_flags: int = FLAG_UPLOAD_SCRIPT,
+        control_factory: Callable[..., Any] | None = None,
+        receive_factory: Callable[..., Any] | None = None,
+        io_factory: Callable[..., Any] | None = None,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        """`port` is only the reachability probe's (ur_rtde always uses 30004); `probe=None`
+        probes only when the real library is used (no factory injected)."""
+        if not watchdog_hz > 0:
+            raise DriverError(f"watchdog_hz must be positive, got {watchdog_hz}")
+        if program_check_every < 1:
+            raise DriverError(f"program_check_every must be >= 1, got {program_check_every}")
+        self.host = host
+        self.settings = settings
+        self.port = port
+        self.watchdog_hz = watchdog_hz
+        self.connect_timeout = connect_timeout
+        self.gripper_output = gripper_output
+        self.program_check_every = program_check_every
+        self.control_flags = control_flags
+        injected = control_factory or receive_factory or io_factory
+        self.probe = probe if probe is not None else not injected
+        self._factories = (control_factory, receive_factory, io_factory)
+        self._clock = clock
+        self._control: Any = None
+        self._receive: Any = None
+        self._io: Any = None
+        self._last_state: RobotState | None = None
+        self._reads = 0
+        self._program_running = False
+        self._servoing = False
+        self._gripper_closed = False
+
+    # -- connection -------------------------------------------------------------------------
+
+    @property
+    def connected(self) -> bool:
+        return self._receive is not None and self._control is not None
+
+    def connect(self) -> None:
+        """Probe, open receive, check modes, open control, arm the watchdog (no-op if open)."""
+        if self.connected:
+            return
+        if self.probe:
+            self._probe()
+        control_factory, receive_factory, _ = self._default_factories()
+        try:
+            self._receive = self._call(
+                receive_factory,
+                self.host,
+                what="open the RTDE receive interface",
+                hint=CHECK_NETWORK,
+            )
+            self._check_modes()
+            self._control = self._call(
+                control_factory,
+                self.host,
+                1.0 / self.settings.period,  # waitPeriod paces one period of this frequency
+                self.control_flags,
+                what="start the ur_rtde control script",
+                hint=CHECK_NETWORK + ", and that no other program or popup holds the controller",
+            )
+            self._check_program("after uploading the ur_rtde control script")
+            # Arm the dead-man switch before any motion command (ur_rtde: right after construction).
+            if not self._call(self._control.setWatchdog, self.watchdog_hz, what="set the watchdog"):
+                raise DriverError(f"robot at {self.host} refused setWatchdog({self.watchdog_hz})")
+            self._program_running = True
+            self.read_state()
+        except BaseException:
+            self._teardown()
+            raise
+
+    def _probe(self) -> None:
+        """A plain TCP connect: a wrong address fails within `connect_timeout`, clearly."""
+        where = f"{self.host}:{self.port}"
+        try:
+            with socket.create_connection((self.host, self.port), timeout=self.connect_timeout):
+                pass
+        except TimeoutError as exc:
+            raise DriverError(
+                f"no answer from the robot's RTDE port {where} within {self.connect_timeout:g} s; "
+                f"{CHECK_NETWORK}"
+            ) from exc
+        except ConnectionRefusedError as exc:
+            raise DriverError(
+                f"{where} refused the connection: something answers at {self.host} but it is "
+                f"not a running UR controller's RTDE server; {CHECK_NETWORK}"
+            ) from exc
+        except OSError as exc:
+            raise DriverError(
+                f"cannot reach the robot at {where} ({exc}); {CHECK_NETWORK}"
+            ) from exc
+
+    def _default_factories(
+        self,
+    ) -> tuple[Callable[..., Any], Callable[..., Any], Callable[..., Any]]:
+        control, receive, io = self._factories
+        if control and receive and io:
+            return control, receive, io
+        try:  # lazily, so that importing this module never needs ur_rtde
+            import rtde_control
+            import rtde_io
+            import rtde_receive
+        except ImportError as exc:
+            raise DriverError(
+                f"ur_rtde is not installed ({exc}); install `ur_rtde==1.6.5` to drive the real arm"
+            ) from exc
+        return (
+            control or rtde_control.RTDEControlInterface,
+            receive or rtde_receive.RTDEReceiveInterface,
+            io or rtde_io.RTDEIOInterface,
+        )
+
+    def _call(self, fn: Callable[..., Any], *args: Any, what: str, hint: str = "") -> Any:
+        """Call into ur_rtde, turning its exceptions into a DriverError naming the host."""
+        try:
+            return fn(*args)
+        except LIBRARY_ERRORS as exc:
+            hint = f"; {hint}" if hint else ""
+            raise DriverError(f"could not {what} on the robot at {self.host}: {exc}{hint}") from exc
+
+    def _check_modes(self) -> None:
+        """Refuse a robot that is e-stopped, protective-stopped, not RUNNING or not NORMAL."""
+        receive = self._receive
+        e_stop = self._call(receive.isEmergencyStopped, what="read the emergency-stop state")
+        p_stop = self._call(receive.isProtectiveStopped, what="read the protective-stop state")
+        robot_mode = self._call(receive.getRobotMode, what="read the robot mode")
+        safety_mode = self._call(receive.getSafetyMode, what="read the safety mode")
+        modes = (
+            f"robot mode {mode_name(ROBOT_MODES, robot_mode)}, "
+            f"safety mode {mode_name(SAFETY_MODES, safety_mode)}"
+        )
+        if e_stop:
+            raise DriverError(
+                f"robot at {self.host} is emergency-stopped ({modes}); release the emergency stop, "
+                "then power on and release the brakes on the teach pendant"
+            )
+        if p_stop or safety_mode == SAFETY_MODE_PROTECTIVE_STOP:
+            raise ProtectiveStopError(
+                f"robot at {self.host} is protective-stopped ({modes}); {PROTECTIVE_STOP_ADVICE}"
+            )
+        if robot_mode != ROBOT_MODE_RUNNING:
+            raise DriverError(
+                f"robot at {self.host} is not ready: {modes}, expected RUNNING (7); power it on "
+                "and release the brakes on the teach pendant"
+            )
+        if safety_mode != SAFETY_MODE_NORMAL:
+            raise DriverError(
+                f"robot at {self.host} is not in NORMAL safety mode ({modes}); resolve it on the "
+                "teach pendant"
+            )
+
+    def _check_program(self, when: str) -> None:
+        if not self._call(self._control.isProgramRunning, what="ask whether the script runs"):
+            raise DriverError(
+                f"the ur_rtde control script is not running on the robot at {self.host} {when}; "
+                "check that the teach pendant is in Remote Control mode, that no other program or "
+                "popup holds the controller, and look at the pendant's log"
+            )
+
+    # -- state ------------------------------------------------------------------------------
+
+    def now(self) -> float:
+        """The host clock: servo timing is paced host-side by initPeriod/waitPeriod."""
+        return self._clock()
+
+    def read_state(self) -> RobotState:
+        """One sample from the receive interface's latest packet (non-blocking reads)."""
+        receive = self._require_receive()
+        # The getters return the last cached packet even after the link died; isConnected tells.
+        if not self._call(receive.isConnected, what="check the RTDE connection"):
+            raise DriverError(self._lost_link_message())
+        try:
+            q, qd = receive.getActualQ(), receive.getActualQd()
+            pose, controller_time = receive.getActualTCPPose(), receive.getTimestamp()
+            p_stop, e_stop = receive.isProtectiveStopped(), receive.isEmergencyStopped()
+            safety_mode, robot_mode = receive.getSafetyMode(), receive.getRobotMode()
+        except LIBRARY_ERRORS as exc:
+            raise DriverError(f"{self._lost_link_message()} ({exc})") from exc
+        self._reads += 1
+        # isProgramRunning goes through the control interface (an RPC), so only every N reads.
+        if self._reads % self.program_check_every == 0:
+            self._program_running = bool(
+                self._call(self._require_control().isProgramRunning, what="poll the script")
+            )
+        state = RobotState(
+            timestamp=self.now(),
+            q=self._six(q, "joint positions"),
+            qd=self._six(qd, "joint velocities"),
+            tcp_pose=pose_to_matrix(pose),
+            gripper_closed=self._gripper_closed,
+            protective_stop=bool(p_stop),
+            emergency_stop=bool(e_stop),
+            program_running=self._program_running,
+            extra={
+                "controller_time": float(controller_time),
+                "safety_mode": int(safety_mode),
+                "robot_mode": int(robot_mode),
+            },
+        )
+        self._last_state = state
+        return state
+
+    @staticmethod
+    def _six(values: list[float], what: str) -> np.ndarray:
+        array = np.asarray(values, dtype=float)
+        if array.shape != (6,):  # ur_rtde returns an empty list before the first packet
+            raise DriverError(f"robot sent {what} of shape {array.shape}, expected (6,)")
+        return array
+
+    def _lost_link_message(self) -> str:
+        return (
+            f"lost the RTDE connection to the robot at {self.host}; if it was servoing, the "
+            f"controller's {self.watchdog_hz:g} Hz watchdog stops it; {CHECK_NETWORK}"
+        )
+
+    # -- motion -----------------------------------------------------------------------------
+
+    def servo_joint(self, q: np.ndarray) -> None:
+        """servoJ one target and wait out the rest of the period (initPeriod/waitPeriod)."""
+        q = check_joint_target(q)
+        control = self._require_control()
+        self._refuse_if_protective_stopped("stream servo targets")
+        s = self.settings
+        try:
+            t_start = control.initPeriod()
+            ok = control.servoJ(q.tolist(), 0.0, 0.0, s.period, s.lookahead_time, s.gain)
+        except LIBRARY_ERRORS as exc:
+            raise self._servo_failed(f"servoJ raised {exc}") from exc
+        if not ok:
+            raise self._servo_failed("servoJ returned False")
+        self._servoing = True
+        try:
+            control.kickWatchdog()
+            control.waitPeriod(t_start)
+        except LIBRARY_ERRORS as exc:
+            raise self._servo_failed(f"the servo cycle raised {exc}") from exc
+
+    def idle(self) -> None:
+        """One period without a new target: the script's servo thread holds the last one."""
+        control = self._require_control()
+        self._refuse_if_protective_stopped("hold the servo target")
+        try:
+            t_start = control.initPeriod()
+            # Still kick: idling is deliberate, and a stalled host still trips the watchdog.
+            ok = control.kickWatchdog()
+        except LIBRARY_ERRORS as exc:
+            raise self._servo_failed(f"kickWatchdog raised {exc}") from exc
+        if not ok:
+            raise self._servo_failed("kickWatchdog returned False")
+        try:
+            control.waitPeriod(t_start)
+        except LIBRARY_ERRORS as exc:
+            raise self._servo_failed(f"waitPeriod raised {exc}") from exc
+
+    def _servo_failed(self, detail: str) -> DriverError:
+        """Leave servo mode, then explain why the controller stopped accepting targets."""
+        self._program_running = False
+        self._servoing = False
+        try:
+            self._control.servoStop()
+        except LIBRARY_ERRORS as exc:  # the reason below matters more than this
+            log.warning("servoStop after a failed servoJ also failed: %s", exc)
+        why, error = self._stop_reason()
+        return error(f"the controller stopped accepting servo commands ({detail}); {why}")
+
+    def _stop_reason(self) -> tuple[str, type[DriverError]]:
+        """Why the controller no longer moves, from the receive interface's latest packet."""
+        try:
+            if self._receive.isProtectiveStopped():
+                return (
+                    f"the robot is protective-stopped; {PROTECTIVE_STOP_ADVICE}",
+                    ProtectiveStopError,
+                )
+            if self._receive.isEmergencyStopped():
+                return "the robot is emergency-stopped; release it and restart the arm", DriverError
+            if not self._receive.isConnected():
+                return self._lost_link_message(), DriverError
+            if not self._control.isProgramRunning():
+                return (
+                    "the ur_rtde control script is no longer running: the watchdog fires when "
+                    f"no kick arrives for 1/{self.watchdog_hz:g} s, or the program was stopped on "
+                    "the pendant; reconnect to restart it"
+                ), DriverError
+        except LIBRARY_ERRORS as exc:
+            return f"{self._lost_link_message()} ({exc})", DriverError
+        return "see the teach pendant's log", DriverError
+
+    def _refuse_if_protective_stopped(self, action: str) -> None:
+        if self._last_state is not None and self._last_state.protective_stop:
+            raise ProtectiveStopError(
+                f"will not {action}: the robot at {self.host} is protective-stopped; "
+                f"{PROTECTIVE_STOP_ADVICE}"
+            )
+
+    def move_home(
+        self, q_home: np.ndarray, *, speed: float = 0.5, acceleration: float = 0.5
+    ) -> None:
+        """A blocking moveJ to q_home, slow by default (rad/s, rad/s²)."""
+        q_home = check_joint_target(q_home)
+        control = self._require_control()
+        self._refuse_if_protective_stopped("move home")
+        if self._servoing:  # leave servo mode first so the script runs the move cleanly
+            self.stop()
+        ok = self._call(control.moveJ, q_home.tolist(), speed, acceleration, what="moveJ home")
+        if not ok:
+            raise DriverError(
+                f"moveJ to {np.round(q_home, 4).tolist()} did not complete on the robot at "
+                f"{self.host}: {self._stop_reason()[0]}"
+            )
+
+    def set_gripper(self, closed: bool) -> None:
+        """Drive the gripper's standard digital output (opening the IO interface on first use)."""
+        if self.gripper_output is None:
+            raise DriverError(
+                "no gripper is configured (gripper_output=None); set the standard digital output "
+                "that drives it"
+            )
+        self._require_receive()
+        if self._io is None:
+            io_factory = self._default_factories()[2]
+            self._io = self._call(io_factory, self.host, what="open the RTDE IO interface")
+        ok = self._call(
+            self._io.setStandardDigitalOut,
+            self.gripper_output,
+            bool(closed),
+            what="set the gripper",
+        )
+        if not ok:
+            raise DriverError(
+                f"robot at {self.host} refused to set digital output {self.gripper_output}"
+            )
+        self._gripper_closed = bool(closed)
+
+    # -- shutdown ---------------------------------------------------------------------------
+
+    def stop(self) -> None:
+        """servoStop; safe when never connected and when called again."""
+        self._servoing = False
+        if self._control is None:
+            return
+        # A False return means the script is not running, so the controller already stopped the arm.
+        self._call(self._control.servoStop, what="servoStop")
+
+    def disconnect(self) -> None:
+        """stop, end the control script, close every interface; safe to call again."""
+        if self._control is None and self._receive is None and self._io is None:
+            return
+        error: DriverError | None = None
+        try:
+            self.stop()
+        except DriverError as exc:
+            error = exc
+        error = self._teardown() or error
+        if error is not None:
+            raise error
+
+    def _teardown(self) -> DriverError | None:
+        """Best effort: stopScript and close every open interface; returns the first failure."""
+        control, receive, io = self._control, self._receive, self._io
+        self._control = self._receive = self._io = None
+        self._program_running = self._servoing = False
+        steps = []
+        if control is not None:
+            steps += [(control.stopScript, "stopScript"), (control.disconnect, "close control")]
+        if io is not None:
+            steps.append((io.disconnect, "close IO"))
+        if receive is not None:
+            steps.append((receive.disconnect, "close receive"))
+        first: DriverError | None = None
+        for fn, what in steps:
+            try:
+                self._call(fn, what=what)
+            except DriverError as exc:
+                log.warning("%s", exc)
+                first = first or exc
+        return first
+
+    def _require_receive(self) -> Any:
+        if self._receive is None:
+            raise DriverError(
+                f"not connected to the robot at {self.host}; call connect() or use `with`"
+            )
+        return self._receive
+
+    def _require_control(self) -> Any:
+        self._require_receive()
+        return self._control
+
+    def __enter__(self) -> RtdeUR5eDriver:
+        self.connect()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        """Always stop then disconnect; a cleanup error is raised only if the block succeeded."""
+        errors = []
+        for step in (self.stop, self.disconnect):
+            try:
+                step()
+            except DriverError as error:
+                errors.append(error)
+        if errors and exc[0] is None:
+            raise errors[0]
+        for error in errors:
+            log.warning("while leaving the driver after an error: %s", error)

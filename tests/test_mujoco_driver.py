@@ -1,0 +1,169 @@
+"""The simulated UR5e driver: servoJ-like lag, protective stops that stay, injected faults."""
+
+import numpy as np
+import pytest
+
+from ecd_robot.drivers.base import DriverError, ProtectiveStopError, ServoSettings
+from ecd_robot.drivers.mujoco_driver import FaultInjection, MujocoUR5eDriver
+from ecd_robot.robot.control import ControlConfig, ControlStack, SafetyStop
+from ecd_robot.robot.kinematics import HOME_Q
+from ecd_robot.robot.safety import SafetyConfig, SafetyLayer, tcp_position
+from ecd_robot.robot.trajectory import JointTrajectory
+
+
+def stream(driver, trajectory, seconds):
+    errors = []
+    end = driver.now() + seconds
+    while driver.now() < end:
+        command = trajectory.sample(driver.now() + driver.settings.period).position
+        driver.servo_joint(command)
+        errors.append(np.abs(command - driver.read_state().q).max())
+    return np.array(errors)
+
+
+@pytest.mark.parametrize("lookahead", [0.03, 0.1])
+def test_the_arm_follows_a_stream_with_a_lag_of_about_the_lookahead(lookahead):
+    with MujocoUR5eDriver(ServoSettings(lookahead_time=lookahead)) as driver:
+        trajectory = JointTrajectory(HOME_Q, driver.now())
+        target = HOME_Q + np.array([0.4, -0.2, 0.3, 0.2, -0.2, 0.5])
+        trajectory.set_target(target, driver.now())
+        errors = stream(driver, trajectory, 2.5)
+        # Peak lag ~ speed x lookahead (1 rad/s planner limit), then it settles on the target.
+        assert 0.5 * lookahead < errors.max() < 1.6 * lookahead
+        assert np.abs(driver.read_state().q - target).max() < 1e-4
+
+
+def test_a_collision_is_a_protective_stop_that_stays_until_cleared():
+    with MujocoUR5eDriver() as driver:
+        trajectory = JointTrajectory(HOME_Q, driver.now())
+        down = HOME_Q + np.array([0.0, 0.6, 0.7, 0.0, 0.0, 0.0])  # the tool 3 cm into the table
+        trajectory.set_target(down, driver.now())
+        with pytest.raises(ProtectiveStopError, match="protective-stopped"):
+            stream(driver, trajectory, 3.0)
+        state = driver.read_state()
+        assert (
+            state.protective_stop
+            and "collision" in state.extra["protective_stop_reason"]
+            or ("contact force" in state.extra["protective_stop_reason"])
+        )
+        for _ in range(100):  # time passes; nothing resets it
+            driver.idle()
+        assert driver.read_state().protective_stop
+        with pytest.raises(ProtectiveStopError):
+            driver.servo_joint(state.q)
+        driver.clear_protective_stop()  # a person's deliberate action
+        driver.servo_joint(driver.read_state().q)
+        assert not driver.read_state().protective_stop
+
+
+def test_a_target_the_arm_cannot_follow_protective_stops():
+    with MujocoUR5eDriver() as driver:
+        with pytest.raises(ProtectiveStopError):
+            driver.servo_joint(HOME_Q + 0.3)  # 0.3 rad in 2 ms
+            driver.servo_joint(HOME_Q + 0.3)
+        assert "joint speed limit" in driver.read_state().extra["protective_stop_reason"]
+
+
+def test_dropped_cycles_hold_the_last_target():
+    faults = FaultInjection(dropped_cycles=set(range(100, 150)))
+    with MujocoUR5eDriver(faults=faults) as driver:
+        trajectory = JointTrajectory(HOME_Q, driver.now())
+        target = HOME_Q + 0.2
+        trajectory.set_target(target, driver.now())
+        stream(driver, trajectory, 2.0)
+        assert np.abs(driver.read_state().q - target).max() < 1e-4
+
+
+def make_stack(faults=None, **safety):
+    driver = MujocoUR5eDriver(faults=faults)
+    driver.connect()
+    stack = ControlStack(driver, SafetyLayer(SafetyConfig(**safety)))
+    stack.start()
+    return driver, stack
+
+
+def test_stack_reaches_a_tcp_target_and_tracks_at_rest():
+    driver, stack = make_stack()
+    goal = tcp_position(HOME_Q) + np.array([0.08, -0.05, -0.1])
+    state = stack.move_to(goal, tolerance=1e-3, timeout=5.0)
+    assert np.linalg.norm(state.tcp_position - goal) < 1e-3
+    for _ in range(250):
+        stack.set_goal(goal)
+        state = stack.cycle()
+    assert np.linalg.norm(state.tcp_position - tcp_position(stack.q_sent)) < 2e-3
+
+
+def test_dry_run_computes_but_never_moves_the_arm():
+    driver, stack = make_stack(dry_run=True)
+    sent = []
+    stack.on_cycle = lambda state, command: sent.append(command)
+    goal = tcp_position(HOME_Q) + np.array([0.05, 0.0, -0.05])
+    for _ in range(300):
+        stack.set_goal(goal)
+        stack.cycle()
+    assert np.abs(sent[-1] - HOME_Q).max() > 0.01  # commands were computed...
+    assert np.abs(driver.read_state().q - HOME_Q).max() < 1e-6  # ...and none was sent
+
+
+def test_a_latency_spike_is_a_late_cycle_not_a_jerk():
+    driver, stack = make_stack(faults=FaultInjection(latency_spikes={60: 0.02}))
+    goal = tcp_position(HOME_Q) + np.array([0.05, 0.0, 0.0])
+    commands = []
+    stack.on_cycle = lambda state, command: commands.append(command)
+    for _ in range(200):
+        stack.set_goal(goal)
+        stack.cycle()
+    assert stack.timing.late_cycles == 1
+    steps = np.abs(np.diff(np.array(commands), axis=0)).max(axis=1)
+    assert steps.max() < 1.0 * 0.022 + 1e-6  # at most planner speed x the late interval
+
+
+def test_a_long_stall_trips_the_watchdog():
+    driver, stack = make_stack(faults=FaultInjection(latency_spikes={30: 0.2}))
+    with pytest.raises(SafetyStop, match="watchdog"):
+        for _ in range(100):
+            stack.cycle()
+
+
+def test_a_frozen_state_stream_stops():
+    driver, stack = make_stack(faults=FaultInjection(freeze_state=(20, 10_000)))
+    with pytest.raises(SafetyStop, match="stale_state"):
+        for _ in range(200):
+            stack.cycle()
+
+
+def test_a_disconnect_mid_motion_is_a_clear_error():
+    driver, stack = make_stack(faults=FaultInjection(disconnect_at=50))
+    goal = tcp_position(HOME_Q) + np.array([0.05, 0.0, 0.0])
+    with pytest.raises(DriverError, match="lost the connection"):
+        for _ in range(100):
+            stack.set_goal(goal)
+            stack.cycle()
+
+
+def test_nan_goal_stops_the_robot():
+    driver, stack = make_stack()
+    with pytest.raises(SafetyStop, match="invalid_target"):
+        stack.move_to(np.array([np.nan, 0.5, 0.3]))
+    assert stack.safety.stopped
+
+
+def test_stale_goals_hold_then_stop():
+    driver, stack = make_stack()
+    stack.set_goal(tcp_position(HOME_Q) + np.array([0.05, 0.0, 0.0]))
+    with pytest.raises(SafetyStop, match="stale_target"):
+        for _ in range(700):  # 1.4 s without a new goal
+            stack.cycle()
+    assert "stale_target" in [e.rule for e in stack.safety.events if e.action == "hold"]
+
+
+def test_servo_period_must_match_the_physics():
+    with pytest.raises(DriverError, match="multiple"):
+        MujocoUR5eDriver(ServoSettings(period=0.003))
+
+
+def test_control_config_keeps_the_planner_under_the_safety_caps():
+    cfg, caps = ControlConfig(), SafetyConfig()
+    assert cfg.trajectory.max_velocity < caps.max_joint_velocity
+    assert cfg.trajectory.max_acceleration < caps.max_joint_acceleration
+    assert cfg.tcp_speed < caps.max_tcp_speed

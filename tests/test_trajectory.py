@@ -1,0 +1,68 @@
+"""ruckig joint trajectories: within their limits, clamped to joint limits, sampled by time."""
+
+import numpy as np
+import pytest
+
+from ecd_robot.errors import ConfigError
+from ecd_robot.robot.kinematics import HOME_Q, JOINT_UPPER
+from ecd_robot.robot.trajectory import JointTrajectory, TrajectoryLimits
+
+LIMITS = TrajectoryLimits(max_velocity=1.0, max_acceleration=3.0, max_jerk=30.0)
+
+
+def sampled(trajectory, t0, n, dt=0.002):
+    """n samples from t0 every dt: positions, velocities, accelerations."""
+    samples = [trajectory.sample(t0 + i * dt) for i in range(n)]
+    return tuple(
+        np.array([getattr(s, f) for s in samples]) for f in ("position", "velocity", "acceleration")
+    )
+
+
+def test_streamed_targets_stay_within_velocity_acceleration_and_jerk_limits():
+    trajectory = JointTrajectory(HOME_Q, 0.0, LIMITS)
+    rng = np.random.default_rng(0)
+    parts = []
+    for k in range(40):  # a new target every 8 ms (the IK rate), 0.32 s of streaming
+        trajectory.set_target(HOME_Q + rng.uniform(-0.5, 0.5, 6), k * 0.008)
+        parts.append(sampled(trajectory, k * 0.008, 4))
+    p, v, a = (np.concatenate([part[i] for part in parts]) for i in range(3))
+    assert np.abs(v).max() <= LIMITS.max_velocity + 1e-9
+    assert np.abs(a).max() <= LIMITS.max_acceleration + 1e-9
+    # Re-planning keeps acceleration continuous: its change per cycle stays within the jerk.
+    assert np.abs(np.diff(a, axis=0)).max() / 0.002 <= LIMITS.max_jerk * (1 + 1e-6)
+    assert np.abs(np.diff(p, axis=0)).max() <= LIMITS.max_velocity * 0.002 + 1e-9  # no jumps
+
+
+def test_targets_beyond_the_joint_limits_are_clamped_before_ruckig():
+    trajectory = JointTrajectory(HOME_Q, 0.0, LIMITS)
+    assert trajectory.set_target(np.full(6, 100.0), 0.0)
+    np.testing.assert_allclose(trajectory.target, JOINT_UPPER - LIMITS.joint_limit_margin)
+    end = trajectory.sample(trajectory.end_time + 1.0)
+    assert end.finished and (end.position <= JOINT_UPPER - LIMITS.joint_limit_margin + 1e-9).all()
+
+
+def test_a_late_sample_lands_on_the_same_curve():
+    a = JointTrajectory(HOME_Q, 0.0, LIMITS)
+    a.set_target(HOME_Q + 0.2, 0.0)
+    on_time = [a.sample(t).position for t in (0.1, 0.102, 0.104)]
+    late = a.sample(0.104).position  # two cycles missed: no catch-up jump, the same point
+    np.testing.assert_allclose(late, on_time[-1])
+
+
+def test_brake_decelerates_to_rest_within_the_limits():
+    trajectory = JointTrajectory(HOME_Q, 0.0, LIMITS)
+    trajectory.set_target(HOME_Q + 1.0, 0.0)
+    moving = trajectory.sample(0.5)
+    assert np.abs(moving.velocity).max() > 0.5
+    trajectory.brake(0.5)
+    _, _, a = sampled(trajectory, 0.5, int((trajectory.end_time - 0.5) / 0.002) + 1)
+    assert np.abs(a).max() <= LIMITS.max_acceleration + 1e-9
+    assert np.abs(trajectory.sample(trajectory.end_time + 0.1).velocity).max() == 0.0
+
+
+def test_bad_inputs():
+    with pytest.raises(ConfigError):
+        TrajectoryLimits(max_velocity=-1)
+    trajectory = JointTrajectory(HOME_Q, 0.0, LIMITS)
+    with pytest.raises(ConfigError, match="6 finite"):
+        trajectory.set_target(np.full(6, np.nan), 0.0)
