@@ -41,11 +41,8 @@ def test_a_collision_is_a_protective_stop_that_stays_until_cleared():
         with pytest.raises(ProtectiveStopError, match="protective-stopped"):
             stream(driver, trajectory, 3.0)
         state = driver.read_state()
-        assert (
-            state.protective_stop
-            and "collision" in state.extra["protective_stop_reason"]
-            or ("contact force" in state.extra["protective_stop_reason"])
-        )
+        assert state.protective_stop
+        assert "contact force" in state.extra["protective_stop_reason"]
         for _ in range(100):  # time passes; nothing resets it
             driver.idle()
         assert driver.read_state().protective_stop
@@ -79,11 +76,11 @@ def make_stack(faults=None, **safety):
     driver.connect()
     stack = ControlStack(driver, SafetyLayer(SafetyConfig(**safety)))
     stack.start()
-    return driver, stack
+    return stack
 
 
 def test_stack_reaches_a_tcp_target_and_tracks_at_rest():
-    driver, stack = make_stack()
+    stack = make_stack()
     goal = tcp_position(HOME_Q) + np.array([0.08, -0.05, -0.1])
     state = stack.move_to(goal, tolerance=1e-3, timeout=5.0)
     assert np.linalg.norm(state.tcp_position - goal) < 1e-3
@@ -94,7 +91,7 @@ def test_stack_reaches_a_tcp_target_and_tracks_at_rest():
 
 
 def test_dry_run_computes_but_never_moves_the_arm():
-    driver, stack = make_stack(dry_run=True)
+    stack = make_stack(dry_run=True)
     sent = []
     stack.on_cycle = lambda state, command: sent.append(command)
     goal = tcp_position(HOME_Q) + np.array([0.05, 0.0, -0.05])
@@ -102,11 +99,11 @@ def test_dry_run_computes_but_never_moves_the_arm():
         stack.set_goal(goal)
         stack.cycle()
     assert np.abs(sent[-1] - HOME_Q).max() > 0.01  # commands were computed...
-    assert np.abs(driver.read_state().q - HOME_Q).max() < 1e-6  # ...and none was sent
+    assert np.abs(stack.driver.read_state().q - HOME_Q).max() < 1e-6  # ...and none was sent
 
 
 def test_a_latency_spike_is_a_late_cycle_not_a_jerk():
-    driver, stack = make_stack(faults=FaultInjection(latency_spikes={60: 0.02}))
+    stack = make_stack(faults=FaultInjection(latency_spikes={60: 0.02}))
     goal = tcp_position(HOME_Q) + np.array([0.05, 0.0, 0.0])
     commands = []
     stack.on_cycle = lambda state, command: commands.append(command)
@@ -119,21 +116,21 @@ def test_a_latency_spike_is_a_late_cycle_not_a_jerk():
 
 
 def test_a_long_stall_trips_the_watchdog():
-    driver, stack = make_stack(faults=FaultInjection(latency_spikes={30: 0.2}))
+    stack = make_stack(faults=FaultInjection(latency_spikes={30: 0.2}))
     with pytest.raises(SafetyStop, match="watchdog"):
         for _ in range(100):
             stack.cycle()
 
 
 def test_a_frozen_state_stream_stops():
-    driver, stack = make_stack(faults=FaultInjection(freeze_state=(20, 10_000)))
+    stack = make_stack(faults=FaultInjection(freeze_state=(20, 10_000)))
     with pytest.raises(SafetyStop, match="stale_state"):
         for _ in range(200):
             stack.cycle()
 
 
 def test_a_disconnect_mid_motion_is_a_clear_error():
-    driver, stack = make_stack(faults=FaultInjection(disconnect_at=50))
+    stack = make_stack(faults=FaultInjection(disconnect_at=50))
     goal = tcp_position(HOME_Q) + np.array([0.05, 0.0, 0.0])
     with pytest.raises(DriverError, match="lost the connection"):
         for _ in range(100):
@@ -142,14 +139,14 @@ def test_a_disconnect_mid_motion_is_a_clear_error():
 
 
 def test_nan_goal_stops_the_robot():
-    driver, stack = make_stack()
+    stack = make_stack()
     with pytest.raises(SafetyStop, match="invalid_target"):
         stack.move_to(np.array([np.nan, 0.5, 0.3]))
     assert stack.safety.stopped
 
 
 def test_stale_goals_hold_then_stop():
-    driver, stack = make_stack()
+    stack = make_stack()
     stack.set_goal(tcp_position(HOME_Q) + np.array([0.05, 0.0, 0.0]))
     with pytest.raises(SafetyStop, match="stale_target"):
         for _ in range(700):  # 1.4 s without a new goal
