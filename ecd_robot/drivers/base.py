@@ -46,7 +46,9 @@ class ServoSettings:
 class RobotState:
     """One sample of the arm. Positions in rad, TCP pose as a 4x4 in the UR base frame."""
 
-    timestamp: float  # s, the driver's clock (controller time on hardware, sim time in sim)
+    timestamp: (
+        float  # s, the driver's `now()` at the read (host clock on hardware, sim time in sim)
+    )
     q: np.ndarray
     qd: np.ndarray
     tcp_pose: np.ndarray
@@ -67,7 +69,9 @@ class RobotState:
 
 @runtime_checkable
 class RobotDriver(Protocol):
-    """connect → (read_state / servo_joint)* → stop → disconnect; also a context manager."""
+    """connect → move_home? → (read_state, servo_joint | idle)* → stop → disconnect.
+
+    Also a context manager: leaving it (normally or on an exception) stops and disconnects."""
 
     settings: ServoSettings
 
