@@ -3,8 +3,8 @@ must behave the same way wherever the `RobotDriver` protocol promises something.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 import pytest
