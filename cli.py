@@ -14,6 +14,7 @@ from typing import Annotated, Any, Optional
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.table import Table
 
 from ecd_robot.config import SECTIONS, TrainConfig, apply_overrides, load_config_file
@@ -41,7 +42,10 @@ def handle_errors(fn: Callable[..., Any]) -> Callable[..., Any]:
             err_console.print(f"[yellow]{exc}[/yellow]", highlight=False, soft_wrap=True)
             raise typer.Exit(130) from None
         except EcdError as exc:
-            err_console.print(f"[red]error:[/red] {exc}", highlight=False, soft_wrap=True)
+            # The message may contain brackets (arrays, lists): never read it as markup.
+            err_console.print(
+                f"[red]error:[/red] {escape(str(exc))}", highlight=False, soft_wrap=True
+            )
             raise typer.Exit(1) from None
         except KeyboardInterrupt:
             err_console.print("[yellow]stopped; the last checkpoint stands[/yellow]")
@@ -503,6 +507,124 @@ def tasks_cmd() -> None:
     for name, seq in NAMED_SEQUENCES.items():
         console.print(f"[bold]{name}[/bold] ({len(seq)}): {', '.join(seq[:10])}")
     console.print("[bold]Meta-World v3 tasks[/bold]: " + ", ".join(metaworld_task_names()))
+
+
+# --------------------------------------------------------------------------- robot
+robot_app = typer.Typer(no_args_is_help=True, help="The UR5e model and control stack.")
+app.add_typer(robot_app, name="robot")
+
+
+@robot_app.command("check")
+@handle_errors
+def robot_check(
+    samples: Annotated[
+        int, typer.Option(help="random configurations for the FK cross-check")
+    ] = 1000,
+    ik_targets: Annotated[
+        int, typer.Option(help="random workspace targets for the IK round trip")
+    ] = 100,
+    json_out: Annotated[
+        Optional[Path],  # noqa: UP045
+        typer.Option("--json", help="also write the report here"),
+    ] = None,
+) -> None:
+    """Model summary, FK cross-check (MJCF / URDF / DH), IK round trip and loop timing (sim)."""
+    from ecd_robot.robot.check import ik_round_trip, model_summary, tracking_run
+    from ecd_robot.robot.kinematics import cross_check
+
+    summary = model_summary()
+    console.print(f"[bold]model[/bold] {summary['model']}: {summary['bodies']} bodies, "
+                  f"arm {summary['arm_mass_kg']} kg, TCP {summary['tcp_offset_m']} m past tool0, "
+                  f"home TCP {summary['home_tcp_m']} m")  # fmt: skip
+    fk = cross_check(samples)
+    ok_fk = fk.within(0.1, 0.01)
+    table = Table("FK pair", "max position error (mm)", "max rotation error (deg)")
+    for key in fk.max_position_mm:
+        table.add_row(key, f"{fk.max_position_mm[key]:.2e}", f"{fk.max_rotation_deg[key]:.2e}")
+    console.print(table)
+    ik = ik_round_trip(ik_targets)
+    ok_ik = ik["max_error_mm"] < 1.0 and ik["within_joint_limits"]
+    limits = "kept" if ik["within_joint_limits"] else "VIOLATED"
+    console.print(
+        f"[bold]IK[/bold] {ik['targets']} workspace targets: max error "
+        f"{ik['max_error_mm']:.3f} mm, median {ik['median_error_mm']:.3f} mm, joint limits {limits}"
+    )
+    loop = tracking_run()
+    timing = loop["timing"]
+    console.print(
+        f"[bold]loop[/bold] (sim, 0.1 m/s move): 500 Hz path p50/p99/max "
+        f"{timing['servo_path']['p50_ms']:.3f}/{timing['servo_path']['p99_ms']:.3f}/"
+        f"{timing['servo_path']['max_ms']:.3f} ms, IK {timing['ik']['p50_ms']:.3f}/"
+        f"{timing['ik']['p99_ms']:.3f}/{timing['ik']['max_ms']:.3f} ms; TCP tracking "
+        f"{loop['tcp_error_at_rest_mm']:.3f} mm at rest, "
+        f"{loop['tcp_error_moving_max_mm']:.2f} mm moving"
+    )
+    report = {"model": summary, "fk": dataclasses.asdict(fk), "ik": ik, "loop": loop}
+    if json_out is not None:
+        json_out.write_text(json.dumps(report, indent=2))
+    if not (ok_fk and ok_ik):
+        raise EcdError(
+            "robot check failed: " + ("FK cross-check" if not ok_fk else "IK round trip")
+        )
+    console.print("[green]robot check passed[/green]")
+
+
+@robot_app.command("jog")
+@handle_errors
+def robot_jog(
+    x: Annotated[float, typer.Option(help="TCP x in the robot base frame (m)")],
+    y: Annotated[float, typer.Option(help="TCP y (m)")],
+    z: Annotated[float, typer.Option(help="TCP z (m)")],
+    relative: Annotated[
+        bool, typer.Option(help="x, y, z are an offset from the current TCP")
+    ] = False,
+    host: Annotated[
+        Optional[str],  # noqa: UP045 - typer needs Optional here
+        typer.Option(help="the real UR5e's IP; without it: simulation"),
+    ] = None,
+    live: Annotated[
+        bool, typer.Option(help="real arm only: send commands (default: dry run)")
+    ] = False,
+    yes: Annotated[
+        bool, typer.Option("--yes", help="skip the confirmation before moving the real arm")
+    ] = False,
+    dry_run: Annotated[bool, typer.Option(help="compute and log, never send")] = False,
+    timeout: Annotated[float, typer.Option(help="seconds before giving up")] = 20.0,
+) -> None:
+    """Move the TCP to a position through the full stack (safety, IK, ruckig, driver)."""
+    import numpy as np
+
+    from ecd_robot.robot.jog import jog
+    from ecd_robot.robot.safety import SafetyConfig
+
+    if host is None:
+        from ecd_robot.drivers.mujoco_driver import MujocoUR5eDriver
+
+        driver = MujocoUR5eDriver()
+    else:
+        from ecd_robot.drivers.rtde_driver import RtdeUR5eDriver
+
+        dry_run = dry_run or not live
+        if not dry_run and not yes:
+            typer.confirm(f"This moves the real robot at {host}. Continue?", abort=True)
+        driver = RtdeUR5eDriver(host)
+    with driver:
+        result = jog(driver, np.array([x, y, z]), relative=relative,
+                     safety=SafetyConfig(dry_run=dry_run), timeout=timeout)  # fmt: skip
+    mode = "dry run (nothing sent)" if result.dry_run else "moved"
+    console.print(f"{mode}: TCP {np.round(result.start, 4)} -> {np.round(result.final, 4)} m, "
+                  f"goal {np.round(result.goal, 4)}, error {1000 * result.error:.2f} mm, "
+                  f"{result.seconds:.2f} s")  # fmt: skip
+    by_rule: dict[tuple[str, str], list] = {}
+    for event in result.events:
+        by_rule.setdefault((event.rule, event.action), []).append(event)
+    for (rule, action), events in by_rule.items():
+        console.print(
+            f"  safety {action} ({rule}) x{len(events)}, first at {events[0].time:.3f} s: "
+            f"{events[0].detail}",
+            markup=False,
+            highlight=False,
+        )
 
 
 def main() -> None:  # pragma: no cover - console script entry

@@ -138,10 +138,11 @@ def test_sigterm_checkpoints_and_resume_finishes(tmp_path):
 
 
 @pytest.mark.parametrize(
-    "command", ["train", "eval", "summary", "plot", "collect", "distill", "tasks"]
+    "command",
+    ["train", "eval", "summary", "plot", "collect", "distill", "tasks", "robot check", "robot jog"],
 )
 def test_help_for_every_command(command):
-    result = invoke(command, "--help")
+    result = invoke(*command.split(), "--help")
     assert result.exit_code == 0 and "Usage" in result.output
 
 

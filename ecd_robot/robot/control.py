@@ -67,6 +67,7 @@ class ControlConfig:
     )
     # The IK target approaches the TCP goal at this speed, under the safety layer's 0.25 m/s cap.
     tcp_speed: float = 0.2
+    policy_hz: float = 10.0  # how often move_to issues a goal, like a policy would
 
 
 class ControlStack:
@@ -177,10 +178,12 @@ class ControlStack:
         `tolerance` and at rest; raises SafetyStop, or EcdError on timeout."""
         deadline = self.driver.now() + timeout
         p_target = np.asarray(p_target, dtype=float)
+        next_goal = self.driver.now()
         while True:
-            safe = self.set_goal(p_target)
-            if safe is None:
-                raise SafetyStop(f"safety stop: {self.safety.stop_reason}")
+            if self.driver.now() >= next_goal:  # goals at the policy rate, each step-capped
+                if self.set_goal(p_target) is None:
+                    raise SafetyStop(f"safety stop: {self.safety.stop_reason}")
+                next_goal += 1.0 / self.cfg.policy_hz
             state = self.cycle()
             at_goal = np.allclose(self.goal, self.safety.clip_to_workspace(p_target))
             if (

@@ -1,0 +1,58 @@
+"""Move the TCP to one position through the whole stack (safety, IK, ruckig, driver)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ecd_robot.drivers.base import RobotDriver
+from ecd_robot.robot.control import ControlStack
+from ecd_robot.robot.safety import SafetyConfig, SafetyEvent, SafetyLayer
+
+
+@dataclass(frozen=True)
+class JogResult:
+    start: np.ndarray  # TCP position before the move (base frame, m)
+    goal: np.ndarray  # the goal as the safety layer allowed it (clipped to the workspace)
+    final: np.ndarray  # TCP position at the end
+    seconds: float  # driver-clock duration of the move
+    dry_run: bool
+    events: list[SafetyEvent]
+    timing: dict
+
+    @property
+    def error(self) -> float:
+        return float(np.linalg.norm(self.final - self.goal))
+
+
+def jog(
+    driver: RobotDriver,
+    target: np.ndarray,
+    *,
+    relative: bool = False,
+    safety: SafetyConfig | None = None,
+    tolerance: float = 1e-3,
+    timeout: float = 20.0,
+) -> JogResult:
+    """Drive the TCP of a connected driver to `target` (or start + target when relative)."""
+    layer = SafetyLayer(safety or SafetyConfig())
+    stack = ControlStack(driver, layer)
+    start = stack.start().tcp_position.copy()
+    goal = start + target if relative else np.asarray(target, dtype=float)
+    t0 = driver.now()
+    if layer.cfg.dry_run:  # shadow mode: run the stack for the time the move would take
+        distance = float(np.linalg.norm(layer.clip_to_workspace(goal) - start))
+        until, next_goal = t0 + distance / stack.cfg.tcp_speed + 1.0, t0
+        while driver.now() < until:
+            if driver.now() >= next_goal:
+                stack.set_goal(goal)
+                next_goal += 1.0 / stack.cfg.policy_hz
+            state = stack.cycle()
+    else:
+        state = stack.move_to(goal, tolerance=tolerance, timeout=timeout)
+    allowed = layer.clip_to_workspace(goal)
+    return JogResult(
+        start, allowed, state.tcp_position.copy(), driver.now() - t0, layer.cfg.dry_run,
+        list(layer.events), stack.timing.summary(),
+    )  # fmt: skip
