@@ -611,10 +611,18 @@ def robot_jog(
     with driver:
         result = jog(driver, np.array([x, y, z]), relative=relative,
                      safety=SafetyConfig(dry_run=dry_run), timeout=timeout)  # fmt: skip
-    mode = "dry run (nothing sent)" if result.dry_run else "moved"
-    console.print(f"{mode}: TCP {np.round(result.start, 4)} -> {np.round(result.final, 4)} m, "
-                  f"goal {np.round(result.goal, 4)}, error {1000 * result.error:.2f} mm, "
-                  f"{result.seconds:.2f} s")  # fmt: skip
+    if result.dry_run:
+        console.print(
+            f"dry run (nothing sent): TCP stays at {np.round(result.final, 4)} m; the commands "
+            f"computed end at {np.round(result.final_commanded, 4)} m (goal "
+            f"{np.round(result.goal, 4)}), {result.seconds:.2f} s"
+        )
+    else:
+        console.print(
+            f"moved: TCP {np.round(result.start, 4)} -> {np.round(result.final, 4)} m, goal "
+            f"{np.round(result.goal, 4)}, error {1000 * result.error:.2f} mm, "
+            f"{result.seconds:.2f} s"
+        )
     by_rule: dict[tuple[str, str], list] = {}
     for event in result.events:
         by_rule.setdefault((event.rule, event.action), []).append(event)

@@ -81,9 +81,12 @@ def tracking_run(speed: float = 0.1, distance: float = 0.2, rest_s: float = 1.0)
     end = start + np.array([distance, 0.0, 0.0])
 
     def hold(goal: np.ndarray, seconds: float) -> None:
-        until = driver.now() + seconds
+        """Issue `goal` at the policy rate for `seconds`, cycling the stack meanwhile."""
+        until, next_goal = driver.now() + seconds, driver.now()
         while driver.now() < until:
-            stack.set_goal(goal)
+            if driver.now() >= next_goal:
+                stack.set_goal(goal)
+                next_goal += 1.0 / cfg.policy_hz
             stack.cycle()
 
     hold(start, rest_s)

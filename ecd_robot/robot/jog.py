@@ -8,7 +8,7 @@ import numpy as np
 
 from ecd_robot.drivers.base import RobotDriver
 from ecd_robot.robot.control import ControlStack
-from ecd_robot.robot.safety import SafetyConfig, SafetyEvent, SafetyLayer
+from ecd_robot.robot.safety import SafetyConfig, SafetyEvent, SafetyLayer, tcp_position
 
 
 @dataclass(frozen=True)
@@ -16,6 +16,7 @@ class JogResult:
     start: np.ndarray  # TCP position before the move (base frame, m)
     goal: np.ndarray  # the goal as the safety layer allowed it (clipped to the workspace)
     final: np.ndarray  # TCP position at the end
+    final_commanded: np.ndarray  # TCP of the last joint command computed (sent unless dry run)
     seconds: float  # driver-clock duration of the move
     dry_run: bool
     events: list[SafetyEvent]
@@ -37,7 +38,12 @@ def jog(
 ) -> JogResult:
     """Drive the TCP of a connected driver to `target` (or start + target when relative)."""
     layer = SafetyLayer(safety or SafetyConfig())
-    stack = ControlStack(driver, layer)
+    last = {"q": None}
+
+    def remember(state, q: np.ndarray) -> None:
+        last["q"] = q
+
+    stack = ControlStack(driver, layer, on_cycle=remember)
     start = stack.start().tcp_position.copy()
     goal = start + target if relative else np.asarray(target, dtype=float)
     t0 = driver.now()
@@ -51,8 +57,8 @@ def jog(
             state = stack.cycle()
     else:
         state = stack.move_to(goal, tolerance=tolerance, timeout=timeout)
-    allowed = layer.clip_to_workspace(goal)
+    commanded = tcp_position(last["q"]) if last["q"] is not None else state.tcp_position.copy()
     return JogResult(
-        start, allowed, state.tcp_position.copy(), driver.now() - t0, layer.cfg.dry_run,
-        list(layer.events), stack.timing.summary(),
+        start, layer.clip_to_workspace(goal), state.tcp_position.copy(), commanded,
+        driver.now() - t0, layer.cfg.dry_run, list(layer.events), stack.timing.summary(),
     )  # fmt: skip
