@@ -61,6 +61,15 @@ def test_a_target_the_arm_cannot_follow_protective_stops():
         assert "joint speed limit" in driver.read_state().extra["protective_stop_reason"]
 
 
+def test_a_blocked_arm_protective_stops_on_position_deviation():
+    with MujocoUR5eDriver() as driver:
+        driver.data.qfrc_applied[driver._dadr[1]] = -400.0  # an external push beyond the servo
+        with pytest.raises(ProtectiveStopError):
+            for _ in range(200):
+                driver.servo_joint(HOME_Q)
+        assert "deviation" in driver.read_state().extra["protective_stop_reason"]
+
+
 def test_dropped_cycles_hold_the_last_target():
     faults = FaultInjection(dropped_cycles=set(range(100, 150)))
     with MujocoUR5eDriver(faults=faults) as driver:
@@ -132,10 +141,13 @@ def test_a_frozen_state_stream_stops():
 def test_a_disconnect_mid_motion_is_a_clear_error():
     stack = make_stack(faults=FaultInjection(disconnect_at=50))
     goal = tcp_position(HOME_Q) + np.array([0.05, 0.0, 0.0])
+    stopped = []
+    stack.driver.stop = lambda: stopped.append(True)
     with pytest.raises(DriverError, match="lost the connection"):
         for _ in range(100):
             stack.set_goal(goal)
             stack.cycle()
+    assert stopped  # the stack stopped the driver before reporting
 
 
 def test_nan_goal_stops_the_robot():

@@ -3,7 +3,8 @@
 Our MJCF at 2 ms physics steps. Like servoJ, each streamed target is followed with a lag of about
 `lookahead_time` (a first-order filter on the target, with its velocity fed forward to the joint
 servos so the filter, not the servo, sets the lag). Like the controller, it protective-stops on a
-collision (an arm link touching anything, or a contact force above the limit) and on a target it
+collision (an arm link touching anything, or a contact force above the limit), on a position
+deviation (the arm held far from its servo target) and on a target it
 cannot follow (one that needs more than the joints' speed limit); a protective stop holds
 the arm and refuses commands until `clear_protective_stop` is called, which is a person's action.
 
@@ -58,6 +59,7 @@ class MujocoUR5eDriver:
         model: mujoco.MjModel | None = None,
         faults: FaultInjection | None = None,
         max_contact_force: float = 150.0,  # N, a UR-like default collision-detection force
+        max_deviation: float = 0.25,  # rad servo target vs joint before the controller stops
         realtime: bool = False,
         scene: Path | None = None,
     ) -> None:
@@ -67,6 +69,7 @@ class MujocoUR5eDriver:
         self.data = mujoco.MjData(self.model)
         self.faults = faults or FaultInjection()
         self.max_contact_force = max_contact_force
+        self.max_deviation = max_deviation
         self.realtime = realtime
         substeps = settings.period / self.model.opt.timestep
         if abs(substeps - round(substeps)) > 1e-6 or round(substeps) < 1:
@@ -198,6 +201,8 @@ class MujocoUR5eDriver:
                 mujoco.mj_step(self.model, self.data)
             if not self.protective_stop:
                 self._check_collision()
+            if not self.protective_stop:
+                self._check_deviation()
         if self.realtime:
             lag = self.data.time - (time.monotonic() - self._wall_start)
             if lag > 0:
@@ -217,6 +222,12 @@ class MujocoUR5eDriver:
             if abs(force[0]) > self.max_contact_force:
                 self._trip(f"contact force {abs(force[0]):.0f} N at {self._contact_names(contact)}")
                 return
+
+    def _check_deviation(self) -> None:
+        """The arm far from where its servo wants it (blocked, overloaded): protective stop."""
+        deviation = float(np.abs(self._servo_q - self.data.qpos[self._qadr]).max())
+        if deviation > self.max_deviation:
+            self._trip(f"position deviation {deviation:.3f} rad (blocked or overloaded)")
 
     def _contact_names(self, contact) -> str:
         names = [

@@ -12,17 +12,20 @@ In dry-run (shadow) mode everything is computed and logged, but the driver only 
 
 from __future__ import annotations
 
+import logging
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from ecd_robot.drivers.base import RobotDriver, RobotState
+from ecd_robot.drivers.base import DriverError, RobotDriver, RobotState
 from ecd_robot.errors import EcdError
 from ecd_robot.robot.ik import IkConfig, TcpIk
 from ecd_robot.robot.safety import SafetyLayer
 from ecd_robot.robot.trajectory import JointTrajectory, TrajectoryLimits
+
+log = logging.getLogger(__name__)
 
 
 class SafetyStop(EcdError):
@@ -114,11 +117,24 @@ class ControlStack:
         return safe
 
     def cycle(self) -> RobotState:
-        """One servo period: read, check, (IK when due), sample, guard, send."""
+        """One servo period: read, check, (IK when due), sample, guard, send.
+
+        A driver failure (lost link, controller stop) stops the driver before it propagates."""
+        try:
+            return self._cycle()
+        except DriverError:
+            try:
+                self.driver.stop()
+            except DriverError as exc:  # the original failure is the one to report
+                log.warning("stopping the driver after a driver error also failed: %s", exc)
+            raise
+
+    def _cycle(self) -> RobotState:
         period = self.driver.settings.period
         now = self.driver.now()
         if self._last_cycle is not None and now - self._last_cycle > 1.5 * period:
             self.timing.late_cycles += 1
+            log.info("late cycle: %.1f ms since the previous one", 1000 * (now - self._last_cycle))
         self._last_cycle = now
         self.timing.cycles += 1
         self.safety.tick(now)
