@@ -1,7 +1,8 @@
 """SAC throughput on this machine, against the compute-bound ceiling measured in the same run.
 
 Prints one JSON line:
-- update_per_s: SAC updates/s with the Continual World network (4x256, 10 heads) at batch 128;
+- update_per_s: SAC updates/s with the Continual World network (4x256, 10 heads) at batch 128
+  (autograd backend); `backends` repeats it for every SACConfig.update_backend, same process;
 - update_per_s_with_kl, kl_overhead: the same with the `pd` KL term (memory batch 128) added;
 - flops_per_update: counted by torch's FlopCounterMode (GEMMs) for one real update;
 - gemm_gflops: the measured rate of the update's dominant GEMM (128x256 @ 256x256);
@@ -21,6 +22,7 @@ import json
 import os
 import platform
 import time
+from dataclasses import replace
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
@@ -106,30 +108,40 @@ def kl_hooks(rng: np.random.Generator, sac: SAC) -> PolicyDistillation:
     return method
 
 
-def update_rate(updates: int) -> tuple[float, float, float, float]:
-    """(plain updates/s, FLOPs of one update, updates/s with the pd KL term, GEMM-only s)."""
+BACKENDS = ("autograd", "manual", "compiled")
+
+
+def update_rates(updates: int) -> tuple[dict[str, dict[str, float]], float, float]:
+    """Per update backend: updates/s without and with the pd KL term (all backends alternated
+    in one process, so drifting load hits them alike); FLOPs of one update; GEMM-only s."""
     rng = np.random.default_rng(0)
-    sac = SAC(NetworkSpec(12, 4, 10), SACConfig())
+    sacs = {
+        b: SAC(NetworkSpec(12, 4, 10), replace(SACConfig(), update_backend=b)) for b in BACKENDS
+    }
     buf = filled_buffer(rng)
-    hooks = kl_hooks(rng, sac)
-    gemm_s = gemm_only_seconds(sac, buf.sample(rng, 128, sac.device))
+    hooks = {b: kl_hooks(rng, sac) for b, sac in sacs.items()}
+    reference = sacs["autograd"]
+    gemm_s = gemm_only_seconds(reference, buf.sample(rng, 128, reference.device))
     with FlopCounterMode(display=False) as counter:
-        sac.update(buf.sample(rng, 128, sac.device))
-    for _ in range(30):
-        sac.update(buf.sample(rng, 128, sac.device), hooks)
-    plain = with_kl = 0.0
-    for _ in range(3):  # alternate so drifting machine load hits both alike
-        for use_kl in (False, True):
-            t = time.perf_counter()
-            for _ in range(updates // 3):
-                sac.update(buf.sample(rng, 128, sac.device), hooks if use_kl else None)
-            elapsed = time.perf_counter() - t
-            if use_kl:
-                with_kl += elapsed
-            else:
-                plain += elapsed
+        reference.update(buf.sample(rng, 128, reference.device))
+    for b, sac in sacs.items():  # warm-up, and compilation for "compiled"
+        for _ in range(30):
+            sac.update(buf.sample(rng, 128, sac.device), hooks[b])
+            sac.update(buf.sample(rng, 128, sac.device))
+    elapsed = {(b, kl): 0.0 for b in BACKENDS for kl in (False, True)}
+    for _ in range(3):
+        for b, sac in sacs.items():
+            for use_kl in (False, True):
+                t = time.perf_counter()
+                for _ in range(updates // 3):
+                    sac.update(buf.sample(rng, 128, sac.device), hooks[b] if use_kl else None)
+                elapsed[b, use_kl] += time.perf_counter() - t
     n = 3 * (updates // 3)
-    return n / plain, float(counter.get_total_flops()), n / with_kl, gemm_s
+    rates = {
+        b: {"update_per_s": n / elapsed[b, False], "update_per_s_with_kl": n / elapsed[b, True]}
+        for b in BACKENDS
+    }
+    return rates, float(counter.get_total_flops()), gemm_s
 
 
 def env_rate(steps: int) -> float:
@@ -164,22 +176,33 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     gemm = gemm_rate()
-    updates_per_s, flops, kl_updates_per_s, gemm_s = update_rate(args.updates)
+    rates, flops, gemm_s = update_rates(args.updates)
     ceiling = gemm / flops
+    backends = {
+        b: {
+            "update_per_s": round(r["update_per_s"], 1),
+            "ratio_to_ceiling": round(r["update_per_s"] / ceiling, 3),
+            "update_per_s_with_kl": round(r["update_per_s_with_kl"], 1),
+            "kl_overhead": round(r["update_per_s"] / r["update_per_s_with_kl"] - 1.0, 3),
+        }
+        for b, r in rates.items()
+    }
+    plain = rates["autograd"]["update_per_s"]
     print(
         json.dumps(
             {
                 "bench": "sac_throughput",
                 "torch_threads": args.threads,
-                "update_per_s": round(updates_per_s, 1),
+                "update_per_s": round(plain, 1),
                 "flops_per_update": flops,
                 "gemm_gflops": round(gemm / 1e9, 1),
                 "ceiling_updates_per_s": round(ceiling, 1),
-                "ratio_to_ceiling": round(updates_per_s / ceiling, 3),
+                "ratio_to_ceiling": round(plain / ceiling, 3),
                 "gemm_only_ms_per_update": round(gemm_s * 1e3, 2),
-                "gemm_share_of_update": round(gemm_s * updates_per_s, 3),
-                "update_per_s_with_kl": round(kl_updates_per_s, 1),
-                "kl_overhead": round(updates_per_s / kl_updates_per_s - 1.0, 3),
+                "gemm_share_of_update": round(gemm_s * plain, 3),
+                "update_per_s_with_kl": backends["autograd"]["update_per_s_with_kl"],
+                "kl_overhead": backends["autograd"]["kl_overhead"],
+                "backends": backends,
                 "env_steps_per_s": round(env_rate(args.env_steps), 1),
                 "eval_workers": args.eval_workers,
                 "eval_episodes_per_s": round(eval_rate(args.eval_workers), 2),

@@ -46,6 +46,10 @@ class SACConfig:
     replay_size: int = 1_000_000
     reset_optimizer_on_task_change: bool = True
     reset_critic_on_task_change: bool = False
+    # How an update's gradients are computed: autograd; "manual" (the same gradients written out,
+    # ecd_robot/rl/manual_grad.py); or "compiled" (manual, fused by torch.compile: ~1.27x the
+    # updates/s of autograd on the 2-core CPU, after ~15 s of compilation per process).
+    update_backend: str = "autograd"
 
 
 @dataclass
@@ -68,6 +72,7 @@ class ReplayConfig:
 
 
 KL_DIRECTIONS = ("old_new", "new_old")
+UPDATE_BACKENDS = ("autograd", "manual", "compiled")
 
 
 @dataclass
@@ -137,6 +142,11 @@ class TrainConfig:
             raise ConfigError(f"sac.lr must be in (0, 1), got {self.sac.lr}")
         if not 0 <= self.sac.gamma < 1 or not 0 <= self.sac.polyak < 1:
             raise ConfigError("sac.gamma and sac.polyak must be in [0, 1)")
+        if self.sac.update_backend not in UPDATE_BACKENDS:
+            raise ConfigError(
+                f"sac.update_backend must be one of {', '.join(UPDATE_BACKENDS)}, "
+                f"got {self.sac.update_backend!r}"
+            )
         if self.replay.kl_direction not in KL_DIRECTIONS:
             raise ConfigError(
                 f"replay.kl_direction must be one of {', '.join(KL_DIRECTIONS)}, "

@@ -16,6 +16,7 @@ import torch
 
 from ecd_robot.config import SACConfig, cw_target_entropy
 from ecd_robot.errors import NonFiniteLossError
+from ecd_robot.rl.manual_grad import Heads, compiled_sac_gradients, sac_gradients
 from ecd_robot.rl.networks import MultiHeadActor, MultiHeadCritic, NetworkSpec
 from ecd_robot.rl.replay import Batch
 
@@ -125,6 +126,8 @@ class SAC:
 
     def update(self, batch: Batch, hooks: UpdateHooks | None = None) -> UpdateStats:
         """One gradient step on actor, critics and alpha from `batch`."""
+        if self.config.update_backend != "autograd":
+            return self._update_manual(batch, hooks)
         critic_loss, actor_loss, alpha_loss = self.sac_losses(batch)
         extra: dict[str, torch.Tensor] = {}
         total_actor, total_critic = actor_loss, critic_loss
@@ -159,6 +162,48 @@ class SAC:
             targets = self._target_params
             torch._foreach_lerp_(targets, self.critic_params, 1.0 - self.config.polyak)
         return UpdateStats(critic_loss.detach(), actor_loss.detach(), alpha_loss.detach(), extra)
+
+    def _update_manual(self, batch: Batch, hooks: UpdateHooks | None) -> UpdateStats:
+        """`update` with the SAC gradients from manual_grad; a method's extra loss terms still
+        go through autograd and are added to them."""
+        n, a = len(batch.obs), self.spec.action_dim
+        # The same two draws, in the same order, as sac_losses' two actor.sample calls.
+        next_noise = torch.randn((n, a), device=self.device)
+        noise = torch.randn((n, a), device=self.device)
+        compute = compiled_sac_gradients() if self.config.update_backend == "compiled" else None
+        grads = (compute or sac_gradients)(self, batch, Heads.of(batch.task), next_noise, noise)
+        extra: dict[str, torch.Tensor] = {}
+        actor_grads, critic_grads = grads.actor, grads.critic1 + grads.critic2
+        if hooks is not None:
+            for name, loss, params in (
+                ("method_actor_loss", hooks.actor_loss(self, batch), self.actor_params),
+                ("method_critic_loss", hooks.critic_loss(self, batch), self.critic_params),
+            ):
+                if loss is None:
+                    continue
+                extra[name] = loss.detach()
+                more = torch.autograd.grad(loss, params, allow_unused=True)
+                grads_so_far = actor_grads if params is self.actor_params else critic_grads
+                for i, g in enumerate(more):
+                    if g is not None:
+                        grads_so_far[i] = grads_so_far[i] + g
+        total = grads.critic_loss + grads.actor_loss + grads.alpha_loss + sum(extra.values())
+        if not torch.isfinite(total):
+            parts = {"critic": grads.critic_loss, "actor": grads.actor_loss, **extra}
+            parts["alpha"] = grads.alpha_loss
+            bad = ", ".join(f"{k}={float(v)}" for k, v in parts.items())
+            raise NonFiniteLossError(f"non-finite SAC loss ({bad})")
+        for p, g in zip(self.actor_params, actor_grads, strict=True):
+            p.grad = g
+        for p, g in zip(self.critic_params, critic_grads, strict=True):
+            p.grad = g
+        self.log_alpha.grad = grads.log_alpha
+        if hooks is not None:
+            hooks.adjust_gradients(self, batch)
+        self.optimizer.step()
+        with torch.no_grad():
+            torch._foreach_lerp_(self._target_params, self.critic_params, 1.0 - self.config.polyak)
+        return UpdateStats(grads.critic_loss, grads.actor_loss, grads.alpha_loss, extra)
 
     @torch.no_grad()
     def act(self, obs: np.ndarray, task: int, deterministic: bool = False) -> np.ndarray:

@@ -1,0 +1,118 @@
+"""The hand-written SAC gradients equal autograd's, and every update backend trains the same."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from ecd_robot.config import SACConfig, TrainConfig
+from ecd_robot.continual.memory import TaskMemory
+from ecd_robot.continual.replay_methods import PolicyDistillation
+from ecd_robot.errors import ConfigError, NonFiniteLossError
+from ecd_robot.rl.manual_grad import Heads, sac_gradients
+from ecd_robot.rl.networks import NetworkSpec
+from ecd_robot.rl.replay import Batch
+from ecd_robot.rl.sac import SAC
+
+SPEC = NetworkSpec(12, 4, 3, hidden_size=32)
+
+
+def batch(n: int, task: torch.Tensor, seed: int = 0) -> Batch:
+    g = torch.Generator().manual_seed(seed)
+    return Batch(
+        obs=torch.randn(n, 12, generator=g),
+        action=torch.rand(n, 4, generator=g) * 2 - 1,
+        reward=torch.randn(n, generator=g),
+        next_obs=torch.randn(n, 12, generator=g),
+        done=(torch.rand(n, generator=g) < 0.2).float(),
+        task=task,
+    )
+
+
+def autograd_gradients(sac: SAC, b: Batch, next_noise, noise):
+    """Reference: sac_losses with the given noise, differentiated by autograd as update() does."""
+    draws = iter([next_noise, noise])
+    real = torch.randn
+    torch.randn = lambda *args, **kwargs: next(draws).clone()
+    try:
+        critic, actor, alpha = sac.sac_losses(b)
+    finally:
+        torch.randn = real
+    actor_grads = torch.autograd.grad(actor, sac.actor_params, retain_graph=True)
+    other = torch.autograd.grad(critic + alpha, [*sac.critic_params, sac.log_alpha])
+    return (critic, actor, alpha), [*actor_grads, *other]
+
+
+@pytest.mark.parametrize(
+    "task", [torch.full((64,), 1), torch.arange(64) % 3], ids=["one task", "mixed tasks"]
+)
+@pytest.mark.parametrize("clamped", [False, True], ids=["free", "log-std clamped"])
+def test_manual_gradients_equal_autograd(task, clamped):
+    torch.manual_seed(0)
+    sac = SAC(SPEC, SACConfig())
+    if clamped:  # push some log-std outputs past log_std_max: their gradient must vanish
+        with torch.no_grad():
+            sac.actor.log_std.bias[::2] += 3.0
+    b = batch(64, task)
+    g = torch.Generator().manual_seed(1)
+    next_noise, noise = torch.randn(64, 4, generator=g), torch.randn(64, 4, generator=g)
+    losses, want = autograd_gradients(sac, b, next_noise, noise)
+    got = sac_gradients(sac, b, Heads.of(b.task), next_noise, noise)
+    for a, m in zip(losses, (got.critic_loss, got.actor_loss, got.alpha_loss), strict=True):
+        torch.testing.assert_close(m, a.detach(), rtol=1e-5, atol=1e-5)
+    mine = [*got.actor, *got.critic1, *got.critic2, got.log_alpha]
+    assert len(mine) == len(want)
+    for m, w in zip(mine, want, strict=True):
+        torch.testing.assert_close(m, w, rtol=1e-4, atol=1e-6)
+
+
+def pd_hooks(sac: SAC) -> PolicyDistillation:
+    method = PolicyDistillation(TrainConfig(sequence="cw10", method="pd"), SPEC.num_tasks)
+    obs = torch.randn(50, 12, generator=torch.Generator().manual_seed(3))
+    with torch.no_grad():
+        mu, log_std = sac.actor(obs, torch.zeros(50, dtype=torch.long))
+    method.bank.add(TaskMemory(
+        task_index=0, task_name="hammer-v3", obs=obs.numpy(), next_obs=obs.numpy(),
+        action=np.zeros((50, 4), np.float32), reward=np.zeros(50, np.float32),
+        done=np.zeros(50, np.float32), mu_old=mu.numpy() + 0.3, log_std_old=log_std.numpy(),
+    ))  # fmt: skip
+    method._rng = np.random.default_rng(0)
+    return method
+
+
+@pytest.mark.parametrize("backend", ["manual", "compiled"])
+def test_backends_train_like_autograd_including_a_methods_kl_term(backend):
+    torch.manual_seed(0)
+    reference = SAC(SPEC, SACConfig())
+    other = SAC(SPEC, dataclasses.replace(SACConfig(), update_backend=backend))
+    other.load_state_dict(reference.state_dict())
+    hooks = {id(reference): pd_hooks(reference), id(other): pd_hooks(other)}
+    for sac in (reference, other):
+        torch.manual_seed(7)  # the same noise stream: both backends draw it in the same order
+        for step in range(4):
+            b = batch(32, torch.full((32,), 1), seed=step)
+            stats = sac.update(b, hooks[id(sac)]).as_floats()
+        sac.last_stats = stats
+    for p, q in zip(reference.actor.parameters(), other.actor.parameters(), strict=True):
+        torch.testing.assert_close(q, p, rtol=1e-4, atol=1e-5)
+    for p, q in zip(reference.target1.parameters(), other.target1.parameters(), strict=True):
+        torch.testing.assert_close(q, p, rtol=1e-4, atol=1e-5)
+    for key, value in reference.last_stats.items():
+        assert other.last_stats[key] == pytest.approx(value, rel=1e-4, abs=1e-5), key
+
+
+def test_manual_backend_catches_a_non_finite_loss_before_the_step():
+    sac = SAC(SPEC, dataclasses.replace(SACConfig(), update_backend="manual"))
+    b = batch(16, torch.zeros(16, dtype=torch.long))
+    b.reward[3] = float("nan")
+    weights = sac.actor.trunk[0].weight.clone()
+    with pytest.raises(NonFiniteLossError):
+        sac.update(b)
+    torch.testing.assert_close(sac.actor.trunk[0].weight, weights, rtol=0, atol=0)
+
+
+def test_unknown_backend_is_a_config_error():
+    cfg = TrainConfig(sequence="cw10", sac=dataclasses.replace(SACConfig(), update_backend="jax"))
+    with pytest.raises(ConfigError, match="update_backend"):
+        cfg.validate()
