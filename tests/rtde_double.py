@@ -17,7 +17,8 @@ from typing import Any
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from ecd_robot.robot.kinematics import HOME_Q, JOINT_LOWER, JOINT_UPPER, dh_forward, tcp_from_tool0
+from ecd_robot.robot.kinematics import HOME_Q, JOINT_LOWER, JOINT_UPPER, dh_forward
+from ecd_robot.robot.ur5e_description import TCP_OFFSET
 
 ROBOT_MODE_POWER_OFF = 3
 ROBOT_MODE_IDLE = 5
@@ -66,6 +67,12 @@ class FakeController:
         # arm cannot follow (0.05 rad in 2 ms is 25 rad/s): the controller protective-stops.
         self.max_servo_step = 0.05
         self.stale_when_disconnected = False  # True: getters keep the last packet, as ur_rtde's do
+        self.frozen_packets = False  # True: the link stays up but packets stop changing
+        self.watchdog_scope = "program"  # or "servo"; see _watchdog_deadline
+        self.tcp_offset = TCP_OFFSET  # m along tool z: the controller's TCP setting
+        # An asynchronous moveJ in progress: (start q, target q, start time, duration).
+        self.async_move: tuple[np.ndarray, np.ndarray, float, float] | None = None
+        self.async_progress = -1  # getAsyncOperationProgress: 0 while running, <0 when done
         self._connected = True
         self._frozen: dict[str, Any] = {}
 
@@ -154,16 +161,29 @@ class FakeController:
         )
 
     def _watchdog_deadline(self) -> float | None:
-        # Assumption: the watchdog is checked only while servoing (between servoJ and
-        # servoStop/moveJ). URScript's rtde_set_watchdog watches an input variable whenever the
-        # program runs; whether ur_rtde's idle loop and blocking moves keep it fed is not known.
-        if self.min_frequency is None or not (self.servoing and self.program_running):
+        # URScript's rtde_set_watchdog watches its input register whenever the program runs
+        # (watchdog_scope "program", the default and the conservative assumption: a blocking
+        # moveJ without kicks trips it). "servo" watches only while servoing.
+        active = self.servoing if self.watchdog_scope == "servo" else True
+        if self.min_frequency is None or not (active and self.program_running):
             return None
         return self.last_kick + 1.0 / self.min_frequency
 
     def _move(self, dt: float) -> None:
-        """First-order lag toward the servo target, time constant lookahead_time (exact step)."""
+        """First-order lag toward the servo target, time constant lookahead_time (exact step);
+        or the asynchronous moveJ's joint-space interpolation."""
         if dt <= 0:
+            return
+        if self.async_move is not None and self.can_move():
+            start, target, t0, duration = self.async_move
+            fraction = min(1.0, (self.time + dt - t0) / duration) if duration > 0 else 1.0
+            q_old = self.q.copy()
+            self.q = start + (target - start) * fraction
+            self.qd = (self.q - q_old) / dt
+            self.time += dt
+            if fraction >= 1.0:
+                self.async_move, self.qd = None, np.zeros(6)
+                self.async_progress = -2 if self.async_progress == -1 else -1
             return
         if self.servoing and self.can_move() and self.servo_target is not None:
             q_old = self.q.copy()
@@ -177,6 +197,7 @@ class FakeController:
     def _stop_program(self) -> None:
         """The script ends: servo mode is gone and the arm brakes to rest (instantly, here)."""
         self.program_running = False
+        self.async_move = None
         self._end_servo()
 
     def _end_servo(self) -> None:
@@ -186,7 +207,8 @@ class FakeController:
 
     def _sample(self) -> dict[str, Any]:
         """One RTDE output packet."""
-        t_tcp = tcp_from_tool0(dh_forward(self.q))
+        t_tcp = dh_forward(self.q)
+        t_tcp[:3, 3] += self.tcp_offset * t_tcp[:3, 2]  # the TCP set on the controller
         rotvec = Rotation.from_matrix(t_tcp[:3, :3]).as_rotvec()
         return {
             "actual_q": self.q.tolist(),
@@ -330,7 +352,8 @@ class FakeRTDEControl(_Interface):
         acceleration: float = 1.4,
         asynchronous: bool = False,
     ) -> bool:
-        """A blocking trapezoidal move; the clock advances by its duration."""
+        """A trapezoidal move: blocking (the clock advances by its duration) or asynchronous
+        (returns at once; the motion happens as time passes)."""
         c = self.controller
         if not self._command("moveJ", list(q), speed, acceleration, asynchronous):
             return False
@@ -347,9 +370,23 @@ class FakeRTDEControl(_Interface):
             duration = 2.0 * math.sqrt(distance / acceleration)
         else:
             duration = distance / speed + speed / acceleration
-        c.advance(duration)
-        c.q, c.qd = target, np.zeros(6)
-        return True
+        c.async_move, c.async_progress = (c.q.copy(), target, c.time, duration), 0
+        if asynchronous:
+            return True
+        c.advance(duration)  # blocking: the watchdog keeps watching meanwhile
+        return c.program_running and c.async_move is None
+
+    def stopJ(self, a: float = 2.0, asynchronous: bool = False) -> bool:
+        """Decelerate out of a moveJ (instantly, here)."""
+        ok = self._command("stopJ", a, asynchronous)
+        self.controller.async_move = None
+        self.controller.qd = np.zeros(6)
+        return ok
+
+    def getAsyncOperationProgress(self) -> int:
+        self._log("getAsyncOperationProgress")
+        self._require_link("getAsyncOperationProgress")
+        return self.controller.async_progress
 
     def triggerProtectiveStop(self) -> bool:
         self._command("triggerProtectiveStop")
@@ -381,6 +418,10 @@ class FakeRTDEReceive(_Interface):
             if self.controller.stale_when_disconnected:
                 return self.controller._frozen[key]
             raise RuntimeError(f"unable to get state data for specified key: {key}")
+        if self.controller.frozen_packets:  # the link is up, but the packets stopped changing
+            if not self.controller._frozen:
+                self.controller._frozen = self.controller._sample()
+            return self.controller._frozen[key]
         return self.controller._sample()[key]
 
     def getActualQ(self) -> list[float]:

@@ -13,18 +13,26 @@ from rtde_double import FakeController
 from ecd_robot.drivers.base import DriverError, ProtectiveStopError, RobotDriver
 from ecd_robot.drivers.mujoco_driver import MujocoUR5eDriver
 from ecd_robot.drivers.rtde_driver import RtdeUR5eDriver
+from ecd_robot.errors import EcdError
+from ecd_robot.robot.control import ControlStack, SafetyStop
 from ecd_robot.robot.kinematics import HOME_Q, dh_forward, tcp_from_tool0
+from ecd_robot.robot.safety import tcp_position
 
 
 @dataclass
 class Rig:
     driver: RobotDriver
     trigger_protective_stop: Callable[[], None]
+    freeze_state: Callable[[], None]  # the link stays up, the state stops changing
 
 
 def sim_rig() -> Rig:
     driver = MujocoUR5eDriver()
-    return Rig(driver, lambda: driver._trip("injected by the test"))
+
+    def freeze() -> None:
+        driver.faults.freeze_state = (driver.cycle, 10**9)
+
+    return Rig(driver, lambda: driver._trip("injected by the test"), freeze)
 
 
 def rtde_rig() -> Rig:
@@ -36,7 +44,9 @@ def rtde_rig() -> Rig:
         io_factory=robot.io_factory,
         clock=robot.clock,
     )
-    return Rig(driver, robot.trigger_protective_stop)
+    return Rig(
+        driver, robot.trigger_protective_stop, lambda: setattr(robot, "frozen_packets", True)
+    )
 
 
 @pytest.fixture(params=[sim_rig, rtde_rig], ids=["mujoco", "rtde"])
@@ -95,3 +105,79 @@ def test_leaving_the_context_on_an_error_stops_the_arm(rig):
         raise RuntimeError("boom")
     with pytest.raises(DriverError):
         driver.servo_joint(HOME_Q)  # disconnected: refused, not silently accepted
+
+
+def test_a_protective_stop_survives_a_reconnect(rig):
+    driver = rig.driver
+    driver.connect()
+    rig.trigger_protective_stop()
+    driver.disconnect()
+    with pytest.raises(ProtectiveStopError):
+        driver.connect()
+
+
+def stack_on(rig: Rig) -> ControlStack:
+    rig.driver.connect()
+    stack = ControlStack(rig.driver)
+    stack.start()
+    return stack
+
+
+def test_the_stack_moves_the_tcp(rig):
+    stack = stack_on(rig)
+    goal = tcp_position(HOME_Q) + np.array([0.03, -0.02, -0.04])
+    state = stack.move_to(goal, tolerance=2e-3, timeout=5.0)
+    assert np.linalg.norm(state.tcp_position - goal) < 2e-3
+    rig.driver.disconnect()
+
+
+def test_the_stack_stops_on_a_frozen_state_stream(rig):
+    stack = stack_on(rig)
+    goal = tcp_position(HOME_Q) + np.array([0.03, 0.0, 0.0])
+    for _ in range(20):
+        stack.set_goal(goal)
+        stack.cycle()
+    rig.freeze_state()
+    with pytest.raises(SafetyStop, match="stale_state"):
+        for _ in range(200):
+            stack.cycle()
+
+
+def test_the_stack_stops_on_a_protective_stop_mid_motion(rig):
+    stack = stack_on(rig)
+    goal = tcp_position(HOME_Q) + np.array([0.05, 0.0, 0.0])
+    for _ in range(50):
+        stack.set_goal(goal)
+        stack.cycle()
+    rig.trigger_protective_stop()
+    with pytest.raises((SafetyStop, ProtectiveStopError)):
+        for _ in range(10):
+            stack.set_goal(goal)
+            stack.cycle()
+    assert stack.safety.stopped or rig.driver.read_state().protective_stop
+    with pytest.raises((SafetyStop, ProtectiveStopError)):
+        stack.cycle()  # and it stays stopped
+
+
+def rtde_driver_for(robot: FakeController) -> RtdeUR5eDriver:
+    return RtdeUR5eDriver(
+        robot.host, control_factory=robot.control_factory, receive_factory=robot.receive_factory,
+        io_factory=robot.io_factory, clock=robot.clock,
+    )  # fmt: skip
+
+
+def test_the_stack_refuses_a_controller_tcp_that_differs_from_the_model():
+    robot = FakeController()
+    robot.tcp_offset = 0.0  # the pendant still has the flange as its TCP
+    with (
+        rtde_driver_for(robot) as driver,
+        pytest.raises(EcdError, match="set the controller's TCP"),
+    ):
+        ControlStack(driver).start()
+
+
+def test_the_stack_refuses_to_start_inside_a_joint_limit_margin():
+    q = HOME_Q.copy()
+    q[5] = 2 * np.pi - 0.02  # wrist 3 almost at its limit
+    with rtde_driver_for(FakeController(q=q)) as driver, pytest.raises(EcdError, match="limits"):
+        ControlStack(driver).start()

@@ -174,8 +174,8 @@ def test_read_state(robot: FakeController, driver: RtdeUR5eDriver) -> None:
         state = driver.read_state()
         np.testing.assert_allclose(state.q, q)
         np.testing.assert_allclose(state.tcp_pose, tcp_from_tool0(dh_forward(q)), atol=1e-9)
-        assert state.timestamp == robot.time  # host clock
-        assert state.extra["controller_time"] == pytest.approx(robot.boot_time + robot.time)
+        assert state.timestamp == pytest.approx(robot.boot_time + robot.time)  # controller clock
+        assert state.extra["host_time"] == robot.time
         assert state.extra["safety_mode"] == 1 and state.extra["robot_mode"] == 7
         assert not state.stopped
 
@@ -372,7 +372,10 @@ def test_move_home(robot: FakeController, driver: RtdeUR5eDriver) -> None:
     assert robot.calls[mark + after.index("control.moveJ")][1][1:3] == (0.5, 0.5)
     np.testing.assert_allclose(driver.read_state().q, home)
     assert robot.time - t0 > 0.3 / 0.5  # slow by default
-    with pytest.raises(DriverError, match="did not complete"):
+    # The move took far longer than the 20 Hz watchdog's window: it was kicked throughout.
+    assert robot.program_running and "control.kickWatchdog" in after
+    assert robot.calls[mark + after.index("control.moveJ")][1][3] is True  # asynchronous
+    with pytest.raises(DriverError, match="refused moveJ home"):
         driver.move_home(np.full(6, 7.0))  # outside the joint limits: the controller refuses
     with pytest.raises(DriverError, match="out of range"):
         driver.move_home(home, speed=10.0)

@@ -23,7 +23,7 @@ def rules(layer, action=None):
 @pytest.fixture
 def layer():
     safety = SafetyLayer()
-    safety.rebase(HOME_Q, 0.0)
+    safety.resume(HOME_Q, 0.0)
     return safety
 
 
@@ -53,11 +53,20 @@ def test_stale_targets_hold_then_stop(layer):
 
 def test_joint_limit_margin_clips_the_command():
     layer = SafetyLayer()
-    q = HOME_Q.copy()
-    q[2] = np.pi  # elbow at its hard limit
-    safe = layer.guard_command(q, 0.0)
-    assert safe[2] == pytest.approx(np.pi - layer.cfg.joint_limit_margin)
-    assert rules(layer, "clip") == ["joint_limit"]
+    start = HOME_Q.copy()
+    start[2] = np.pi - 0.05  # elbow already inside the margin
+    layer.resume(start, 0.0)
+    q = start.copy()
+    q[2] = np.pi  # toward its hard limit
+    safe = layer.guard_command(q, 0.002)
+    assert "joint_limit" in rules(layer, "clip")
+    assert safe[2] < start[2]  # pulled back toward the margin, never further out
+
+
+def test_a_layer_that_was_never_given_a_start_refuses_to_command():
+    layer = SafetyLayer()
+    assert layer.guard_command(HOME_Q, 0.0) is None
+    assert layer.stopped and rules(layer, "stop") == ["no_reference"]
 
 
 def test_joint_velocity_and_acceleration_are_capped(layer):
@@ -69,7 +78,7 @@ def test_joint_velocity_and_acceleration_are_capped(layer):
 
 def test_tcp_speed_is_capped():
     layer = SafetyLayer(SafetyConfig(max_joint_velocity=10.0, max_joint_acceleration=1e4))
-    layer.rebase(HOME_Q, 0.0)
+    layer.resume(HOME_Q, 0.0)
     q = HOME_Q + np.array([0.015, 0.0, 0.0, 0.0, 0.0, 0.0])  # base joint at 0.5 m: 3.7 m/s
     safe = layer.guard_command(q, 0.002)
     assert rules(layer, "clip") == ["tcp_speed"]
@@ -82,9 +91,11 @@ def test_nan_command_stops_and_the_stop_latches_until_acknowledged(layer):
     assert layer.stopped
     for t in (0.004, 10.0):  # nothing resets it by itself
         assert layer.guard_command(HOME_Q, t) is None
-    layer.acknowledge(10.0, "operator")
-    assert not layer.stopped and layer.guard_command(HOME_Q, 10.002) is not None
-    assert rules(layer)[-1] == "acknowledge"
+    layer.acknowledge(10.0, "operator", HOME_Q)
+    assert not layer.stopped and rules(layer)[-1] == "acknowledge"
+    # The first command after the acknowledgement is rate-limited like any other.
+    safe = layer.guard_command(HOME_Q + 0.5, 10.002)
+    assert np.abs(safe - HOME_Q).max() <= layer.cfg.max_joint_velocity * 0.002 + 1e-9
 
 
 @pytest.mark.parametrize(
@@ -95,6 +106,25 @@ def test_nan_command_stops_and_the_stop_latches_until_acknowledged(layer):
 def test_controller_stops_stop(layer, flags, detail):
     layer.check_state(state_at(HOME_Q, 0.0, **flags), HOME_Q, 0.0)
     assert layer.stopped and detail in layer.stop_reason
+
+
+def test_a_controller_fault_stops(layer):
+    layer.check_state(state_at(HOME_Q, 0.0, fault="safety mode SAFEGUARD_STOP (5)"), HOME_Q, 0.0)
+    assert layer.stopped and "SAFEGUARD_STOP" in layer.stop_reason
+
+
+def test_targets_sent_faster_than_the_policy_rate_gain_nothing(layer):
+    p = HOME_TCP.copy()
+    far = HOME_TCP + np.array([0.1, 0.0, 0.0])
+    for k in range(10):  # ten goals in 20 ms
+        p = layer.guard_target(far, p, 0.002 * k)
+    assert np.linalg.norm(p - HOME_TCP) <= layer.cfg.max_target_step + 9 * 0.25 * 0.002 + 1e-9
+
+
+def test_a_late_cycle_moves_at_most_one_and_a_half_periods(layer):
+    late = layer.guard_command(HOME_Q + 0.2, 0.05)  # 25 periods after the last command
+    limit = layer.cfg.max_joint_velocity * 1.5 * layer.cfg.servo_period
+    assert np.abs(late - HOME_Q).max() <= limit + 1e-9
 
 
 def test_frozen_state_stream_stops(layer):

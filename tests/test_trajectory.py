@@ -41,12 +41,19 @@ def test_targets_beyond_the_joint_limits_are_clamped_before_ruckig():
     assert end.finished and (end.position <= JOINT_UPPER - LIMITS.joint_limit_margin + 1e-9).all()
 
 
-def test_a_late_sample_lands_on_the_same_curve():
+def test_replanning_late_continues_the_same_curve():
+    # A target re-sent at an arbitrary (late) time re-plans from the state the curve has at
+    # that time: position, velocity and acceleration carry over, and the motion is unchanged.
     a = JointTrajectory(HOME_Q, 0.0, LIMITS)
-    a.set_target(HOME_Q + 0.2, 0.0)
-    on_time = [a.sample(t).position for t in (0.1, 0.102, 0.104)]
-    late = a.sample(0.104).position  # two cycles missed: no catch-up jump, the same point
-    np.testing.assert_allclose(late, on_time[-1])
+    b = JointTrajectory(HOME_Q, 0.0, LIMITS)
+    target = HOME_Q + 0.4
+    a.set_target(target, 0.0)
+    b.set_target(target, 0.0)
+    b.set_target(target, 0.1037)  # the IK cycle ran late
+    for t in (0.1037, 0.2, 0.35, a.end_time):
+        sa, sb = a.sample(t), b.sample(t)
+        np.testing.assert_allclose(sb.position, sa.position, atol=1e-6)
+        np.testing.assert_allclose(sb.velocity, sa.velocity, atol=1e-5)
 
 
 def test_brake_decelerates_to_rest_within_the_limits():

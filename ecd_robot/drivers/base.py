@@ -56,6 +56,7 @@ class RobotState:
     protective_stop: bool = False
     emergency_stop: bool = False
     program_running: bool = True  # the controller is executing our servo commands
+    fault: str | None = None  # any other controller state that forbids motion, in words
     extra: dict = field(default_factory=dict)
 
     @property
@@ -64,7 +65,8 @@ class RobotState:
 
     @property
     def stopped(self) -> bool:
-        return self.protective_stop or self.emergency_stop or not self.program_running
+        stops = self.protective_stop or self.emergency_stop or self.fault is not None
+        return stops or not self.program_running
 
 
 @runtime_checkable

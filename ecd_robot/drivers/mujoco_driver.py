@@ -99,7 +99,13 @@ class MujocoUR5eDriver:
 
     # -- lifecycle -------------------------------------------------------------------------------
     def connect(self) -> None:
-        """Start at the model's `home` keyframe (or HOME_Q), servos holding it."""
+        """Start at the model's `home` keyframe (or HOME_Q), servos holding it. Refused while a
+        protective stop is latched, as the real controller refuses."""
+        if self.protective_stop:
+            raise ProtectiveStopError(
+                f"the robot is protective-stopped ({self.protective_stop_reason}); clear it "
+                "deliberately (clear_protective_stop) before connecting"
+            )
         key = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_KEY, "home")
         if key >= 0:
             mujoco.mj_resetDataKeyframe(self.model, self.data, key)
@@ -108,7 +114,8 @@ class MujocoUR5eDriver:
             self.data.qpos[self._qadr] = HOME_Q
         mujoco.mj_forward(self.model, self.data)
         self._reset_servo(self.data.qpos[self._qadr].copy())
-        self.connected, self.protective_stop, self.cycle = True, False, 0
+        self.connected, self.cycle, self._frozen = True, 0, None
+        self._gripper_closed = bool(self.data.ctrl[self._gripper_act] < desc.FINGER_TRAVEL / 2)
         self._wall_start = time.monotonic() - self.data.time
 
     def disconnect(self) -> None:

@@ -63,7 +63,9 @@ SAFETY_MODES = {
     13: "SYSTEM_THREE_POSITION_ENABLING_STOP",
 }
 SAFETY_MODE_NORMAL = 1
+SAFETY_MODE_REDUCED = 2
 SAFETY_MODE_PROTECTIVE_STOP = 3
+EMERGENCY_STOP_MODES = (6, 7)  # SYSTEM_ and ROBOT_EMERGENCY_STOP
 
 # pybind11 turns the library's std::runtime_error into RuntimeError and its argument range checks
 # (std::range_error, e.g. a servo gain outside [100, 2000]) into ValueError.
@@ -301,7 +303,9 @@ class RtdeUR5eDriver:
                 self._call(self._require_control().isProgramRunning, what="poll the script")
             )
         state = RobotState(
-            timestamp=self.now(),
+            # The controller's own clock: a frozen packet stream keeps it still, which is how
+            # the safety layer notices one (the host clock would move on regardless).
+            timestamp=float(controller_time),
             q=self._six(q, "joint positions"),
             qd=self._six(qd, "joint velocities"),
             tcp_pose=pose_to_matrix(pose),
@@ -309,14 +313,26 @@ class RtdeUR5eDriver:
             protective_stop=bool(p_stop),
             emergency_stop=bool(e_stop),
             program_running=self._program_running,
+            fault=self._fault(int(safety_mode), int(robot_mode)),
             extra={
-                "controller_time": float(controller_time),
+                "host_time": self.now(),
                 "safety_mode": int(safety_mode),
                 "robot_mode": int(robot_mode),
             },
         )
         self._last_state = state
         return state
+
+    @staticmethod
+    def _fault(safety_mode: int, robot_mode: int) -> str | None:
+        """Safety modes other than NORMAL/REDUCED (protective and emergency stops have their own
+        flags) and robot modes other than RUNNING forbid streaming."""
+        stops = (SAFETY_MODE_PROTECTIVE_STOP, *EMERGENCY_STOP_MODES)
+        if safety_mode not in (SAFETY_MODE_NORMAL, SAFETY_MODE_REDUCED, *stops):
+            return f"safety mode {mode_name(SAFETY_MODES, safety_mode)}"
+        if robot_mode != ROBOT_MODE_RUNNING:
+            return f"robot mode {mode_name(ROBOT_MODES, robot_mode)}"
+        return None
 
     @staticmethod
     def _six(values: list[float], what: str) -> np.ndarray:
@@ -397,7 +413,7 @@ class RtdeUR5eDriver:
                 return (
                     "the ur_rtde control script is no longer running: the watchdog fires when "
                     f"no kick arrives for 1/{self.watchdog_hz:g} s, or the program was stopped on "
-                    "the pendant; reconnect to restart it"
+                    "the pendant; disconnect and connect again to restart it"
                 ), DriverError
         except LIBRARY_ERRORS as exc:
             return f"{self._lost_link_message()} ({exc})", DriverError
@@ -413,18 +429,41 @@ class RtdeUR5eDriver:
     def move_home(
         self, q_home: np.ndarray, *, speed: float = 0.5, acceleration: float = 0.5
     ) -> None:
-        """A blocking moveJ to q_home, slow by default (rad/s, rad/s²)."""
+        """moveJ to q_home, slow by default (rad/s, rad/s²); blocks until there.
+
+        The move is started asynchronously and the watchdog kicked while it runs: the script's
+        watchdog watches whenever the program runs, so a blocking moveJ of a few seconds
+        would trip it."""
         q_home = check_joint_target(q_home)
         control = self._require_control()
         self._refuse_if_protective_stopped("move home")
         if self._servoing:  # leave servo mode first so the script runs the move cleanly
             self.stop()
-        ok = self._call(control.moveJ, q_home.tolist(), speed, acceleration, what="moveJ home")
-        if not ok:
+        args = (q_home.tolist(), speed, acceleration, True)
+        if not self._call(control.moveJ, *args, what="start moveJ home"):
             raise DriverError(
-                f"moveJ to {np.round(q_home, 4).tolist()} did not complete on the robot at "
-                f"{self.host}: {self._stop_reason()[0]}"
+                f"the robot at {self.host} refused moveJ home: {self._stop_reason()[0]}"
             )
+        # Upper bound of the planned duration (trapezoid on the leading joint), plus slack.
+        state = self.read_state()
+        distance = float(np.abs(q_home - state.q).max())
+        deadline = self.now() + distance / speed + speed / acceleration + 5.0
+        while True:
+            t_start = control.initPeriod()
+            self._call(control.kickWatchdog, what="kick the watchdog")
+            control.waitPeriod(t_start)
+            state = self.read_state()
+            if state.protective_stop or state.emergency_stop:
+                raise self._servo_failed("the robot stopped during moveJ home")
+            done = self._call(control.getAsyncOperationProgress, what="poll moveJ") < 0
+            if done and float(np.abs(state.q - q_home).max()) < 1e-3:
+                return
+            if done or self.now() > deadline:
+                self._call(control.stopJ, 2.0, what="stop moveJ home")
+                raise DriverError(
+                    f"moveJ to {np.round(q_home, 4).tolist()} did not complete on the robot at "
+                    f"{self.host} (at {np.round(state.q, 4).tolist()}): {self._stop_reason()[0]}"
+                )
 
     def set_gripper(self, closed: bool) -> None:
         """Drive the gripper's standard digital output (opening the IO interface on first use)."""

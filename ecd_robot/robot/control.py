@@ -20,10 +20,12 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ecd_robot.drivers.base import DriverError, RobotDriver, RobotState
-from ecd_robot.errors import EcdError
+from ecd_robot.errors import ConfigError, EcdError
 from ecd_robot.robot.ik import IkConfig, TcpIk
+from ecd_robot.robot.kinematics import JOINT_LOWER, JOINT_UPPER
 from ecd_robot.robot.safety import SafetyLayer
 from ecd_robot.robot.trajectory import JointTrajectory, TrajectoryLimits
+from ecd_robot.robot.ur5e_description import TCP_OFFSET
 
 log = logging.getLogger(__name__)
 
@@ -71,6 +73,12 @@ class ControlConfig:
     # The IK target approaches the TCP goal at this speed, under the safety layer's 0.25 m/s cap.
     tcp_speed: float = 0.2
     policy_hz: float = 10.0  # how often move_to issues a goal, like a policy would
+    max_tcp_disagreement: float = 0.005  # m, measured TCP vs model FK at start
+
+    def __post_init__(self) -> None:
+        for name in ("tcp_speed", "policy_hz", "max_tcp_disagreement"):
+            if not getattr(self, name) > 0:
+                raise ConfigError(f"control {name} must be positive, got {getattr(self, name)}")
 
 
 class ControlStack:
@@ -94,14 +102,33 @@ class ControlStack:
         self.state: RobotState | None = None
 
     def start(self) -> RobotState:
-        """Synchronise every stage to the measured state; the goal is where the TCP is."""
+        """Synchronise every stage to the measured state; the goal is where the TCP is.
+
+        Refuses a start inside the joint-limit margins (the IK could not move out) or with a
+        measured TCP that disagrees with the model's (the controller's TCP setting is wrong)."""
         state = self.driver.read_state()
         now = self.driver.now()
+        margin = self.safety.cfg.joint_limit_margin
+        near = np.flatnonzero((state.q < JOINT_LOWER + margin) | (state.q > JOINT_UPPER - margin))
+        if near.size:
+            raise EcdError(
+                f"joints {near.tolist()} start within {margin} rad of their limits "
+                f"(q = {np.round(state.q, 3).tolist()}); move them inward first (pendant/freedrive)"
+            )
         self.ik.reset(state.q)
+        model_tcp = self.ik.tcp_position()
+        offset = float(np.linalg.norm(model_tcp - state.tcp_position))
+        if offset > self.cfg.max_tcp_disagreement:
+            raise EcdError(
+                f"the measured TCP is {1000 * offset:.1f} mm from the model's TCP at the same "
+                f"joints; set the controller's TCP to {TCP_OFFSET} m along tool z (setTcp or the "
+                "pendant's installation) so both mean the same point"
+            )
         self.trajectory = JointTrajectory(state.q, now, self.cfg.trajectory)
-        self.safety.rebase(state.q, now)
-        self.goal = state.tcp_position.copy()
-        self.ik_target = self.ik.tcp_position()
+        self.safety.resume(state.q, now)
+        # Goals and IK live in the model's frame: start both from the model's TCP.
+        self.goal = model_tcp.copy()
+        self.ik_target = model_tcp.copy()
         self._next_ik = now
         self._last_cycle = None
         self.q_sent, self.state = state.q.copy(), state
@@ -122,12 +149,19 @@ class ControlStack:
         A driver failure (lost link, controller stop) stops the driver before it propagates."""
         try:
             return self._cycle()
-        except DriverError:
-            try:
-                self.driver.stop()
-            except DriverError as exc:  # the original failure is the one to report
-                log.warning("stopping the driver after a driver error also failed: %s", exc)
+        except (DriverError, SafetyStop):
+            self._stop_driver()
             raise
+        except Exception as exc:  # a bug or solver failure must still stop the arm
+            self.safety.trigger_stop(self.driver.now(), "internal_error", repr(exc))
+            self._stop_driver()
+            raise EcdError(f"the control stack failed ({exc!r}); the robot was stopped") from exc
+
+    def _stop_driver(self) -> None:
+        try:
+            self.driver.stop()
+        except DriverError as exc:  # the original failure is the one to report
+            log.warning("stopping the driver after a failure also failed: %s", exc)
 
     def _cycle(self) -> RobotState:
         period = self.driver.settings.period
@@ -183,7 +217,12 @@ class ControlStack:
             self.ik.reset(state.q)
             self.resyncs += 1
         result = self.ik.step(self.ik_target)
-        self.trajectory.set_target(result.q_cmd, now)
+        if result.blocked:
+            self.safety.note(
+                now, "table_clearance", "clip", "IK step refused: gripper at the table"
+            )
+        if self.trajectory.set_target(result.q_cmd, now):
+            self.safety.note(now, "joint_limit", "clip", "IK target clamped to the joint margin")
         self._next_ik = max(self._next_ik + dt, now)  # a late IK step is not repeated to catch up
         self.timing.ik.append(time.perf_counter() - started)
 

@@ -15,12 +15,16 @@ import mink
 import mujoco
 import numpy as np
 
-from ecd_robot.errors import ConfigError
+from ecd_robot.errors import ConfigError, EcdError
 from ecd_robot.robot import ur5e_description as desc
 from ecd_robot.robot.kinematics import HOME_Q, R_TOOL_DOWN, load_arm_model
 
 # Geoms kept clear of the table: the gripper, the fingers and the last two wrist links.
 TABLE_CLEARANCE_BODIES = ("wrist_2_link", "wrist_3_link", "gripper", "finger_left", "finger_right")
+
+
+class IkError(EcdError):
+    """The IK cannot take a step from the current configuration."""
 
 
 @dataclass(frozen=True)
@@ -31,7 +35,9 @@ class IkConfig:
     lm_damping: float = 1.0
     posture_cost: float = 1e-3  # 1e-2 left a 0.3 mm steady-state pull toward home
     max_joint_velocity: float = 1.0  # rad/s, a third of the UR5e's 180 deg/s
-    limit_margin: float = 0.05  # rad kept clear of every joint limit
+    # rad kept clear of every joint limit: above the trajectory's and the safety layer's 0.1, so
+    # IK solutions are never clamped downstream
+    limit_margin: float = 0.11
     table_clearance: float = 0.01  # m between the clearance geoms and the table
     # rad (about 4.6 deg) sent-vs-measured before re-sync: above the servo lag at full planner
     # speed (0.8 rad/s x 0.05 s lookahead = 0.04 rad)
@@ -114,14 +120,20 @@ class TcpIk:
         self.tcp_task.set_target(
             mink.SE3.from_rotation_and_translation(mink.SO3.from_matrix(R_TOOL_DOWN), p_target)
         )
-        velocity = mink.solve_ik(
-            self.configuration,
-            [self.tcp_task, self.posture_task],
-            self.cfg.dt,
-            "daqp",
-            damping=1e-3,
-            limits=self.limits,
-        )
+        try:
+            velocity = mink.solve_ik(
+                self.configuration,
+                [self.tcp_task, self.posture_task],
+                self.cfg.dt,
+                "daqp",
+                damping=1e-3,
+                limits=self.limits,
+            )
+        except mink.NoSolutionFound as exc:
+            raise IkError(
+                f"the IK QP has no solution at q = {np.round(self.q_cmd, 3).tolist()} (inside a "
+                "joint-limit margin or the table clearance?)"
+            ) from exc
         q_before, clearance_before = self.q_cmd, self.table_clearance()
         self.configuration.integrate_inplace(velocity, self.cfg.dt)
         # The QP's collision constraint is first order: against an unreachable target below the

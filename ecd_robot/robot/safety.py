@@ -7,8 +7,8 @@ joint velocity and acceleration caps, a TCP speed cap through forward kinematics
 outside the workspace, stale targets (hold, then stop) and a watchdog on the loop itself.
 
 Every limit that acts appends a `SafetyEvent` with its reason. A stop latches: nothing here resets
-it except `acknowledge`, which a person must call (the CLI asks); a controller protective stop
-must also be cleared on the robot itself.
+it except `acknowledge`, which only a person's decision may call (nothing in ecd calls it on its
+own); a controller protective stop must also be cleared on the robot itself.
 """
 
 from __future__ import annotations
@@ -43,6 +43,7 @@ class SafetyConfig:
     stale_target_stop: float = 1.0  # s without a new target: stop
     stale_state_stop: float = 0.1  # s without a new robot state timestamp: stop
     watchdog_timeout: float = 0.05  # s between loop cycles before a stop
+    servo_period: float = 0.002  # s; a late cycle may move at most 1.5 periods' worth
     dry_run: bool = False  # compute and log everything, send nothing
 
     def __post_init__(self) -> None:
@@ -50,7 +51,8 @@ class SafetyConfig:
         if low.shape != (3,) or high.shape != (3,) or not (low < high).all():
             raise ConfigError(f"workspace box must have low < high on x, y, z: {low} / {high}")
         for name, value in vars(self).items():
-            if isinstance(value, float) and not value > 0:
+            number = isinstance(value, int | float) and not isinstance(value, bool)
+            if number and not value > 0:
                 raise ConfigError(f"safety {name} must be positive, got {value}")
         if self.stale_target_hold >= self.stale_target_stop:
             raise ConfigError("stale_target_hold must be shorter than stale_target_stop")
@@ -103,14 +105,15 @@ class SafetyLayer:
             self.stopped, self.stop_reason = True, f"{rule}: {detail}"
             self._event(now, rule, "stop", detail)
 
-    def acknowledge(self, now: float, who: str) -> None:
-        """A person clears the latched stop; the motion state restarts from scratch."""
+    def acknowledge(self, now: float, who: str, q_measured: np.ndarray) -> None:
+        """A person clears the latched stop; motion restarts at rest from the measured q."""
         self._event(now, "acknowledge", "clear", f"stop cleared by {who} ({self.stop_reason})")
         self.stopped, self.stop_reason = False, ""
-        self._last_q = self._last_tcp = self._last_command_time = None
-        self._last_tick = self._last_target_time = self._tracking_since = None
-        self._last_state_stamp = None
-        self._last_qd = np.zeros(6)
+        self.resume(q_measured, now)
+
+    def note(self, now: float, rule: str, action: str, detail: str) -> None:
+        """An event from another stage whose limit acted (trajectory clamp, IK refusal)."""
+        self._event(now, rule, action, detail)
 
     def clip_to_workspace(self, p: np.ndarray) -> np.ndarray:
         return np.clip(p, self._low, self._high)
@@ -126,6 +129,7 @@ class SafetyLayer:
                 now, "invalid_target", f"TCP target {p_target!r} is not 3 finite numbers"
             )
             return None
+        since_last = None if self._last_target_time is None else now - self._last_target_time
         self._last_target_time = now
         clipped = np.clip(p, self._low, self._high)
         if np.any(clipped != p):
@@ -137,13 +141,17 @@ class SafetyLayer:
             )
         step = clipped - np.asarray(p_previous, dtype=float)
         distance = float(np.linalg.norm(step))
-        if distance > self.cfg.max_target_step:
-            clipped = p_previous + step * (self.cfg.max_target_step / distance)
+        # Per target, and per unit time: goals sent faster than the policy rate gain nothing.
+        cap = self.cfg.max_target_step
+        if since_last is not None:
+            cap = min(cap, self.cfg.max_tcp_speed * max(since_last, self.cfg.servo_period))
+        if distance > cap:
+            clipped = p_previous + step * (cap / distance)
             self._event(
                 now,
                 "target_step",
                 "clip",
-                f"target step {distance:.4f} m capped to {self.cfg.max_target_step} m",
+                f"target step {distance:.4f} m capped to {cap:.4f} m",
             )
         return clipped
 
@@ -168,6 +176,9 @@ class SafetyLayer:
         """The joint command actually allowed this cycle, or None once stopped."""
         if self.stopped:
             return None
+        if self._last_q is None:  # never rebased: no reference to rate-limit against
+            self.trigger_stop(now, "no_reference", "no measured configuration to start from")
+            return None
         q = np.asarray(q, dtype=float)
         if q.shape != (6,) or not np.isfinite(q).all():
             self.trigger_stop(
@@ -178,13 +189,13 @@ class SafetyLayer:
         if np.any(safe != q):
             joints = np.flatnonzero(safe != q).tolist()
             self._event(now, "joint_limit", "clip", f"joints {joints} clipped to the limit margin")
-        if self._last_q is not None:
-            safe = self._cap_motion(safe, now)
+        safe = self._cap_motion(safe, now)
         self._remember(safe, now)
         return safe
 
     def _cap_motion(self, q: np.ndarray, now: float) -> np.ndarray:
-        dt = max(now - self._last_command_time, 1e-4)
+        # A late cycle is allowed at most 1.5 periods of motion, never a catch-up jump.
+        dt = min(max(now - self._last_command_time, 1e-4), 1.5 * self.cfg.servo_period)
         step = q - self._last_q
         # Joint speed, then acceleration (the velocity change), then TCP speed: each only shrinks.
         scale = min(1.0, self.cfg.max_joint_velocity * dt / max(np.abs(step).max(), 1e-12))
@@ -220,14 +231,17 @@ class SafetyLayer:
         return capped
 
     def _remember(self, q: np.ndarray, now: float) -> None:
-        if self._last_q is not None:
-            self._last_qd = (q - self._last_q) / max(now - self._last_command_time, 1e-4)
+        dt = min(max(now - self._last_command_time, 1e-4), 1.5 * self.cfg.servo_period)
+        self._last_qd = (q - self._last_q) / dt
         self._last_q, self._last_tcp, self._last_command_time = q, tcp_position(q), now
 
-    def rebase(self, q: np.ndarray, now: float) -> None:
-        """Continue from q at rest (after a planned move the layer did not stream)."""
-        self._last_q, self._last_tcp, self._last_command_time = q.copy(), tcp_position(q), now
-        self._last_qd = np.zeros(6)
+    def resume(self, q: np.ndarray, now: float) -> None:
+        """(Re)start monitoring from q at rest: after connecting, a planned move the layer did
+        not stream, or an acknowledged stop. Loop, input and tracking timers restart too."""
+        self._last_q, self._last_tcp = np.asarray(q, float).copy(), tcp_position(q)
+        self._last_command_time, self._last_qd = now, np.zeros(6)
+        self._last_tick = self._last_target_time = self._tracking_since = None
+        self._last_state_stamp, self.holding = None, False
 
     # -- measured state and the loop ------------------------------------------------------------
     def tick(self, now: float) -> None:
@@ -245,6 +259,8 @@ class SafetyLayer:
             self.trigger_stop(now, "controller_stop", f"the controller reports a {kind} stop")
         elif not state.program_running:
             self.trigger_stop(now, "controller_stop", "the controller stopped executing commands")
+        elif state.fault:
+            self.trigger_stop(now, "controller_fault", state.fault)
         if self._last_state_stamp is None or state.timestamp != self._last_state_stamp[0]:
             self._last_state_stamp = (state.timestamp, now)
         elif now - self._last_state_stamp[1] > self.cfg.stale_state_stop:
