@@ -6,3 +6,5 @@ steps_per_task: 1000000
 eval_every: 20000
 eval_episodes: 10
 checkpoint_every: 100000
+sac:
+  update_backend: compiled  # autograd's gradients, ~1.27x the updates/s; compiles ~15 s once

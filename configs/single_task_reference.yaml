@@ -3,3 +3,5 @@
 sequence: single:window-close-v3
 method: finetune
 steps_per_task: 1000000
+sac:
+  update_backend: compiled  # autograd's gradients, ~1.27x the updates/s; compiles ~15 s once

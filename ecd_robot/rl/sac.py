@@ -8,6 +8,7 @@ gradient tape does. A continual method can add loss terms and rewrite gradients 
 from __future__ import annotations
 
 import copy
+import logging
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -19,6 +20,8 @@ from ecd_robot.errors import NonFiniteLossError
 from ecd_robot.rl.manual_grad import Heads, compiled_sac_gradients, sac_gradients
 from ecd_robot.rl.networks import MultiHeadActor, MultiHeadCritic, NetworkSpec
 from ecd_robot.rl.replay import Batch
+
+log = logging.getLogger(__name__)
 
 
 class UpdateHooks(Protocol):
@@ -79,6 +82,7 @@ class SAC:
         self.actor_params = list(self.actor.parameters())
         self.critic_params = list(self.critic1.parameters()) + list(self.critic2.parameters())
         self._target_params = list(self.target1.parameters()) + list(self.target2.parameters())
+        self._compiled_ok: bool | None = None  # the compiled backend: untried / works / failed
         self._make_optimizers()
 
     def _make_optimizers(self) -> None:
@@ -170,8 +174,7 @@ class SAC:
         # The same two draws, in the same order, as sac_losses' two actor.sample calls.
         next_noise = torch.randn((n, a), device=self.device)
         noise = torch.randn((n, a), device=self.device)
-        compute = compiled_sac_gradients() if self.config.update_backend == "compiled" else None
-        grads = (compute or sac_gradients)(self, batch, Heads.of(batch.task), next_noise, noise)
+        grads = self._manual_gradients(batch, next_noise, noise)
         extra: dict[str, torch.Tensor] = {}
         actor_grads, critic_grads = grads.actor, grads.critic1 + grads.critic2
         if hooks is not None:
@@ -204,6 +207,22 @@ class SAC:
         with torch.no_grad():
             torch._foreach_lerp_(self._target_params, self.critic_params, 1.0 - self.config.polyak)
         return UpdateStats(grads.critic_loss, grads.actor_loss, grads.alpha_loss, extra)
+
+    def _manual_gradients(self, batch: Batch, next_noise: torch.Tensor, noise: torch.Tensor):
+        heads = Heads.of(batch.task)
+        if self.config.update_backend == "compiled" and self._compiled_ok is not False:
+            try:
+                grads = compiled_sac_gradients()(self, batch, heads, next_noise, noise)
+            except Exception as exc:
+                if self._compiled_ok:  # it worked before: a real error, not a compiler problem
+                    raise
+                # No working compiler (e.g. no C++ toolchain): same gradients, uncompiled.
+                log.warning("torch.compile failed (%s); using the uncompiled manual gradients", exc)
+                self._compiled_ok = False
+            else:
+                self._compiled_ok = True
+                return grads
+        return sac_gradients(self, batch, heads, next_noise, noise)
 
     @torch.no_grad()
     def act(self, obs: np.ndarray, task: int, deterministic: bool = False) -> np.ndarray:
