@@ -7,7 +7,8 @@
     <material name="table" texture="grid" texrepeat="8 8"/>
   </asset>
   <worldbody>
-    <light pos="0 0 2.5" dir="0 0 -1" directional="true"/>
+    <light pos="0 0 2.5" dir="0 0 -1" directional="true" castshadow="false"/>
+    <light pos="-0.2 1.2 1.5" dir="0 -0.6 -1" directional="true" castshadow="false" diffuse="0.3 0.3 0.3"/>
     <geom name="table" type="plane" size="1.2 1.2 0.05" material="table"/>
   </worldbody>
 </mujoco>

@@ -1,0 +1,167 @@
+"""The closed deployment loop on the simulated UR5e: render -> detect -> observe -> policy ->
+action adapter -> control stack (IK, ruckig, safety) -> simulated driver.
+
+The policy sees only what a real deployment would: the robot's measured TCP and marker poses
+from camera images. Ground truth is used for one thing, scoring success with Meta-World's test.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ecd_robot.drivers.mujoco_driver import MujocoUR5eDriver
+from ecd_robot.envs.metaworld_env import OBS12_INDICES
+from ecd_robot.errors import ConfigError, EcdError
+from ecd_robot.perception.aruco import MarkerDetector
+from ecd_robot.perception.camera import CameraModel, SimCamera, sim_camera_truth
+from ecd_robot.perception.observation import ObservationBuilder
+from ecd_robot.robot.action_adapter import ActionAdapter
+from ecd_robot.robot.control import ControlConfig, ControlStack, SafetyStop
+from ecd_robot.robot.safety import SafetyEvent, SafetyLayer
+from ecd_robot.sim.markers import marker_side
+from ecd_robot.sim.scenes import (
+    IMAGE_HEIGHT,
+    IMAGE_WIDTH,
+    build_scene,
+    object_position_mw,
+    place,
+    sample_task_state,
+    success,
+    task_scene,
+)
+
+Policy = Callable[[np.ndarray], np.ndarray]  # 12-D observation -> 4-D action
+METAWORLD_GRIPPER_STEPS = 20  # env steps for the Sawyer fingers to close (measured, effort 0.6)
+
+
+def scripted_policy(task: str) -> Policy:
+    """Meta-World's scripted expert for `task`, fed our 12-D observation (zeros elsewhere)."""
+    from ecd_robot.envs.expert import scripted_policy as metaworld_policy
+
+    expert = metaworld_policy(task)
+
+    def act(obs12: np.ndarray) -> np.ndarray:
+        obs39 = np.zeros(39)
+        obs39[OBS12_INDICES] = obs12
+        return np.asarray(expert.get_action(obs39), dtype=float)
+
+    return act
+
+
+def checkpoint_policy(path, task: str) -> Policy:
+    """A trained policy checkpoint's deterministic action through `task`'s head."""
+    from ecd_robot.policy import load_policy
+
+    policy = load_policy(path)
+    if task not in policy.meta.tasks:
+        raise ConfigError(
+            f"policy {path} has no head for {task}; its tasks: {', '.join(policy.meta.tasks)}"
+        )
+    if policy.meta.obs_layout != "cw12":
+        raise ConfigError(
+            f"policy {path} expects observation layout {policy.meta.obs_layout!r}; the UR5e "
+            "scenes build the 12-D cw12 layout"
+        )
+    head = policy.meta.tasks.index(task)
+    return lambda obs: policy.act(obs, head, deterministic=True)
+
+
+@dataclass
+class EpisodeResult:
+    task: str
+    seed: int
+    success: bool
+    steps: int
+    final_distance: float  # object to goal at the end (m, ground truth)
+    ended_by: str  # "success" | "steps" | "perception" | "safety"
+    events: list[SafetyEvent] = field(default_factory=list)
+    perception_ms: float = 0.0  # median per frame: detection + observation
+    observations: list[np.ndarray] = field(default_factory=list)  # what the policy saw
+
+
+@dataclass
+class SimDeployment:
+    task: str
+    policy: Policy
+    max_steps: int = 200  # policy steps per episode (Continual World's episode length)
+    policy_hz: float = 10.0
+    stop_at_success: bool = True
+
+    def __post_init__(self) -> None:
+        self.scene = task_scene(self.task)
+        self.model = build_scene(self.task)
+        # Meta-World's fingers take ~20 steps to close; one policy step is one Meta-World step.
+        travel = METAWORLD_GRIPPER_STEPS / self.policy_hz
+        self.driver = MujocoUR5eDriver(model=self.model, gripper_travel_time=travel)
+        self.camera = SimCamera(self.model, "scene_camera", IMAGE_WIDTH, IMAGE_HEIGHT)
+        sides = {obj.marker_id: marker_side(obj.plate) for obj in self.scene.objects}
+        sides[self.scene.goal_marker_id] = marker_side(self.scene.goal_plate)
+        self.detector = MarkerDetector(sides)
+
+    def close(self) -> None:
+        self.camera.close()
+
+    def camera_model(self) -> CameraModel:
+        """Ground-truth calibration (simulation only): the camera exactly as simulated."""
+        return sim_camera_truth(
+            self.model, self.driver.data, "scene_camera", IMAGE_WIDTH, IMAGE_HEIGHT
+        )
+
+    def run_episode(self, seed: int) -> EpisodeResult:
+        rng = np.random.default_rng(seed)
+        if not self.driver.connected:
+            self.driver.connect()
+        else:  # a fresh episode: back to the home keyframe
+            self.driver.disconnect()
+            self.driver.connect()
+        state = sample_task_state(self.scene, rng)
+        place(self.model, self.driver.data, self.scene, state)
+        camera = self.camera_model()
+        stack = ControlStack(self.driver, SafetyLayer(), ControlConfig(policy_hz=self.policy_hz))
+        stack.start()
+        builder = ObservationBuilder(self.scene)
+        adapter = ActionAdapter()
+        cycles = round(1.0 / (self.policy_hz * self.driver.settings.period))
+        timings, seen, ended_by, steps, succeeded = [], [], "steps", 0, False
+        for _ in range(self.max_steps):
+            steps += 1
+            now = self.driver.now()
+            image = self.camera.render(self.driver.data)
+            started = time.perf_counter()
+            builder.update(self.detector.detect(image, camera), now)
+            status, missing = builder.status(now)
+            if status == "stop":
+                stack.safety.note(now, "perception", "stop", f"markers {missing} not seen")
+                ended_by = "perception"
+                break
+            obs = builder.observation(stack.state.tcp_position)
+            timings.append(time.perf_counter() - started)
+            seen.append(obs)
+            action = self.policy(obs)
+            stack.set_goal(adapter(action, stack.goal))
+            self.driver.set_gripper(adapter.gripper_closed)
+            try:
+                for _ in range(cycles):
+                    stack.cycle()
+            except (SafetyStop, EcdError):
+                ended_by = "safety"
+                break
+            obj = object_position_mw(self.model, self.driver.data, self.scene)
+            if success(self.scene, obj, state.goal):
+                succeeded = True
+                if self.stop_at_success:
+                    ended_by = "success"
+                    break
+        final = float(
+            np.linalg.norm(
+                object_position_mw(self.model, self.driver.data, self.scene) - state.goal
+            )
+        )
+        return EpisodeResult(
+            self.task, seed, succeeded, steps, final, ended_by, list(stack.safety.events),
+            1000 * float(np.median(timings)) if timings else 0.0, seen,
+        )  # fmt: skip

@@ -1,0 +1,67 @@
+"""ArUco detection with AprilTag corner refinement and per-marker pose by solvePnP (IPPE_SQUARE)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from ecd_robot.perception.camera import CameraModel
+from ecd_robot.sim.markers import dictionary
+
+
+@dataclass(frozen=True)
+class MarkerPose:
+    marker_id: int
+    T_base_marker: np.ndarray  # 4x4; marker frame: x right, y up, z out of the marker
+    reprojection_px: float
+
+
+def marker_object_points(side: float) -> np.ndarray:
+    """Corner coordinates in the marker frame, in the order detectMarkers returns them."""
+    h = side / 2
+    return np.array([[-h, h, 0], [h, h, 0], [h, -h, 0], [-h, -h, 0]], dtype=np.float64)
+
+
+class MarkerDetector:
+    """Finds known markers (id -> black-square side in m) and returns their poses in `base`."""
+
+    def __init__(self, sides: dict[int, float]) -> None:
+        self.sides = sides
+        params = cv2.aruco.DetectorParameters()
+        # AprilTag refinement: nearly unbiased corners (SUBPIX biases depth by ~1 cm at 1 m).
+        params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_APRILTAG
+        self.detector = cv2.aruco.ArucoDetector(dictionary(), params)
+
+    def detect(self, rgb: np.ndarray, camera: CameraModel) -> dict[int, MarkerPose]:
+        gray = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
+        corners, ids, _ = self.detector.detectMarkers(gray)
+        found: dict[int, MarkerPose] = {}
+        if ids is None:
+            return found
+        for quad, marker_id in zip(corners, ids.ravel(), strict=True):
+            side = self.sides.get(int(marker_id))
+            if side is None:
+                continue
+            pose = self._pose(quad.reshape(4, 2).astype(np.float64), side, camera)
+            if pose is not None:
+                found[int(marker_id)] = MarkerPose(int(marker_id), *pose)
+        return found
+
+    @staticmethod
+    def _pose(image_points: np.ndarray, side: float, camera: CameraModel):
+        object_points = marker_object_points(side)
+        ok, rvec, tvec = cv2.solvePnP(
+            object_points, image_points, camera.K, camera.dist, flags=cv2.SOLVEPNP_IPPE_SQUARE
+        )
+        if not ok:
+            return None
+        projected, _ = cv2.projectPoints(object_points, rvec, tvec, camera.K, camera.dist)
+        error = float(
+            np.sqrt(np.mean(np.sum((projected.reshape(4, 2) - image_points) ** 2, axis=1)))
+        )
+        t_cam_marker = np.eye(4)
+        t_cam_marker[:3, :3] = cv2.Rodrigues(rvec)[0]
+        t_cam_marker[:3, 3] = tvec.ravel()
+        return camera.T_base_cam @ t_cam_marker, error

@@ -1,0 +1,51 @@
+"""Pinhole camera models, and the true ones of a simulated MuJoCo camera (for checks only)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+# MuJoCo cameras look along -z with +y up; OpenCV's look along +z with +y down.
+R_MJ_CV = np.diag([1.0, -1.0, -1.0])
+
+
+@dataclass(frozen=True)
+class CameraModel:
+    """Intrinsics K (3x3), distortion (OpenCV order), image size, and T_base_cam (4x4)."""
+
+    K: np.ndarray
+    dist: np.ndarray
+    width: int
+    height: int
+    T_base_cam: np.ndarray
+
+
+def sim_camera_truth(
+    model: mujoco.MjModel, data: mujoco.MjData, camera: str, width: int, height: int
+) -> CameraModel:
+    """The exact model of a MuJoCo camera: square pixels, no distortion, pose from the sim."""
+    cam = model.camera(camera)
+    fy = (height / 2) / math.tan(math.radians(float(cam.fovy[0])) / 2)
+    K = np.array([[fy, 0.0, width / 2], [0.0, fy, height / 2], [0.0, 0.0, 1.0]])
+    t = np.eye(4)
+    t[:3, :3] = data.cam_xmat[cam.id].reshape(3, 3) @ R_MJ_CV
+    t[:3, 3] = data.cam_xpos[cam.id]
+    return CameraModel(K, np.zeros(5), width, height, t)
+
+
+class SimCamera:
+    """Offscreen RGB renders of one MuJoCo camera (needs MUJOCO_GL=egl without a display)."""
+
+    def __init__(self, model: mujoco.MjModel, camera: str, width: int, height: int) -> None:
+        self.model, self.camera = model, camera
+        self.renderer = mujoco.Renderer(model, height, width)
+
+    def render(self, data: mujoco.MjData) -> np.ndarray:
+        self.renderer.update_scene(data, camera=self.camera)
+        return self.renderer.render()
+
+    def close(self) -> None:
+        self.renderer.close()

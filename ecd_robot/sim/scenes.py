@@ -1,0 +1,204 @@
+"""UR5e task scenes: our arm on its table, a Meta-World task's objects mapped into the robot's
+frame through `frames.t_base_mw`, ArUco marker plates on the objects and the goal, and a static
+640x480 RGB camera. Composed with MjSpec at build time.
+
+Each task keeps Meta-World v3's object dimensions, masses, placement ranges (sampled as Continual
+World does, a fresh seeded configuration per reset) and success test. Tasks so far: push-v3 and
+push-wall-v3; shelf-place-v3 and hammer-v3 are not built yet (`SceneError` lists what is).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import mujoco
+import numpy as np
+
+from ecd_robot.errors import UnknownNameError
+from ecd_robot.robot import ur5e_description as desc
+from ecd_robot.sim.frames import base_to_mw, mw_to_base
+from ecd_robot.sim.markers import add_marker_material
+
+IMAGE_WIDTH, IMAGE_HEIGHT = 640, 480
+CAMERA_FOVY_DEG = 45.0
+# Opposite the arm, looking down at 45 degrees onto the middle of the mapped Meta-World region.
+CAMERA_POS = np.array([-0.175, 0.80, 0.38])
+CAMERA_TARGET = np.array([-0.175, 0.46, 0.02])
+STICKER_THICKNESS = 0.0005  # m: a printed marker stuck on a face
+QUAT_RZ_90 = [math.cos(math.pi / 4), 0.0, 0.0, math.sin(math.pi / 4)]  # Meta-World x -> base y
+
+
+@dataclass(frozen=True)
+class SceneObject:
+    """A free object as in Meta-World (half sizes as MuJoCo's), with a marker plate on top."""
+
+    name: str
+    shape: str  # "cylinder" (size: radius, half height) or "box" (half sizes)
+    size: tuple[float, ...]
+    mass: float
+    marker_id: int
+    plate: float  # side (m) of the square marker plate on the top face
+    friction: tuple[float, float, float] = (1.0, 0.1, 0.002)
+    rgba: tuple[float, float, float, float] = (0.8, 0.2, 0.2, 1.0)
+
+    @property
+    def half_height(self) -> float:
+        return self.size[1] if self.shape == "cylinder" else self.size[2]
+
+    @property
+    def marker_offset(self) -> np.ndarray:
+        """Object centre relative to its marker's centre, in the object's (upright) frame."""
+        return np.array([0.0, 0.0, -(self.half_height + STICKER_THICKNESS / 2)])
+
+
+@dataclass(frozen=True)
+class StaticBox:
+    name: str
+    half_size: tuple[float, float, float]
+    pos_mw: tuple[float, float, float]
+    rgba: tuple[float, float, float, float] = (0.6, 0.35, 0.25, 1.0)
+
+
+@dataclass(frozen=True)
+class TaskScene:
+    """One Table IV task: objects, ranges (Meta-World coordinates) and its success radius."""
+
+    name: str
+    objects: tuple[SceneObject, ...]
+    obj_low: tuple[float, float, float]
+    obj_high: tuple[float, float, float]
+    goal_low: tuple[float, float, float]
+    goal_high: tuple[float, float, float]
+    success_radius: float  # obj-to-goal distance that counts as success (Meta-World's)
+    min_goal_distance: float = 0.15  # Meta-World resamples until goal and object are this far
+    goal_marker_id: int = 0
+    goal_plate: float = 0.05
+    statics: tuple[StaticBox, ...] = field(default_factory=tuple)
+
+
+PUCK = SceneObject("obj", "cylinder", (0.02, 0.02), 0.75, marker_id=1, plate=0.038)
+
+TASKS: dict[str, TaskScene] = {
+    "push-v3": TaskScene(
+        "push-v3", (PUCK,), (-0.1, 0.6, 0.02), (0.1, 0.7, 0.02), (-0.1, 0.8, 0.01),
+        (0.1, 0.9, 0.02), success_radius=0.05,
+    ),
+    "push-wall-v3": TaskScene(
+        "push-wall-v3", (PUCK,), (-0.05, 0.6, 0.015), (0.05, 0.65, 0.015), (-0.05, 0.85, 0.01),
+        (0.05, 0.9, 0.02), success_radius=0.07,
+        statics=(StaticBox("wall", (0.12, 0.01, 0.06), (0.1, 0.75, 0.06)),),
+    ),
+}  # fmt: skip
+
+
+class SceneError(UnknownNameError):
+    pass
+
+
+def task_scene(name: str) -> TaskScene:
+    if name not in TASKS:
+        raise SceneError("UR5e scene task", name, sorted(TASKS))
+    return TASKS[name]
+
+
+def _look_at_quat(pos: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """wxyz of a MuJoCo camera at pos looking at target (camera -z forward, +y up)."""
+    back = (pos - target) / np.linalg.norm(pos - target)
+    right = np.cross(np.array([0.0, 0.0, 1.0]), back)
+    right /= np.linalg.norm(right)
+    up = np.cross(back, right)
+    quat = np.zeros(4)
+    mujoco.mju_mat2Quat(quat, np.column_stack([right, up, back]).ravel())
+    return quat
+
+
+def _add_object(spec: mujoco.MjSpec, obj: SceneObject) -> None:
+    body = spec.worldbody.add_body(name=obj.name, pos=[0, 0, 1])
+    body.add_freejoint(name=f"{obj.name}_joint")
+    kind = mujoco.mjtGeom.mjGEOM_CYLINDER if obj.shape == "cylinder" else mujoco.mjtGeom.mjGEOM_BOX
+    size = [*obj.size, 0.0][:3]
+    body.add_geom(
+        name=f"{obj.name}_geom", type=kind, size=size, mass=obj.mass, friction=list(obj.friction),
+        rgba=list(obj.rgba), condim=4,
+    )  # fmt: skip
+    material = add_marker_material(spec, obj.marker_id)
+    body.add_geom(
+        name=f"{obj.name}_marker", type=mujoco.mjtGeom.mjGEOM_BOX,
+        size=[obj.plate / 2, obj.plate / 2, STICKER_THICKNESS / 2],
+        pos=[0, 0, obj.half_height + STICKER_THICKNESS / 2], material=material,
+        contype=0, conaffinity=0, mass=1e-4,
+    )  # fmt: skip
+
+
+def build_scene(task: str) -> mujoco.MjModel:
+    """Our UR5e scene plus `task`'s objects, goal marker and camera, compiled."""
+    scene = task_scene(task)
+    spec = mujoco.MjSpec.from_file(str(desc.SCENE_PATH))
+    spec.modelname = f"ur5e {task}"
+    for obj in scene.objects:
+        _add_object(spec, obj)
+    goal = spec.worldbody.add_body(name="goal", mocap=True, pos=[0, 0, -1])
+    goal.add_geom(
+        name="goal_marker", type=mujoco.mjtGeom.mjGEOM_BOX,
+        size=[scene.goal_plate / 2, scene.goal_plate / 2, STICKER_THICKNESS / 2],
+        material=add_marker_material(spec, scene.goal_marker_id), contype=0, conaffinity=0,
+    )  # fmt: skip
+    for box in scene.statics:
+        spec.worldbody.add_geom(
+            name=box.name, type=mujoco.mjtGeom.mjGEOM_BOX, size=list(box.half_size),
+            pos=list(mw_to_base(box.pos_mw)), quat=QUAT_RZ_90,
+            rgba=list(box.rgba),
+        )  # fmt: skip
+    spec.worldbody.add_camera(
+        name="scene_camera", pos=list(CAMERA_POS),
+        quat=list(_look_at_quat(CAMERA_POS, CAMERA_TARGET)),
+        fovy=CAMERA_FOVY_DEG,
+    )  # fmt: skip
+    spec.visual.global_.offwidth, spec.visual.global_.offheight = IMAGE_WIDTH, IMAGE_HEIGHT
+    home = spec.key("home")  # extend the arm's keyframe: objects parked, goal marker hidden
+    home.qpos = [*home.qpos, *[v for _ in scene.objects for v in (0.0, 0.0, 1.0, 1, 0, 0, 0)]]
+    home.mpos, home.mquat = [0.0, 0.0, -1.0], [1.0, 0.0, 0.0, 0.0]
+    return spec.compile()
+
+
+@dataclass
+class TaskState:
+    """A sampled initial configuration (Meta-World coordinates)."""
+
+    obj: np.ndarray
+    goal: np.ndarray
+
+
+def sample_task_state(scene: TaskScene, rng: np.random.Generator) -> TaskState:
+    """Object and goal positions as Meta-World samples them: uniform, goal far enough away."""
+    while True:
+        obj = rng.uniform(scene.obj_low, scene.obj_high)
+        goal = rng.uniform(scene.goal_low, scene.goal_high)
+        if np.linalg.norm(goal[:2] - obj[:2]) >= scene.min_goal_distance:
+            break
+    obj[2] = scene.objects[0].half_height  # resting on the table
+    return TaskState(obj, goal)
+
+
+def place(model: mujoco.MjModel, data: mujoco.MjData, scene: TaskScene, state: TaskState) -> None:
+    """Put the object (upright, at rest) and the goal marker where `state` says."""
+    joint = model.joint(f"{scene.objects[0].name}_joint")
+    adr, dof = joint.qposadr[0], joint.dofadr[0]
+    data.qpos[adr : adr + 3] = mw_to_base(state.obj)
+    data.qpos[adr + 3 : adr + 7] = (1, 0, 0, 0)
+    data.qvel[dof : dof + 6] = 0
+    goal = mw_to_base(state.goal)
+    goal[2] = STICKER_THICKNESS / 2  # the goal marker lies on the table under the goal point
+    data.mocap_pos[model.body("goal").mocapid[0]] = goal
+    mujoco.mj_forward(model, data)
+
+
+def object_position_mw(model: mujoco.MjModel, data: mujoco.MjData, scene: TaskScene) -> np.ndarray:
+    """Ground truth: object 1's centre of mass in Meta-World coordinates."""
+    return base_to_mw(data.xipos[model.body(scene.objects[0].name).id])
+
+
+def success(scene: TaskScene, obj_mw: np.ndarray, goal_mw: np.ndarray) -> bool:
+    """Meta-World's test for push / push-wall: object within the radius of the goal."""
+    return float(np.linalg.norm(obj_mw - goal_mw)) <= scene.success_radius

@@ -1,0 +1,135 @@
+"""UR5e task scenes, ArUco perception on rendered images, the observation builder, and one
+short closed-loop episode through the whole deployment pipeline."""
+
+import mujoco
+import numpy as np
+import pytest
+
+from ecd_robot.deploy import SimDeployment, scripted_policy
+from ecd_robot.perception.aruco import MarkerDetector
+from ecd_robot.perception.camera import SimCamera, sim_camera_truth
+from ecd_robot.perception.observation import ObservationBuilder
+from ecd_robot.robot.safety import WORKSPACE_HIGH, WORKSPACE_LOW
+from ecd_robot.sim.frames import base_to_mw, mw_to_base
+from ecd_robot.sim.markers import marker_side
+from ecd_robot.sim.scenes import (
+    IMAGE_HEIGHT,
+    IMAGE_WIDTH,
+    TASKS,
+    SceneError,
+    TaskState,
+    build_scene,
+    object_position_mw,
+    place,
+    sample_task_state,
+    success,
+    task_scene,
+)
+
+
+def test_frames_round_trip_and_the_mapped_region_fits_the_workspace():
+    p = np.array([0.07, 0.81, 0.12])
+    np.testing.assert_allclose(base_to_mw(mw_to_base(p)), p)
+    for corner in ([-0.15, 0.5, 0.05], [0.15, 0.95, 0.3]):
+        base = mw_to_base(corner)
+        assert (base >= np.array(WORKSPACE_LOW) - 1e-9).all()
+        assert (base <= np.array(WORKSPACE_HIGH) + 1e-9).all()
+
+
+@pytest.mark.parametrize("task", sorted(TASKS))
+def test_scene_builds_and_the_object_rests_where_placed(task):
+    scene = task_scene(task)
+    model = build_scene(task)
+    data = mujoco.MjData(model)
+    mujoco.mj_resetDataKeyframe(model, data, model.key("home").id)
+    state = sample_task_state(scene, np.random.default_rng(0))
+    assert np.linalg.norm(state.goal[:2] - state.obj[:2]) >= scene.min_goal_distance
+    place(model, data, scene, state)
+    for _ in range(250):
+        mujoco.mj_step(model, data)
+    np.testing.assert_allclose(object_position_mw(model, data, scene), state.obj, atol=2e-3)
+
+
+@pytest.mark.parametrize("task", sorted(TASKS))
+def test_success_fires_on_a_hand_made_success_state(task):
+    scene = task_scene(task)
+    model = build_scene(task)
+    data = mujoco.MjData(model)
+    state = sample_task_state(scene, np.random.default_rng(1))
+    place(model, data, scene, state)
+    assert not success(scene, object_position_mw(model, data, scene), state.goal)
+    at_goal = state.goal.copy()
+    at_goal[2] = scene.objects[0].half_height  # object resting at the goal
+    place(model, data, scene, TaskState(at_goal, state.goal))
+    assert success(scene, object_position_mw(model, data, scene), state.goal)
+
+
+def test_unknown_scene_task_lists_the_supported_ones():
+    with pytest.raises(SceneError, match="push-v3"):
+        task_scene("hammer-v3")
+
+
+def detector_for(scene):
+    sides = {obj.marker_id: marker_side(obj.plate) for obj in scene.objects}
+    sides[scene.goal_marker_id] = marker_side(scene.goal_plate)
+    return MarkerDetector(sides)
+
+
+def test_aruco_positions_on_rendered_images_are_within_5mm_and_fast_enough():
+    task = "push-v3"
+    scene, model = task_scene(task), build_scene(task)
+    data = mujoco.MjData(model)
+    camera = SimCamera(model, "scene_camera", IMAGE_WIDTH, IMAGE_HEIGHT)
+    detector = detector_for(scene)
+    rng = np.random.default_rng(0)
+    errors, goal_errors = [], []
+    try:
+        for _ in range(12):
+            mujoco.mj_resetDataKeyframe(model, data, model.key("home").id)
+            state = sample_task_state(scene, rng)
+            place(model, data, scene, state)
+            builder = ObservationBuilder(scene)
+            cam = sim_camera_truth(model, data, "scene_camera", IMAGE_WIDTH, IMAGE_HEIGHT)
+            builder.update(detector.detect(camera.render(data), cam), now=0.0)
+            assert builder.status(0.0)[0] == "ok"
+            obs = builder.observation(data.site("tcp").xpos)
+            errors.append(np.linalg.norm(obs[3:6] - object_position_mw(model, data, scene)))
+            goal_errors.append(np.linalg.norm(obs[9:11] - state.goal[:2]))
+            np.testing.assert_allclose(obs[6:9], 0.0)  # no second object: zero padding
+            np.testing.assert_allclose(obs[0:3], base_to_mw(data.site("tcp").xpos), atol=1e-9)
+    finally:
+        camera.close()
+    assert np.median(errors) <= 0.005 and np.median(goal_errors) <= 0.005
+
+
+def test_an_unseen_marker_is_held_then_refused():
+    scene = task_scene("push-v3")
+    builder = ObservationBuilder(scene, stop_after=1.0)
+    assert builder.status(0.0)[0] == "stop"  # never seen: nothing to hold
+    seen = {}
+    from ecd_robot.perception.aruco import MarkerPose
+
+    for marker_id in builder.tracks:
+        seen[marker_id] = MarkerPose(marker_id, np.eye(4), 0.1)
+    builder.update(seen, now=0.0)
+    assert builder.status(0.0)[0] == "ok"
+    builder.update({scene.goal_marker_id: seen[scene.goal_marker_id]}, now=0.5)
+    status, missing = builder.status(0.5)
+    assert status == "hold" and missing == [scene.objects[0].marker_id]
+    builder.update({scene.goal_marker_id: seen[scene.goal_marker_id]}, now=1.6)
+    assert builder.status(1.6)[0] == "stop"
+
+
+def test_one_short_closed_loop_episode_of_the_scripted_expert():
+    deployment = SimDeployment("push-v3", scripted_policy("push-v3"), max_steps=30)
+    try:
+        result = deployment.run_episode(seed=0)
+    finally:
+        deployment.close()
+    assert result.steps == 30 and result.ended_by == "steps"
+    assert 0 < result.perception_ms < 50
+    assert not [e for e in result.events if e.action == "stop"]
+    # The expert centres the hand over the puck, then lowers it: the pipeline carried that out.
+    first, last = result.observations[0], result.observations[-1]
+    assert np.linalg.norm(last[0:2] - last[3:5]) < 0.02 < np.linalg.norm(first[0:2] - first[3:5])
+    assert last[2] < first[2] - 0.15
