@@ -22,7 +22,6 @@ from ecd_robot.perception.observation import ObservationBuilder
 from ecd_robot.robot.action_adapter import ActionAdapter
 from ecd_robot.robot.control import ControlConfig, ControlStack, SafetyStop
 from ecd_robot.robot.safety import SafetyEvent, SafetyLayer
-from ecd_robot.sim.markers import marker_side
 from ecd_robot.sim.scenes import (
     IMAGE_HEIGHT,
     IMAGE_WIDTH,
@@ -98,9 +97,7 @@ class SimDeployment:
         travel = METAWORLD_GRIPPER_STEPS / self.policy_hz
         self.driver = MujocoUR5eDriver(model=self.model, gripper_travel_time=travel)
         self.camera = SimCamera(self.model, "scene_camera", IMAGE_WIDTH, IMAGE_HEIGHT)
-        sides = {obj.marker_id: marker_side(obj.plate) for obj in self.scene.objects}
-        sides[self.scene.goal_marker_id] = marker_side(self.scene.goal_plate)
-        self.detector = MarkerDetector(sides)
+        self.detector = MarkerDetector(self.scene.marker_sides())
 
     def close(self) -> None:
         self.camera.close()

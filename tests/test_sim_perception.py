@@ -11,7 +11,6 @@ from ecd_robot.perception.camera import SimCamera, sim_camera_truth
 from ecd_robot.perception.observation import ObservationBuilder
 from ecd_robot.robot.safety import WORKSPACE_HIGH, WORKSPACE_LOW
 from ecd_robot.sim.frames import base_to_mw, mw_to_base
-from ecd_robot.sim.markers import marker_side
 from ecd_robot.sim.scenes import (
     IMAGE_HEIGHT,
     IMAGE_WIDTH,
@@ -70,9 +69,7 @@ def test_unknown_scene_task_lists_the_supported_ones():
 
 
 def detector_for(scene):
-    sides = {obj.marker_id: marker_side(obj.plate) for obj in scene.objects}
-    sides[scene.goal_marker_id] = marker_side(scene.goal_plate)
-    return MarkerDetector(sides)
+    return MarkerDetector(scene.marker_sides())
 
 
 def test_aruco_positions_on_rendered_images_are_within_5mm_and_fast_enough():
@@ -109,13 +106,13 @@ def test_an_unseen_marker_is_held_then_refused():
     seen = {}
     from ecd_robot.perception.aruco import MarkerPose
 
-    for marker_id in builder.tracks:
+    for marker_id in scene.marker_sides():
         seen[marker_id] = MarkerPose(marker_id, np.eye(4), 0.1)
     builder.update(seen, now=0.0)
     assert builder.status(0.0)[0] == "ok"
     builder.update({scene.goal_marker_id: seen[scene.goal_marker_id]}, now=0.5)
     status, missing = builder.status(0.5)
-    assert status == "hold" and missing == [scene.objects[0].marker_id]
+    assert status == "hold" and missing == [scene.objects[0].name]
     builder.update({scene.goal_marker_id: seen[scene.goal_marker_id]}, now=1.6)
     assert builder.status(1.6)[0] == "stop"
 

@@ -3,8 +3,10 @@
 Layout (Continual World's cw12): hand (the TCP), object 1, object 2, goal, each xyz in Meta-World
 coordinates. Objects and goal come from their markers (marker pose + marker-to-object offset),
 smoothed by an exponential filter; object 2 is zeros where the task has none, as in Meta-World.
-A marker not seen keeps its last position for `hold_after`... `stop_after` seconds, then the
-builder reports "stop": a policy is never fed a position older than that.
+Each object carries several markers; each detected one votes for the object's centre (the marker
+plane pushed back along its normal by the face's depth). A thing not seen keeps its last
+position ("hold") for up to `stop_after` seconds, then the builder reports "stop": a policy is
+never fed a position older than that.
 """
 
 from __future__ import annotations
@@ -28,36 +30,41 @@ class Track:
 class ObservationBuilder:
     scene: TaskScene
     smoothing: float = 0.5  # weight of a new measurement in the exponential filter
-    stop_after: float = 1.0  # s without seeing a marker before the observation is refused
-    tracks: dict[int, Track] = field(default_factory=dict)
+    stop_after: float = 1.0  # s without seeing any of a thing's markers before refusing
+    tracks: dict[str, Track] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        ids = [obj.marker_id for obj in self.scene.objects] + [self.scene.goal_marker_id]
-        self.tracks = {marker_id: Track() for marker_id in ids}
-        self._offsets = {obj.marker_id: obj.marker_offset for obj in self.scene.objects}
-        self._offsets[self.scene.goal_marker_id] = np.zeros(3)
+        # Each marker votes for the centre of what it is stuck on: depth along its -z axis.
+        self._mounts: dict[int, tuple[str, float]] = {}
+        for obj in self.scene.objects:
+            for mount in obj.markers:
+                self._mounts[mount.marker_id] = (obj.name, obj.face_depth(mount.face))
+        self._mounts[self.scene.goal_marker_id] = ("goal", 0.0)
+        self.tracks = {name: Track() for name, _ in self._mounts.values()}
 
     def update(self, detections: dict[int, MarkerPose], now: float) -> None:
-        """Fold one frame's detections into the tracks."""
-        for marker_id, track in self.tracks.items():
-            pose = detections.get(marker_id)
-            if pose is None:
+        """Fold one frame's detections into the tracks (the mean of an object's markers)."""
+        votes: dict[str, list[np.ndarray]] = {}
+        for marker_id, pose in detections.items():
+            if marker_id not in self._mounts:
                 continue
-            measured = (
-                pose.T_base_marker[:3, 3] + pose.T_base_marker[:3, :3] @ self._offsets[marker_id]
-            )
+            name, depth = self._mounts[marker_id]
+            t = pose.T_base_marker
+            votes.setdefault(name, []).append(t[:3, 3] - depth * t[:3, 2])
+        for name, measured in votes.items():
+            track, position = self.tracks[name], np.mean(measured, axis=0)
             if track.position is None:
-                track.position = measured
+                track.position = position
             else:
-                track.position = (1 - self.smoothing) * track.position + self.smoothing * measured
+                track.position = (1 - self.smoothing) * track.position + self.smoothing * position
             track.seen_at = now
 
-    def status(self, now: float) -> tuple[str, list[int]]:
-        """("ok" | "hold" | "stop", the marker ids not seen in this frame's window)."""
-        missing = [i for i, t in self.tracks.items() if t.seen_at is None or t.seen_at < now]
-        never = [i for i in missing if self.tracks[i].seen_at is None]
+    def status(self, now: float) -> tuple[str, list[str]]:
+        """("ok" | "hold" | "stop", the objects not seen at `now`)."""
+        missing = [n for n, t in self.tracks.items() if t.seen_at is None or t.seen_at < now]
+        never = [n for n in missing if self.tracks[n].seen_at is None]
         stale = [
-            i for i in missing if i not in never and now - self.tracks[i].seen_at > self.stop_after
+            n for n in missing if n not in never and now - self.tracks[n].seen_at > self.stop_after
         ]
         if never or stale:
             return "stop", missing
@@ -65,8 +72,8 @@ class ObservationBuilder:
 
     def observation(self, tcp_base: np.ndarray) -> np.ndarray:
         """The 12-D observation; call only when `status` is not "stop"."""
-        objects = [self.tracks[obj.marker_id].position for obj in self.scene.objects]
+        objects = [self.tracks[obj.name].position for obj in self.scene.objects]
         obj1 = base_to_mw(objects[0])
         obj2 = base_to_mw(objects[1]) if len(objects) > 1 else np.zeros(3)
-        goal = base_to_mw(self.tracks[self.scene.goal_marker_id].position)
+        goal = base_to_mw(self.tracks["goal"].position)
         return np.concatenate([base_to_mw(tcp_base), obj1, obj2, goal]).astype(np.float32)

@@ -22,7 +22,9 @@ from ecd_robot.errors import ConfigError
 from ecd_robot.robot.kinematics import JOINT_LOWER, JOINT_UPPER, dh_forward, tcp_from_tool0
 
 # Reachable with the tool pointing down (checked by the IK tests), in the UR base frame.
-WORKSPACE_LOW = (-0.40, 0.30, 0.02)
+# z low: the TCP is 40 mm above the fingertips, so they stay >= 10 mm above the table (and
+# Meta-World's hand floor is 0.05 too).
+WORKSPACE_LOW = (-0.40, 0.30, 0.05)
 WORKSPACE_HIGH = (0.15, 0.62, 0.40)
 
 

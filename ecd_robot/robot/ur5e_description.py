@@ -83,7 +83,9 @@ JOINT_DAMPING = (2.0, 2.0, 2.0, 0.5, 0.5, 0.5)
 GRIPPER_MASS = 0.8
 FINGER_MASS = 0.05
 FINGER_TRAVEL = 0.04
-TCP_OFFSET = 0.135  # m along tool z from tool0 to the fingertip centre
+# m along tool z from tool0 to the centre of the finger pads, 40 mm above the fingertips: the
+# point Meta-World reports as its hand (its pads reach 45 mm below it), so grasps transfer
+TCP_OFFSET = 0.11
 
 # Home: tool pointing straight down over the workspace (Menagerie's home keyframe).
 HOME_Q = (-math.pi / 2, -math.pi / 2, math.pi / 2, -math.pi / 2, -math.pi / 2, 0.0)
@@ -173,8 +175,8 @@ GRIPPER_GEOMS = (  # in the gripper frame (= tool0): coupling, palm
     Geom("cylinder", (0.037,), fromto=(0, 0, 0.0, 0, 0, 0.02), rgba="0.15 0.15 0.15 1"),
     Geom("box", (0.045, 0.02, 0.035), pos=(0, 0, 0.055), rgba="0.15 0.15 0.15 1"),
 )
-FINGER_BOX = (0.006, 0.012, 0.025)  # half sizes; the finger spans z 0.09..0.14 of the gripper
-FINGER_Z = 0.115
+FINGER_BOX = (0.006, 0.012, 0.04)  # half sizes; the finger spans z 0.07..0.15 of the gripper
+FINGER_Z = 0.11
 FINGER_CLOSED_X = 0.008  # fingertip inner faces touch at zero opening
 
 
@@ -294,7 +296,7 @@ def build_mjcf() -> str:
             f'forcerange="{_fmt((-JOINT_TORQUE_LIMIT[i], JOINT_TORQUE_LIMIT[i]))}"/>'
         )
     lines.append(
-        f'    <position name="gripper" joint="{FINGER_JOINTS[0]}" kp="200" kv="5" '
+        f'    <position name="gripper" joint="{FINGER_JOINTS[0]}" kp="2000" kv="20" '
         f'ctrlrange="0 {FINGER_TRAVEL}" forcerange="-40 40"/>'
     )
     lines += ["  </actuator>", "  <keyframe>"]

@@ -18,7 +18,7 @@ import numpy as np
 from ecd_robot.errors import UnknownNameError
 from ecd_robot.robot import ur5e_description as desc
 from ecd_robot.sim.frames import base_to_mw, mw_to_base
-from ecd_robot.sim.markers import add_marker_material
+from ecd_robot.sim.markers import add_marker_material, marker_side
 
 IMAGE_WIDTH, IMAGE_HEIGHT = 640, 480
 CAMERA_FOVY_DEG = 45.0
@@ -30,15 +30,24 @@ QUAT_RZ_90 = [math.cos(math.pi / 4), 0.0, 0.0, math.sin(math.pi / 4)]  # Meta-Wo
 
 
 @dataclass(frozen=True)
+class MarkerMount:
+    """A square marker plate stuck on a face: "top" (+z) or "front" (+y, toward the camera)."""
+
+    marker_id: int
+    face: str
+    plate: float  # side (m) of the plate; the black square is 6/8 of it
+
+
+@dataclass(frozen=True)
 class SceneObject:
-    """A free object as in Meta-World (half sizes as MuJoCo's), with a marker plate on top."""
+    """A free object as in Meta-World (half sizes as MuJoCo's), with marker plates on it. More
+    than one marker keeps it visible while the gripper covers its top."""
 
     name: str
     shape: str  # "cylinder" (size: radius, half height) or "box" (half sizes)
     size: tuple[float, ...]
     mass: float
-    marker_id: int
-    plate: float  # side (m) of the square marker plate on the top face
+    markers: tuple[MarkerMount, ...]
     friction: tuple[float, float, float] = (1.0, 0.1, 0.002)
     rgba: tuple[float, float, float, float] = (0.8, 0.2, 0.2, 1.0)
 
@@ -46,10 +55,11 @@ class SceneObject:
     def half_height(self) -> float:
         return self.size[1] if self.shape == "cylinder" else self.size[2]
 
-    @property
-    def marker_offset(self) -> np.ndarray:
-        """Object centre relative to its marker's centre, in the object's (upright) frame."""
-        return np.array([0.0, 0.0, -(self.half_height + STICKER_THICKNESS / 2)])
+    def face_depth(self, face: str) -> float:
+        """Distance from the object's centre to the face's outer plane (sticker included)."""
+        if face == "top":
+            return self.half_height + STICKER_THICKNESS
+        return (self.size[0] if self.shape == "cylinder" else self.size[1]) + STICKER_THICKNESS
 
 
 @dataclass(frozen=True)
@@ -76,8 +86,17 @@ class TaskScene:
     goal_plate: float = 0.05
     statics: tuple[StaticBox, ...] = field(default_factory=tuple)
 
+    def marker_sides(self) -> dict[int, float]:
+        """Every marker's black-square side (m), goal included: what the detector looks for."""
+        sides = {m.marker_id: marker_side(m.plate) for obj in self.objects for m in obj.markers}
+        sides[self.goal_marker_id] = marker_side(self.goal_plate)
+        return sides
 
-PUCK = SceneObject("obj", "cylinder", (0.02, 0.02), 0.75, marker_id=1, plate=0.038)
+
+PUCK = SceneObject(
+    "obj", "cylinder", (0.02, 0.02), 0.75,
+    markers=(MarkerMount(1, "top", 0.038), MarkerMount(2, "front", 0.036)),
+)  # fmt: skip
 
 TASKS: dict[str, TaskScene] = {
     "push-v3": TaskScene(
@@ -122,13 +141,20 @@ def _add_object(spec: mujoco.MjSpec, obj: SceneObject) -> None:
         name=f"{obj.name}_geom", type=kind, size=size, mass=obj.mass, friction=list(obj.friction),
         rgba=list(obj.rgba), condim=4,
     )  # fmt: skip
-    material = add_marker_material(spec, obj.marker_id)
-    body.add_geom(
-        name=f"{obj.name}_marker", type=mujoco.mjtGeom.mjGEOM_BOX,
-        size=[obj.plate / 2, obj.plate / 2, STICKER_THICKNESS / 2],
-        pos=[0, 0, obj.half_height + STICKER_THICKNESS / 2], material=material,
-        contype=0, conaffinity=0, mass=1e-4,
-    )  # fmt: skip
+    for mount in obj.markers:
+        centre = obj.face_depth(mount.face) - STICKER_THICKNESS / 2
+        # A thin box whose +z face carries the marker (the face MuJoCo shows unmirrored).
+        pos, quat = (
+            ([0, 0, centre], [1, 0, 0, 0])
+            if mount.face == "top"
+            else ([0, centre, 0], [math.cos(math.pi / 4), -math.sin(math.pi / 4), 0, 0])
+        )
+        body.add_geom(
+            name=f"{obj.name}_marker_{mount.marker_id}", type=mujoco.mjtGeom.mjGEOM_BOX,
+            size=[mount.plate / 2, mount.plate / 2, STICKER_THICKNESS / 2], pos=pos, quat=quat,
+            material=add_marker_material(spec, mount.marker_id), contype=0, conaffinity=0,
+            mass=1e-4,
+        )  # fmt: skip
 
 
 def build_scene(task: str) -> mujoco.MjModel:

@@ -108,11 +108,11 @@
   <joint name="tcp_fixed" type="fixed">
     <parent link="wrist_3_link"/>
     <child link="tcp"/>
-    <origin xyz="0 0 0.2346" rpy="0 0 0"/>
+    <origin xyz="0 0 0.2096" rpy="0 0 0"/>
   </joint>
   <link name="finger_left">
     <inertial>
-      <origin xyz="0.008 0 0.115" rpy="0 0 0"/>
+      <origin xyz="0.008 0 0.11" rpy="0 0 0"/>
       <mass value="0.05"/>
       <inertia ixx="1e-05" ixy="0" ixz="0" iyy="1e-05" iyz="0" izz="1e-05"/>
     </inertial>
@@ -126,7 +126,7 @@
   </joint>
   <link name="finger_right">
     <inertial>
-      <origin xyz="-0.008 0 0.115" rpy="0 0 0"/>
+      <origin xyz="-0.008 0 0.11" rpy="0 0 0"/>
       <mass value="0.05"/>
       <inertia ixx="1e-05" ixy="0" ixz="0" iyy="1e-05" iyz="0" izz="1e-05"/>
     </inertial>

@@ -67,18 +67,18 @@
                     <geom class="visual" type="cylinder" size="0.037" fromto="0 0 0 0 0 0.02" rgba="0.15 0.15 0.15 1"/>
                     <geom name="gripper_collision_1" class="collision" type="box" size="0.045 0.02 0.035" pos="0 0 0.055"/>
                     <geom class="visual" type="box" size="0.045 0.02 0.035" pos="0 0 0.055" rgba="0.15 0.15 0.15 1"/>
-                    <site name="tcp" pos="0 0 0.135" size="0.006" rgba="0 1 0 1"/>
+                    <site name="tcp" pos="0 0 0.11" size="0.006" rgba="0 1 0 1"/>
                     <body name="finger_left" gravcomp="1">
                       <joint name="finger_left_joint" class="finger" axis="1 0 0"/>
-                      <inertial pos="0.008 0 0.115" mass="0.05" diaginertia="1e-5 1e-5 1e-5"/>
-                      <geom name="finger_left_collision_0" class="collision" type="box" size="0.006 0.012 0.025" pos="0.008 0 0.115"/>
-                      <geom class="visual" type="box" size="0.006 0.012 0.025" pos="0.008 0 0.115" rgba="0.8 0.8 0.8 1"/>
+                      <inertial pos="0.008 0 0.11" mass="0.05" diaginertia="1e-5 1e-5 1e-5"/>
+                      <geom name="finger_left_collision_0" class="collision" type="box" size="0.006 0.012 0.04" pos="0.008 0 0.11"/>
+                      <geom class="visual" type="box" size="0.006 0.012 0.04" pos="0.008 0 0.11" rgba="0.8 0.8 0.8 1"/>
                     </body>
                     <body name="finger_right" gravcomp="1">
                       <joint name="finger_right_joint" class="finger" axis="-1 0 0"/>
-                      <inertial pos="-0.008 0 0.115" mass="0.05" diaginertia="1e-5 1e-5 1e-5"/>
-                      <geom name="finger_right_collision_0" class="collision" type="box" size="0.006 0.012 0.025" pos="-0.008 0 0.115"/>
-                      <geom class="visual" type="box" size="0.006 0.012 0.025" pos="-0.008 0 0.115" rgba="0.8 0.8 0.8 1"/>
+                      <inertial pos="-0.008 0 0.11" mass="0.05" diaginertia="1e-5 1e-5 1e-5"/>
+                      <geom name="finger_right_collision_0" class="collision" type="box" size="0.006 0.012 0.04" pos="-0.008 0 0.11"/>
+                      <geom class="visual" type="box" size="0.006 0.012 0.04" pos="-0.008 0 0.11" rgba="0.8 0.8 0.8 1"/>
                     </body>
                   </body>
                 </body>
@@ -99,7 +99,7 @@
     <position name="wrist_1" joint="wrist_1_joint" kp="3000.0" kv="60.0" ctrlrange="-6.283185307 6.283185307" forcerange="-28 28"/>
     <position name="wrist_2" joint="wrist_2_joint" kp="3000.0" kv="60.0" ctrlrange="-6.283185307 6.283185307" forcerange="-28 28"/>
     <position name="wrist_3" joint="wrist_3_joint" kp="3000.0" kv="40.0" ctrlrange="-6.283185307 6.283185307" forcerange="-28 28"/>
-    <position name="gripper" joint="finger_left_joint" kp="200" kv="5" ctrlrange="0 0.04" forcerange="-40 40"/>
+    <position name="gripper" joint="finger_left_joint" kp="2000" kv="20" ctrlrange="0 0.04" forcerange="-40 40"/>
   </actuator>
   <keyframe>
     <key name="home" qpos="-1.570796327 -1.570796327 1.570796327 -1.570796327 -1.570796327 0 0 0" ctrl="-1.570796327 -1.570796327 1.570796327 -1.570796327 -1.570796327 0 0"/>
