@@ -6,6 +6,7 @@ import dataclasses
 import functools
 import inspect
 import json
+import os
 import sys
 import time
 from collections.abc import Callable
@@ -16,6 +17,9 @@ import typer
 from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
+
+# Headless offscreen rendering unless the user chose a backend (before anything imports mujoco).
+os.environ.setdefault("MUJOCO_GL", "egl")
 
 from ecd_robot.config import SECTIONS, TrainConfig, apply_overrides, load_config_file
 from ecd_robot.errors import ConfigError, EcdError
@@ -507,6 +511,77 @@ def tasks_cmd() -> None:
     for name, seq in NAMED_SEQUENCES.items():
         console.print(f"[bold]{name}[/bold] ({len(seq)}): {', '.join(seq[:10])}")
     console.print("[bold]Meta-World v3 tasks[/bold]: " + ", ".join(metaworld_task_names()))
+
+
+@app.command()
+@handle_errors
+def deploy(
+    task: Annotated[str, typer.Option(help="scene task, e.g. push-v3")],
+    policy: Annotated[str, typer.Option(help="'scripted' (Meta-World's expert) or a policy.pt")],
+    sim: Annotated[
+        bool, typer.Option("--sim", help="the simulated UR5e (the only one so far)")
+    ] = False,
+    episodes: Annotated[int, typer.Option(help="episodes, seeds seed..seed+episodes-1")] = 1,
+    seed: Annotated[int, typer.Option(help="first episode seed")] = 0,
+    max_steps: Annotated[int, typer.Option(help="policy steps per episode")] = 200,
+    policy_hz: Annotated[float, typer.Option(help="policy rate (one Meta-World step each)")] = 10.0,
+    ground_truth_calibration: Annotated[
+        bool, typer.Option(help="simulation only: use the simulated camera's true model")
+    ] = False,
+    compare: Annotated[bool, typer.Option(help="also run the policy in Meta-World itself")] = False,
+    json_out: Annotated[
+        Optional[Path],  # noqa: UP045
+        typer.Option("--json", help="write the results here"),
+    ] = None,
+) -> None:
+    """Run a policy on the UR5e through the full pipeline: camera, ArUco perception, 12-D
+    observation, policy, action adapter, IK, ruckig, safety, driver."""
+    from ecd_robot.deploy import (
+        SimDeployment,
+        checkpoint_policy,
+        metaworld_success,
+        require_calibration,
+        scripted_policy,
+    )
+
+    if not sim:
+        raise EcdError("only --sim is available: the hardware deployment path is not built yet")
+    require_calibration(ground_truth_calibration)
+    if episodes < 1 or max_steps < 1:
+        raise EcdError("--episodes and --max-steps must be at least 1")
+    from ecd_robot.sim.scenes import task_scene
+
+    task_scene(task)  # unknown tasks fail here, listing the supported ones
+    act = scripted_policy(task) if policy == "scripted" else checkpoint_policy(Path(policy), task)
+    deployment = SimDeployment(task, act, max_steps=max_steps, policy_hz=policy_hz)
+    seeds = list(range(seed, seed + episodes))
+    rows = []
+    try:
+        for episode_seed in seeds:
+            r = deployment.run_episode(episode_seed)
+            stops = sorted({e.rule for e in r.events if e.action == "stop"})
+            rows.append({"seed": r.seed, "success": r.success, "steps": r.steps,
+                         "ended_by": r.ended_by, "final_distance_m": round(r.final_distance, 4),
+                         "perception_ms": round(r.perception_ms, 2), "stops": stops})  # fmt: skip
+            console.print(f"seed {r.seed}: {'success' if r.success else 'failure'} after "
+                          f"{r.steps} steps ({r.ended_by}), object {100 * r.final_distance:.1f} cm "
+                          f"from the goal, perception {r.perception_ms:.1f} ms/frame"
+                          + (f", stops: {', '.join(stops)}" if stops else ""))  # fmt: skip
+    finally:
+        deployment.close()
+    summary = {"task": task, "policy": policy, "episodes": episodes, "seeds": seeds,
+               "ur5e_sim_success": sum(r["success"] for r in rows) / episodes}  # fmt: skip
+    if compare:
+        mw = metaworld_success(task, act, seeds, max_steps)
+        summary["metaworld_success"] = sum(mw) / episodes
+        for row, ok in zip(rows, mw, strict=True):
+            row["metaworld_success"] = ok
+    table = Table("task", "UR5e (sim) success", "Meta-World success", "episodes")
+    metaworld = f"{summary['metaworld_success']:.2f}" if compare else "-"
+    table.add_row(task, f"{summary['ur5e_sim_success']:.2f}", metaworld, str(episodes))
+    console.print(table)
+    if json_out is not None:
+        json_out.write_text(json.dumps({"summary": summary, "episodes": rows}, indent=2))
 
 
 # --------------------------------------------------------------------------- robot

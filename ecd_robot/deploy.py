@@ -162,3 +162,34 @@ class SimDeployment:
             self.task, seed, succeeded, steps, final, ended_by, list(stack.safety.events),
             1000 * float(np.median(timings)) if timings else 0.0, seen,
         )  # fmt: skip
+
+
+def metaworld_success(
+    task: str, policy: Policy, seeds: list[int], max_steps: int = 200
+) -> list[bool]:
+    """The same policy in Meta-World itself (12-D observations, same episode length), for the
+    'Meta-World' row next to the UR5e row."""
+    from ecd_robot.envs.metaworld_env import ContinualWorldEnv
+
+    results = []
+    for seed in seeds:
+        env = ContinualWorldEnv(task, seed=seed, obs_layout="cw12")
+        obs, succeeded = env.reset(), False
+        for _ in range(max_steps):
+            step = env.step(np.clip(policy(obs), -1.0, 1.0))
+            obs, succeeded = step.obs, succeeded or step.success
+            if succeeded:
+                break
+        env.close()
+        results.append(succeeded)
+    return results
+
+
+def require_calibration(ground_truth: bool) -> None:
+    """Deployment needs a calibrated camera; only simulation may use the true one instead."""
+    if not ground_truth:
+        raise ConfigError(
+            "no camera calibration: `ecd calibrate` (ChArUco intrinsics, hand-eye extrinsics) is "
+            "not implemented yet; in simulation pass --ground-truth-calibration to use the "
+            "simulated camera's true model"
+        )
