@@ -8,6 +8,7 @@ from camera images. Ground truth is used for one thing, scoring success with Met
 from __future__ import annotations
 
 import time
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -46,7 +47,9 @@ def scripted_policy(task: str) -> Policy:
     def act(obs12: np.ndarray) -> np.ndarray:
         obs39 = np.zeros(39)
         obs39[OBS12_INDICES] = obs12
-        return np.asarray(expert.get_action(obs39), dtype=float)
+        with warnings.catch_warnings():  # its P gains exceed 1 by design; actions are clipped
+            warnings.filterwarnings("ignore", message="Constant.*may be too high")
+            return np.asarray(expert.get_action(obs39), dtype=float)
 
     return act
 

@@ -130,3 +130,24 @@ def test_one_short_closed_loop_episode_of_the_scripted_expert():
     first, last = result.observations[0], result.observations[-1]
     assert np.linalg.norm(last[0:2] - last[3:5]) < 0.02 < np.linalg.norm(first[0:2] - first[3:5])
     assert last[2] < first[2] - 0.15
+
+
+def test_deploy_cli_refuses_without_calibration_and_runs_a_short_episode(tmp_path):
+    from typer.testing import CliRunner
+
+    from cli import app
+
+    runner = CliRunner()
+    base = ["deploy", "--task", "push-v3", "--policy", "scripted", "--sim"]
+    refused = runner.invoke(app, base)
+    assert refused.exit_code == 1 and "--ground-truth-calibration" in refused.output
+    unknown = runner.invoke(app, [*base[:2], "hammer-v3", *base[3:], "--ground-truth-calibration"])
+    assert unknown.exit_code == 1 and "push-wall-v3" in unknown.output
+    out = tmp_path / "deploy.json"
+    ran = runner.invoke(app, [*base, "--ground-truth-calibration", "--max-steps", "15",
+                              "--json", str(out)])  # fmt: skip
+    assert ran.exit_code == 0, ran.output
+    import json
+
+    episode = json.loads(out.read_text())["episodes"][0]
+    assert episode["steps"] == 15 and episode["perception_ms"] > 0
