@@ -525,6 +525,10 @@ def deploy(
     seed: Annotated[int, typer.Option(help="first episode seed")] = 0,
     max_steps: Annotated[int, typer.Option(help="policy steps per episode")] = 200,
     policy_hz: Annotated[float, typer.Option(help="policy rate (one Meta-World step each)")] = 10.0,
+    calibration: Annotated[
+        Optional[Path],  # noqa: UP045
+        typer.Option(help="camera calibration YAML (default calibration/scene_camera.yaml)"),
+    ] = None,
     ground_truth_calibration: Annotated[
         bool, typer.Option(help="simulation only: use the simulated camera's true model")
     ] = False,
@@ -537,23 +541,28 @@ def deploy(
     """Run a policy on the UR5e through the full pipeline: camera, ArUco perception, 12-D
     observation, policy, action adapter, IK, ruckig, safety, driver."""
     from ecd_robot.deploy import (
+        DEFAULT_CALIBRATION,
         SimDeployment,
+        calibrated_camera,
         checkpoint_policy,
         metaworld_success,
-        require_calibration,
         scripted_policy,
     )
 
     if not sim:
         raise EcdError("only --sim is available: the hardware deployment path is not built yet")
-    require_calibration(ground_truth_calibration)
+    camera = (
+        None if ground_truth_calibration else calibrated_camera(calibration or DEFAULT_CALIBRATION)
+    )
     if episodes < 1 or max_steps < 1:
         raise EcdError("--episodes and --max-steps must be at least 1")
     from ecd_robot.sim.scenes import task_scene
 
     task_scene(task)  # unknown tasks fail here, listing the supported ones
     act = scripted_policy(task) if policy == "scripted" else checkpoint_policy(Path(policy), task)
-    deployment = SimDeployment(task, act, max_steps=max_steps, policy_hz=policy_hz)
+    deployment = SimDeployment(
+        task, act, max_steps=max_steps, policy_hz=policy_hz, calibration=camera
+    )
     seeds = list(range(seed, seed + episodes))
     rows = []
     try:
@@ -582,6 +591,43 @@ def deploy(
     console.print(table)
     if json_out is not None:
         json_out.write_text(json.dumps({"summary": summary, "episodes": rows}, indent=2))
+
+
+@app.command()
+@handle_errors
+def calibrate(
+    sim: Annotated[
+        bool, typer.Option("--sim", help="calibrate the simulated scene camera")
+    ] = False,
+    task: Annotated[str, typer.Option(help="the scene to calibrate in")] = "push-v3",
+    views: Annotated[int, typer.Option(help="board views to render")] = 25,
+    seed: Annotated[int, typer.Option(help="seed of the arm configurations")] = 0,
+    out: Annotated[Path, typer.Option(help="calibration YAML to write")] = Path(
+        "calibration/scene_camera.yaml"
+    ),
+) -> None:
+    """Camera intrinsics (ChArUco) and eye-to-hand extrinsics (board held by the gripper)."""
+    from ecd_robot.calibration import calibrate_from_views, extrinsic_error, simulated_views
+    from ecd_robot.sim.scenes import camera_rig
+
+    if not sim:
+        raise EcdError("only --sim is available: calibrating a real camera is not built yet")
+    images, truth = simulated_views(task, views, seed)
+    result = calibrate_from_views(images, "scene_camera", camera_rig())
+    position, rotation = extrinsic_error(result.camera, truth)
+    focal = abs(result.camera.K[0, 0] - truth.K[0, 0])
+    console.print(
+        f"{result.views_used}/{views} views used; reprojection RMS {result.reprojection_rms_px:.3f}"
+        f" px; against the true camera: T_base_cam {1000 * position:.2f} mm, {rotation:.3f} deg, "
+        f"focal length {focal:.2f} px"
+    )
+    bounds = result.reprojection_rms_px < 0.5 and position < 0.005 and rotation < 0.5
+    if not bounds:
+        raise EcdError(
+            "calibration outside its bounds (RMS < 0.5 px, < 5 mm, < 0.5 deg): not saved"
+        )
+    result.save(out)
+    console.print(f"saved {out}")
 
 
 # --------------------------------------------------------------------------- robot

@@ -11,6 +11,7 @@ import time
 import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -92,6 +93,7 @@ class SimDeployment:
     max_steps: int = 200  # policy steps per episode (Continual World's episode length)
     policy_hz: float = 10.0
     stop_at_success: bool = True
+    calibration: CameraModel | None = None  # the calibrated camera; None: the sim's truth
 
     def __post_init__(self) -> None:
         self.scene = task_scene(self.task)
@@ -120,7 +122,7 @@ class SimDeployment:
             self.driver.connect()
         state = sample_task_state(self.scene, rng)
         place(self.model, self.driver.data, self.scene, state)
-        camera = self.camera_model()
+        camera = self.calibration if self.calibration is not None else self.camera_model()
         stack = ControlStack(self.driver, SafetyLayer(), ControlConfig(policy_hz=self.policy_hz))
         stack.start()
         builder = ObservationBuilder(self.scene)
@@ -188,11 +190,12 @@ def metaworld_success(
     return results
 
 
-def require_calibration(ground_truth: bool) -> None:
-    """Deployment needs a calibrated camera; only simulation may use the true one instead."""
-    if not ground_truth:
-        raise ConfigError(
-            "no camera calibration: `ecd calibrate` (ChArUco intrinsics, hand-eye extrinsics) is "
-            "not implemented yet; in simulation pass --ground-truth-calibration to use the "
-            "simulated camera's true model"
-        )
+DEFAULT_CALIBRATION = Path("calibration") / "scene_camera.yaml"
+
+
+def calibrated_camera(path: Path) -> CameraModel:
+    """The scene camera as calibrated by `ecd calibrate` (refused if missing, foreign, stale)."""
+    from ecd_robot.calibration import load_calibration
+    from ecd_robot.sim.scenes import camera_rig
+
+    return load_calibration(path, "scene_camera", (IMAGE_WIDTH, IMAGE_HEIGHT), camera_rig()).camera

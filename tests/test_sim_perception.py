@@ -139,8 +139,8 @@ def test_deploy_cli_refuses_without_calibration_and_runs_a_short_episode(tmp_pat
 
     runner = CliRunner()
     base = ["deploy", "--task", "push-v3", "--policy", "scripted", "--sim"]
-    refused = runner.invoke(app, base)
-    assert refused.exit_code == 1 and "--ground-truth-calibration" in refused.output
+    refused = runner.invoke(app, [*base, "--calibration", str(tmp_path / "none.yaml")])
+    assert refused.exit_code == 1 and "ecd calibrate" in refused.output
     unknown = runner.invoke(app, [*base[:2], "hammer-v3", *base[3:], "--ground-truth-calibration"])
     assert unknown.exit_code == 1 and "push-wall-v3" in unknown.output
     out = tmp_path / "deploy.json"

@@ -25,6 +25,14 @@ CAMERA_FOVY_DEG = 45.0
 # Opposite the arm, looking down at 45 degrees onto the middle of the mapped Meta-World region.
 CAMERA_POS = np.array([-0.175, 0.80, 0.38])
 CAMERA_TARGET = np.array([-0.175, 0.46, 0.02])
+
+
+def camera_rig() -> str:
+    """How the scene camera is mounted, in words: a calibration made for another rig is stale."""
+    pos, target = np.round(CAMERA_POS, 4).tolist(), np.round(CAMERA_TARGET, 4).tolist()
+    return f"sim scene_camera at {pos} looking at {target}, fovy {CAMERA_FOVY_DEG}"
+
+
 STICKER_THICKNESS = 0.0005  # m: a printed marker stuck on a face
 QUAT_RZ_90 = [math.cos(math.pi / 4), 0.0, 0.0, math.sin(math.pi / 4)]  # Meta-World x -> base y
 
@@ -159,6 +167,11 @@ def _add_object(spec: mujoco.MjSpec, obj: SceneObject) -> None:
 
 def build_scene(task: str) -> mujoco.MjModel:
     """Our UR5e scene plus `task`'s objects, goal marker and camera, compiled."""
+    return scene_spec(task).compile()
+
+
+def scene_spec(task: str) -> mujoco.MjSpec:
+    """The task scene as an MjSpec, for callers that add to it (e.g. a calibration board)."""
     scene = task_scene(task)
     spec = mujoco.MjSpec.from_file(str(desc.SCENE_PATH))
     spec.modelname = f"ur5e {task}"
@@ -185,7 +198,7 @@ def build_scene(task: str) -> mujoco.MjModel:
     home = spec.key("home")  # extend the arm's keyframe: objects parked, goal marker hidden
     home.qpos = [*home.qpos, *[v for _ in scene.objects for v in (0.0, 0.0, 1.0, 1, 0, 0, 0)]]
     home.mpos, home.mquat = [0.0, 0.0, -1.0], [1.0, 0.0, 0.0, 0.0]
-    return spec.compile()
+    return spec
 
 
 @dataclass

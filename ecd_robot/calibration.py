@@ -1,0 +1,213 @@
+"""Camera calibration for deployment: intrinsics from ChArUco views, eye-to-hand extrinsics
+(T_base_cam) from a board held by the gripper, saved as YAML with residuals and metadata.
+
+In simulation the views come from the task scene with a ChArUco board mounted on the gripper,
+the arm moved through varied joint configurations; the result is checked against the simulated
+camera's true model. The same `calibrate_from_views` takes real images and TCP poses.
+"""
+
+from __future__ import annotations
+
+import datetime
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import mujoco
+import numpy as np
+import yaml
+
+from ecd_robot.errors import ConfigError
+from ecd_robot.perception.camera import CameraModel, sim_camera_truth
+from ecd_robot.robot.ik import TcpIk
+from ecd_robot.robot.kinematics import HOME_Q, rotation_angle_deg
+
+# A board of a different dictionary from the scene markers, so the two never confuse each other.
+BOARD_DICTIONARY = cv2.aruco.DICT_5X5_100
+BOARD_SQUARES = (5, 7)
+SQUARE_M, MARKER_M = 0.025, 0.018
+PIXELS_PER_M = 4000
+MARGIN_PX = 40
+CALIBRATION_FORMAT = "ecd-camera-calibration"
+
+
+def charuco_board() -> cv2.aruco.CharucoBoard:
+    dictionary = cv2.aruco.getPredefinedDictionary(BOARD_DICTIONARY)
+    return cv2.aruco.CharucoBoard(BOARD_SQUARES, SQUARE_M, MARKER_M, dictionary)
+
+
+def board_image() -> np.ndarray:
+    """The printed board at PIXELS_PER_M, with a white margin (uint8 grey)."""
+    cols, rows = BOARD_SQUARES
+    size = (round(cols * SQUARE_M * PIXELS_PER_M) + 2 * MARGIN_PX,
+            round(rows * SQUARE_M * PIXELS_PER_M) + 2 * MARGIN_PX)  # fmt: skip
+    return charuco_board().generateImage(size, marginSize=MARGIN_PX, borderBits=1)
+
+
+@dataclass(frozen=True)
+class View:
+    """One calibration image and the robot's flange pose (T_base_tool0) when it was taken."""
+
+    image: np.ndarray
+    T_base_tool0: np.ndarray
+
+
+@dataclass(frozen=True)
+class Calibration:
+    camera: CameraModel
+    reprojection_rms_px: float
+    views_used: int
+    camera_name: str
+    created: str
+    rig: str = ""  # what the camera was mounted as when calibrated; a change makes it stale
+
+    def save(self, path: Path) -> None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        data = {
+            "format": CALIBRATION_FORMAT,
+            "camera": self.camera_name,
+            "created": self.created,
+            "image_size": [self.camera.width, self.camera.height],
+            "K": self.camera.K.tolist(),
+            "dist": self.camera.dist.ravel().tolist(),
+            "T_base_cam": self.camera.T_base_cam.tolist(),
+            "reprojection_rms_px": self.reprojection_rms_px,
+            "views_used": self.views_used,
+            "rig": self.rig,
+        }
+        path.write_text(yaml.safe_dump(data, sort_keys=False))
+
+
+def load_calibration(
+    path: Path, camera_name: str, image_size: tuple[int, int], rig: str = ""
+) -> Calibration:
+    """A saved calibration, refusing a missing/corrupt file, one from another camera, or a
+    stale one (the camera's mounting `rig` changed since)."""
+    how = "make one with `ecd calibrate --sim --task TASK` (or pass --ground-truth-calibration)"
+    if not path.exists():
+        raise ConfigError(f"no camera calibration at {path}; {how}")
+    try:
+        data = yaml.safe_load(path.read_text())
+        if data.get("format") != CALIBRATION_FORMAT:
+            raise ValueError(f"format {data.get('format')!r}")
+        camera = CameraModel(
+            np.array(data["K"], float), np.array(data["dist"], float), *data["image_size"],
+            np.array(data["T_base_cam"], float),
+        )  # fmt: skip
+    except (ValueError, KeyError, TypeError, AttributeError, yaml.YAMLError) as exc:
+        raise ConfigError(
+            f"calibration {path} is not a valid calibration file ({exc}); {how}"
+        ) from exc
+    if data["camera"] != camera_name or tuple(data["image_size"]) != tuple(image_size):
+        raise ConfigError(
+            f"calibration {path} is for camera {data['camera']!r} at {data['image_size']}, not "
+            f"{camera_name!r} at {list(image_size)}; {how}"
+        )
+    if rig and data.get("rig") != rig:
+        raise ConfigError(
+            f"calibration {path} is stale: the camera was re-mounted since ({data.get('rig')!r} "
+            f"then, {rig!r} now); {how}"
+        )
+    return Calibration(camera, float(data["reprojection_rms_px"]), int(data["views_used"]),
+                       data["camera"], str(data["created"]), data.get("rig", ""))  # fmt: skip
+
+
+def _board_points(views: list[View], board, K=None, dist=None):
+    """Per usable view: (object points, image points, view)."""
+    detector = cv2.aruco.CharucoDetector(board)
+    found = []
+    for view in views:
+        gray = cv2.cvtColor(view.image, cv2.COLOR_RGB2GRAY) if view.image.ndim == 3 else view.image
+        corners, ids, _, _ = detector.detectBoard(gray)
+        if ids is None or len(ids) < 8:
+            continue
+        obj, img = board.matchImagePoints(corners, ids)
+        found.append((obj.reshape(-1, 3), img.reshape(-1, 2), view))
+    return found
+
+
+def calibrate_from_views(views: list[View], camera_name: str, rig: str = "") -> Calibration:
+    """Intrinsics (calibrateCamera on ChArUco corners), then eye-to-hand T_base_cam
+    (calibrateHandEye with base->flange in place of flange->base, as for a static camera)."""
+    board = charuco_board()
+    found = _board_points(views, board)
+    if len(found) < 6:
+        raise ConfigError(f"only {len(found)} views show the board well; need at least 6")
+    height, width = views[0].image.shape[:2]
+    rms, K, dist, rvecs, tvecs = cv2.calibrateCamera(
+        [f[0].astype(np.float32) for f in found], [f[1].astype(np.float32) for f in found],
+        (width, height), None, None,
+    )  # fmt: skip
+    r_base2tool, t_base2tool, r_board2cam, t_board2cam = [], [], [], []
+    for (_, _, view), rvec, tvec in zip(found, rvecs, tvecs, strict=True):
+        inverse = np.linalg.inv(view.T_base_tool0)
+        r_base2tool.append(inverse[:3, :3])
+        t_base2tool.append(inverse[:3, 3])
+        r_board2cam.append(cv2.Rodrigues(rvec)[0])
+        t_board2cam.append(tvec.ravel())
+    r_cam, t_cam = cv2.calibrateHandEye(
+        r_base2tool, t_base2tool, r_board2cam, t_board2cam, method=cv2.CALIB_HAND_EYE_PARK
+    )
+    t_base_cam = np.eye(4)
+    t_base_cam[:3, :3], t_base_cam[:3, 3] = r_cam, t_cam.ravel()
+    camera = CameraModel(K, dist.ravel(), width, height, t_base_cam)
+    created = datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")
+    return Calibration(camera, float(rms), len(found), camera_name, created, rig)
+
+
+def mount_board(spec: mujoco.MjSpec) -> None:
+    """A ChArUco board held by the gripper, facing the scene camera at the tool-down pose."""
+    image = board_image()
+    texture = spec.add_texture(name="charuco", type=mujoco.mjtTexture.mjTEXTURE_2D)
+    texture.width, texture.height, texture.nchannel = image.shape[1], image.shape[0], 3
+    texture.data = np.ascontiguousarray(np.repeat(image[:, :, None], 3, axis=2)).tobytes()
+    material = spec.add_material(name="charuco")
+    material.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = texture.name
+    half = [image.shape[1] / PIXELS_PER_M / 2, image.shape[0] / PIXELS_PER_M / 2, 0.001]
+    spec.body("gripper").add_geom(
+        name="charuco_board", type=mujoco.mjtGeom.mjGEOM_BOX, size=half,
+        pos=[0.0, -0.06, 0.06], quat=[math.cos(math.pi / 4), math.sin(math.pi / 4), 0, 0],
+        material=material.name, contype=0, conaffinity=0, mass=0.05,
+    )  # fmt: skip
+
+
+def simulated_views(task: str, count: int = 25, seed: int = 0) -> tuple[list[View], CameraModel]:
+    """Renders of the board in the task scene at varied arm configurations, and the truth."""
+    from ecd_robot.perception.camera import SimCamera
+    from ecd_robot.sim.scenes import IMAGE_HEIGHT, IMAGE_WIDTH, scene_spec
+
+    spec = scene_spec(task)
+    mount_board(spec)
+    model = spec.compile()
+    data = mujoco.MjData(model)
+    camera = SimCamera(model, "scene_camera", IMAGE_WIDTH, IMAGE_HEIGHT)
+    tool0 = model.site("tool0").id
+    rng = np.random.default_rng(seed)
+    ik = TcpIk()
+    views = []
+    try:
+        for _ in range(count):
+            mujoco.mj_resetDataKeyframe(model, data, model.key("home").id)
+            # The TCP somewhere low over the workspace, then the wrist tilted: positions and
+            # rotations both differ between views, as hand-eye calibration needs.
+            ik.reset(HOME_Q)
+            target = rng.uniform([-0.32, 0.36, 0.12], [-0.03, 0.56, 0.22])
+            q = ik.solve(target, tolerance=1e-3, max_steps=800).q_cmd
+            q[3:] += rng.uniform(-0.35, 0.35, 3)
+            data.qpos[:6] = q
+            mujoco.mj_forward(model, data)  # kinematics and camera poses; no time passes
+            pose = np.eye(4)
+            pose[:3, :3], pose[:3, 3] = data.site_xmat[tool0].reshape(3, 3), data.site_xpos[tool0]
+            views.append(View(camera.render(data), pose))
+        truth = sim_camera_truth(model, data, "scene_camera", IMAGE_WIDTH, IMAGE_HEIGHT)
+    finally:
+        camera.close()
+    return views, truth
+
+
+def extrinsic_error(calibrated: CameraModel, truth: CameraModel) -> tuple[float, float]:
+    """(position error m, rotation error deg) of T_base_cam against the truth."""
+    position = float(np.linalg.norm(calibrated.T_base_cam[:3, 3] - truth.T_base_cam[:3, 3]))
+    rotation = rotation_angle_deg(calibrated.T_base_cam[:3, :3], truth.T_base_cam[:3, :3])
+    return position, rotation
