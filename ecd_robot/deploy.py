@@ -99,8 +99,8 @@ class SimDeployment:
         self.scene = task_scene(self.task)
         self.model = build_scene(self.task)
         # Meta-World's fingers take ~20 steps to close; one policy step is one Meta-World step.
-        travel = METAWORLD_GRIPPER_STEPS / self.policy_hz
-        self.driver = MujocoUR5eDriver(model=self.model, gripper_travel_time=travel)
+        self._gripper_travel = METAWORLD_GRIPPER_STEPS / self.policy_hz
+        self.driver = MujocoUR5eDriver(model=self.model, gripper_travel_time=self._gripper_travel)
         self.camera = SimCamera(self.model, "scene_camera", IMAGE_WIDTH, IMAGE_HEIGHT)
         self.detector = MarkerDetector(self.scene.marker_sides())
 
@@ -115,11 +115,10 @@ class SimDeployment:
 
     def run_episode(self, seed: int) -> EpisodeResult:
         rng = np.random.default_rng(seed)
-        if not self.driver.connected:
-            self.driver.connect()
-        else:  # a fresh episode: back to the home keyframe
-            self.driver.disconnect()
-            self.driver.connect()
+        # Every episode is a fresh simulated robot at its home keyframe: a protective stop in
+        # one episode is that episode's failure, never cleared on a person's behalf.
+        self.driver = MujocoUR5eDriver(model=self.model, gripper_travel_time=self._gripper_travel)
+        self.driver.connect()
         state = sample_task_state(self.scene, rng)
         place(self.model, self.driver.data, self.scene, state)
         camera = self.calibration if self.calibration is not None else self.camera_model()
