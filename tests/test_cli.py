@@ -139,7 +139,19 @@ def test_sigterm_checkpoints_and_resume_finishes(tmp_path):
 
 @pytest.mark.parametrize(
     "command",
-    ["train", "eval", "summary", "plot", "collect", "distill", "tasks", "robot check", "robot jog"],
+    [
+        "train",
+        "eval",
+        "summary",
+        "plot",
+        "collect",
+        "distill",
+        "tasks",
+        "calibrate",
+        "deploy",
+        "robot check",
+        "robot jog",
+    ],
 )
 def test_help_for_every_command(command):
     result = invoke(*command.split(), "--help")
