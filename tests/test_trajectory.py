@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+import ruckig
 
 from ecd_robot.errors import ConfigError
 from ecd_robot.robot.kinematics import HOME_Q, JOINT_UPPER
@@ -73,3 +74,32 @@ def test_bad_inputs():
     trajectory = JointTrajectory(HOME_Q, 0.0, LIMITS)
     with pytest.raises(ConfigError, match="6 finite"):
         trajectory.set_target(np.full(6, np.nan), 0.0)
+
+
+def test_a_failed_replan_falls_back_then_keeps_the_old_trajectory(monkeypatch):
+    trajectory = JointTrajectory(HOME_Q, 0.0, LIMITS)
+    trajectory.set_target(HOME_Q + 0.3, 0.0)
+    calls = []
+    real = trajectory._ruckig.calculate
+
+    def flaky(inp, out):
+        calls.append(inp.synchronization)
+        if inp.synchronization == ruckig.Synchronization.Time:
+            raise ruckig.RuckigError("[ruckig] error in step 2 in dof: 2 for t sync")
+        return real(inp, out)
+
+    monkeypatch.setattr(trajectory, "_ruckig", type("R", (), {"calculate": staticmethod(flaky)}))
+    trajectory.set_target(HOME_Q + 0.5, 0.1)  # time sync fails: per-joint profiles instead
+    assert calls == [ruckig.Synchronization.Time, ruckig.Synchronization.No]
+    np.testing.assert_allclose(trajectory.target, HOME_Q + 0.5)
+    assert trajectory.failed_plans == 0
+
+    def broken(inp, out):
+        raise ruckig.RuckigError("always")
+
+    monkeypatch.setattr(trajectory, "_ruckig", type("R", (), {"calculate": staticmethod(broken)}))
+    now_plan = trajectory.sample(0.2).position
+    trajectory.set_target(HOME_Q - 0.5, 0.2)  # nothing computes: the previous plan stands
+    assert trajectory.failed_plans == 1
+    np.testing.assert_allclose(trajectory.sample(0.2).position, now_plan)
+    np.testing.assert_allclose(trajectory.sample(trajectory.end_time).position, HOME_Q + 0.5)

@@ -61,7 +61,8 @@ class JointTrajectory:
         self._input.max_acceleration = [limits.max_acceleration] * 6
         self._input.max_jerk = [limits.max_jerk] * 6
         self._trajectory = ruckig.Trajectory(6)
-        self.last_calculation_us = 0.0
+        self._start: float | None = None
+        self.failed_plans = 0  # re-plans ruckig could not compute (the old trajectory stood)
         self.hold(q0, now)
 
     def hold(self, q: np.ndarray, now: float) -> None:
@@ -100,13 +101,32 @@ class JointTrajectory:
         inp.current_acceleration = list(np.clip(qdd, -bound, bound))
         inp.target_position = list(target)
         inp.target_velocity, inp.target_acceleration = [0.0] * 6, [0.0] * 6
-        result = self._ruckig.calculate(inp, self._trajectory)
-        if result not in (ruckig.Result.Working, ruckig.Result.Finished):
-            raise ConfigError(f"ruckig could not plan the joint trajectory: {result}")
+        trajectory = ruckig.Trajectory(6)
+        if not self._calculate(trajectory):
+            # ruckig's time synchronisation can fail numerically on rare inputs; each joint on
+            # its own time-optimal profile is still within every limit.
+            inp.synchronization = ruckig.Synchronization.No
+            try:
+                ok = self._calculate(trajectory)
+            finally:
+                inp.synchronization = ruckig.Synchronization.Time
+            if not ok:
+                if self._start is None:
+                    raise ConfigError("ruckig could not plan the first joint trajectory")
+                self.failed_plans += 1  # keep following the previous (valid) trajectory
+                return
+        self._trajectory = trajectory
         self._start = now
         self._target = np.asarray(target, float)
         # Where the motion ends: the target, or (braking) wherever the deceleration stops.
         self._final = np.array(self._trajectory.at_time(self._trajectory.duration)[0])
+
+    def _calculate(self, trajectory) -> bool:
+        try:
+            result = self._ruckig.calculate(self._input, trajectory)
+        except ruckig.RuckigError:
+            return False
+        return result in (ruckig.Result.Working, ruckig.Result.Finished)
 
     @property
     def end_time(self) -> float:
