@@ -12,6 +12,7 @@ from ecd_robot.robot.kinematics import (
     R_TOOL_DOWN,
     MujocoKinematics,
     rotation_angle_deg,
+    tool_down,
 )
 from ecd_robot.robot.safety import WORKSPACE_HIGH, WORKSPACE_LOW
 
@@ -71,3 +72,13 @@ def test_bad_ik_targets_are_rejected(ik, bad):
 def test_ik_config_validation():
     with pytest.raises(ConfigError, match="rate_hz"):
         IkConfig(rate_hz=0)
+
+
+def test_the_tool_can_be_turned_about_its_axis():
+    ik = TcpIk(IkConfig(tool_yaw=np.pi / 2))
+    ik.reset(HOME_Q)
+    target = np.array([-0.15, 0.45, 0.2])
+    result = ik.solve(target, tolerance=1e-4, max_steps=1500)
+    _, tcp = MujocoKinematics().forward(result.q_cmd)
+    assert np.linalg.norm(tcp[:3, 3] - target) < 1e-3
+    assert rotation_angle_deg(tcp[:3, :3], tool_down(np.pi / 2)) < 1.0

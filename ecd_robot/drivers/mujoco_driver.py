@@ -72,8 +72,14 @@ class MujocoUR5eDriver:
         self.max_contact_force = max_contact_force
         self.max_deviation = max_deviation
         self.realtime = realtime
-        self._gripper_speed = desc.FINGER_TRAVEL / gripper_travel_time  # m/s of the finger target
-        self._gripper_target = 0.0
+        # A force-limited parallel gripper: the fingers travel at most FINGER_TRAVEL per
+        # `gripper_travel_time` (the actuator's damping against its force limit sets the speed)
+        # and squeeze with the full force as soon as they touch. kv = F_max * t / travel.
+        gripper = self.model.actuator("gripper")
+        max_force = float(gripper.forcerange[1])
+        self.model.actuator_biasprm[gripper.id, 2] = (
+            -max_force * gripper_travel_time / desc.FINGER_TRAVEL
+        )
         substeps = settings.period / self.model.opt.timestep
         if abs(substeps - round(substeps)) > 1e-6 or round(substeps) < 1:
             raise DriverError(
@@ -118,8 +124,7 @@ class MujocoUR5eDriver:
         mujoco.mj_forward(self.model, self.data)
         self._reset_servo(self.data.qpos[self._qadr].copy())
         self.connected, self.cycle, self._frozen = True, 0, None
-        self._gripper_target = float(self.data.ctrl[self._gripper_act])
-        self._gripper_closed = bool(self._gripper_target < desc.FINGER_TRAVEL / 2)
+        self._gripper_closed = bool(self.data.ctrl[self._gripper_act] < desc.FINGER_TRAVEL / 2)
         self._wall_start = time.monotonic() - self.data.time
 
     def disconnect(self) -> None:
@@ -208,11 +213,6 @@ class MujocoUR5eDriver:
                 if speed > 1.0:  # a target the arm cannot follow: the controller's own stop
                     self._trip(f"target needs {speed:.1f}x the joint speed limit")
             self.data.ctrl[self._act] = self._servo_q + self._ff * self._servo_qd
-            step = self._gripper_speed * self.settings.period  # the fingers move at a finite speed
-            current = self.data.ctrl[self._gripper_act]
-            self.data.ctrl[self._gripper_act] = current + np.clip(
-                self._gripper_target - current, -step, step
-            )
             for _ in range(self._substeps):
                 mujoco.mj_step(self.model, self.data)
             if not self.protective_stop:
@@ -281,7 +281,7 @@ class MujocoUR5eDriver:
     def set_gripper(self, closed: bool) -> None:
         self._require_link()
         self._gripper_closed = bool(closed)
-        self._gripper_target = 0.0 if closed else desc.FINGER_TRAVEL
+        self.data.ctrl[self._gripper_act] = 0.0 if closed else desc.FINGER_TRAVEL
 
     def stop(self) -> None:
         """Like servoStop: hold the current position with zero velocity."""

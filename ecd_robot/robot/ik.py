@@ -17,7 +17,7 @@ import numpy as np
 
 from ecd_robot.errors import ConfigError, EcdError
 from ecd_robot.robot import ur5e_description as desc
-from ecd_robot.robot.kinematics import HOME_Q, R_TOOL_DOWN, load_arm_model
+from ecd_robot.robot.kinematics import HOME_Q, load_arm_model, tool_down
 
 # Geoms kept clear of the table: the gripper, the fingers and the last two wrist links.
 TABLE_CLEARANCE_BODIES = ("wrist_2_link", "wrist_3_link", "gripper", "finger_left", "finger_right")
@@ -42,6 +42,9 @@ class IkConfig:
     # rad (about 4.6 deg) sent-vs-measured before re-sync: above the servo lag at full planner
     # speed (0.8 rad/s x 0.05 s lookahead = 0.04 rad)
     resync_threshold: float = 0.08
+    # The tool's turn about its axis (rad; 0 = the home pose's). The posture target's wrist 3
+    # turns with it, so the two tasks agree.
+    tool_yaw: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("rate_hz", "max_joint_velocity", "resync_threshold"):
@@ -74,7 +77,10 @@ class TcpIk:
             "tcp", "site", cfg.position_cost, cfg.orientation_cost, lm_damping=cfg.lm_damping
         )
         self.posture_task = mink.PostureTask(self.model, cost=cfg.posture_cost)
-        self.posture_task.set_target(HOME_Q)
+        posture = HOME_Q.copy()
+        posture[5] += cfg.tool_yaw
+        self.posture_task.set_target(posture)
+        self._orientation = mink.SO3.from_matrix(tool_down(cfg.tool_yaw))
         self._clearance, self._table = self._clearance_geoms(), self.model.geom("table").id
         self.limits = [
             mink.ConfigurationLimit(self.model, min_distance_from_limits=cfg.limit_margin),
@@ -118,7 +124,7 @@ class TcpIk:
             self.reset(q_meas)
             resynced = True
         self.tcp_task.set_target(
-            mink.SE3.from_rotation_and_translation(mink.SO3.from_matrix(R_TOOL_DOWN), p_target)
+            mink.SE3.from_rotation_and_translation(self._orientation, p_target)
         )
         try:
             velocity = mink.solve_ik(

@@ -21,6 +21,12 @@ HOME_Q = np.array(desc.HOME_Q)
 R_TOOL_DOWN = np.diag([1.0, -1.0, -1.0])
 
 
+def tool_down(yaw: float = 0.0) -> np.ndarray:
+    """Tool pointing down, turned by `yaw` about its own axis (= wrist 3 moved by +yaw)."""
+    c, s = math.cos(yaw), math.sin(yaw)
+    return R_TOOL_DOWN @ np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
 class ModelError(EcdError):
     """The robot model files are missing or do not load."""
 
