@@ -32,6 +32,9 @@ class MarkerDetector:
         params = cv2.aruco.DetectorParameters()
         # AprilTag refinement: nearly unbiased corners (SUBPIX biases depth by ~1 cm at 1 m).
         params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_APRILTAG
+        # Sample each cell with 8x8 pixels when reading the bits (default 4): at this camera's
+        # 45-degree view the far goal marker was misread in 3 of 40 push scenes, 0 with 8.
+        params.perspectiveRemovePixelPerCell = 8
         self.detector = cv2.aruco.ArucoDetector(dictionary(), params)
 
     def detect(self, rgb: np.ndarray, camera: CameraModel) -> dict[int, MarkerPose]:
