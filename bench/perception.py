@@ -1,0 +1,103 @@
+"""ArUco perception against simulator ground truth (issue 5: median object error <= 5 mm, and
+perception + observation building <= 10 ms per 640x480 frame).
+
+Prints one JSON line per task and camera model (the simulated camera's truth, and the saved
+calibration): median / p90 / max object-centre and goal errors over fresh random scenes, the
+share of scenes with everything seen, and per-frame time of detection + pose + observation.
+
+Usage: python bench/perception.py [--scenes 40] [--calibration calibration/scene_camera.yaml]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+from pathlib import Path
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import mujoco
+import numpy as np
+
+from ecd_robot.deploy import calibrated_camera
+from ecd_robot.perception.aruco import MarkerDetector
+from ecd_robot.perception.camera import SimCamera, sim_camera_truth
+from ecd_robot.perception.observation import ObservationBuilder
+from ecd_robot.sim.scenes import (
+    IMAGE_HEIGHT,
+    IMAGE_WIDTH,
+    TASKS,
+    build_scene,
+    object_position_mw,
+    place,
+    sample_task_state,
+    task_scene,
+)
+
+
+def millimetres(errors: list[float]) -> dict[str, float]:
+    values = 1000 * np.asarray(errors)
+    return {
+        "median": round(float(np.median(values)), 2),
+        "p90": round(float(np.percentile(values, 90)), 2),
+        "max": round(float(values.max()), 2),
+    }
+
+
+def measure(task: str, scenes: int, calibration: Path) -> list[dict]:
+    scene, model = task_scene(task), build_scene(task)
+    data = mujoco.MjData(model)
+    camera = SimCamera(model, "scene_camera", IMAGE_WIDTH, IMAGE_HEIGHT)
+    detector = MarkerDetector(scene.marker_sides())
+    frames = []
+    for seed in range(scenes):
+        mujoco.mj_resetDataKeyframe(model, data, model.key("home").id)
+        state = sample_task_state(scene, np.random.default_rng(seed))
+        place(model, data, scene, state)
+        frames.append((camera.render(data), object_position_mw(model, data, scene), state.goal))
+    camera.close()
+    truth = sim_camera_truth(model, data, "scene_camera", IMAGE_WIDTH, IMAGE_HEIGHT)
+    rows = []
+    for name, cam in (("ground_truth", truth), ("calibrated", calibrated_camera(calibration))):
+        obj_err, goal_err, times, complete = [], [], [], 0
+        for image, obj, goal in frames:
+            builder = ObservationBuilder(scene)
+            t = time.perf_counter()
+            builder.update(detector.detect(image, cam), now=0.0)
+            if builder.status(0.0)[0] == "stop":
+                times.append(time.perf_counter() - t)
+                continue
+            obs = builder.observation(np.zeros(3))
+            times.append(time.perf_counter() - t)
+            complete += 1
+            obj_err.append(np.linalg.norm(obs[3:6] - obj))
+            goal_err.append(
+                np.linalg.norm(obs[9:11] - goal[:2])
+            )  # the goal marker lies on the table
+        ms = 1000 * np.array(times)
+        rows.append(
+            {
+                "bench": "perception", "task": task, "camera": name, "scenes": scenes,
+                "all_seen": complete / scenes, "object_error_mm": millimetres(obj_err),
+                "goal_error_mm": millimetres(goal_err),
+                "frame_ms": {"median": round(float(np.median(ms)), 2),
+                             "p99": round(float(np.percentile(ms, 99)), 2)},
+            }
+        )  # fmt: skip
+    return rows
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--scenes", type=int, default=40)
+    parser.add_argument("--calibration", type=Path, default=Path("calibration/scene_camera.yaml"))
+    args = parser.parse_args()
+    for task in sorted(TASKS):
+        for row in measure(task, args.scenes, args.calibration):
+            print(json.dumps(row))
+
+
+if __name__ == "__main__":
+    main()
