@@ -12,6 +12,7 @@ accepts but ignores position limits. Only offline `calculate` of a single target
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 
 import numpy as np
@@ -19,6 +20,8 @@ import ruckig
 
 from ecd_robot.errors import ConfigError
 from ecd_robot.robot.kinematics import JOINT_LOWER, JOINT_UPPER
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -114,6 +117,7 @@ class JointTrajectory:
                 if self._start is None:
                     raise ConfigError("ruckig could not plan the first joint trajectory")
                 self.failed_plans += 1  # keep following the previous (valid) trajectory
+                log.warning("ruckig could not re-plan to %s; the old trajectory stands", target)
                 return
         self._trajectory = trajectory
         self._start = now
