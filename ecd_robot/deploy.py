@@ -142,8 +142,14 @@ class SimDeployment:
             obs = builder.observation(stack.state.tcp_position)
             timings.append(time.perf_counter() - started)
             seen.append(obs)
-            action = self.policy(obs)
-            stack.set_goal(adapter(action, stack.goal))
+            try:
+                goal = adapter(self.policy(obs), stack.goal)
+            except ConfigError as exc:  # a NaN or malformed action: stop, never send it
+                stack.safety.trigger_stop(now, "invalid_action", str(exc))
+                self.driver.stop()
+                ended_by = "safety"
+                break
+            stack.set_goal(goal)
             self.driver.set_gripper(adapter.gripper_closed)
             try:
                 for _ in range(cycles):

@@ -151,3 +151,13 @@ def test_deploy_cli_refuses_without_calibration_and_runs_a_short_episode(tmp_pat
 
     episode = json.loads(out.read_text())["episodes"][0]
     assert episode["steps"] == 15 and episode["perception_ms"] > 0
+
+
+def test_a_nan_action_stops_the_episode_without_moving_the_arm():
+    deployment = SimDeployment("push-v3", lambda obs: np.full(4, np.nan), max_steps=5)
+    try:
+        result = deployment.run_episode(seed=0)
+    finally:
+        deployment.close()
+    assert result.ended_by == "safety" and result.steps == 1
+    assert [e.rule for e in result.events if e.action == "stop"] == ["invalid_action"]
