@@ -116,3 +116,27 @@ def test_unknown_backend_is_a_config_error():
     cfg = TrainConfig(sequence="cw10", sac=dataclasses.replace(SACConfig(), update_backend="jax"))
     with pytest.raises(ConfigError, match="update_backend"):
         cfg.validate()
+
+
+@pytest.mark.parametrize("direction", ["old_new", "new_old"])
+def test_manual_kl_gradients_equal_autograd(direction):
+    from ecd_robot.distill.policy_distillation import KlTerm
+    from ecd_robot.rl.manual_grad import kl_gradients
+
+    torch.manual_seed(0)
+    sac = SAC(SPEC, SACConfig())
+    with torch.no_grad():  # some rows past log_std_max: no gradient there
+        sac.actor.log_std.bias[:4] += 3.0
+    g = torch.Generator().manual_seed(2)
+    n = 40
+    term = KlTerm(
+        obs=torch.randn(n, 12, generator=g), task=torch.arange(n) % 3,
+        mu_old=torch.randn(n, 4, generator=g),
+        log_std_old=torch.randn(n, 4, generator=g) * 3 - 2,  # some below the -5 floor
+        weight=10.0, direction=direction, log_std_floor=-5.0,
+    )  # fmt: skip
+    want = torch.autograd.grad(term.loss(sac.actor), sac.actor_params)
+    loss, got = kl_gradients(sac.actor, term, Heads.of(term.task))
+    torch.testing.assert_close(loss, term.loss(sac.actor).detach(), rtol=1e-5, atol=1e-5)
+    for m, w in zip(got, want, strict=True):
+        torch.testing.assert_close(m, w, rtol=1e-4, atol=1e-6)

@@ -18,7 +18,7 @@ import torch
 
 from ecd_robot.continual.memory import MemoryBank, TaskMemory
 from ecd_robot.continual.methods import ContinualMethod, TaskContext
-from ecd_robot.distill.policy_distillation import distillation_loss
+from ecd_robot.distill.policy_distillation import KlTerm
 from ecd_robot.distill.selection import herding, random_subset, select_memory
 from ecd_robot.rl.replay import Batch
 from ecd_robot.rl.sac import SAC
@@ -89,20 +89,19 @@ class MemoryMethod(ContinualMethod):
         self._rng = ctx.rng
         return batch
 
-    def actor_loss(self, sac: SAC, batch: Batch) -> torch.Tensor | None:
+    def actor_kl(self, sac: SAC, batch: Batch) -> KlTerm | None:
+        """This update's KL term (memory rows sampled now), or None without memories."""
         if not self.uses_kl or not self.bank.memories or self.replay.kl_weight == 0:
             return None
         rows = self.bank.sample(self._rng, self.replay.kl_batch_size, sac.device)
-        kl = distillation_loss(
-            sac.actor,
-            rows["obs"],
-            rows["task"],
-            rows["mu_old"],
-            rows["log_std_old"],
-            direction=self.replay.kl_direction,
-            log_std_floor=self.replay.kl_log_std_floor,
-        )
-        return self.replay.kl_weight * kl
+        return KlTerm(
+            rows["obs"], rows["task"], rows["mu_old"], rows["log_std_old"],
+            self.replay.kl_weight, self.replay.kl_direction, self.replay.kl_log_std_floor,
+        )  # fmt: skip
+
+    def actor_loss(self, sac: SAC, batch: Batch) -> torch.Tensor | None:
+        term = self.actor_kl(sac, batch)
+        return None if term is None else term.loss(sac.actor)
 
     def state_arrays(self) -> dict[str, np.ndarray]:
         return {**super().state_arrays(), **self.bank.state_arrays()}

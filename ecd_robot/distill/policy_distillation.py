@@ -8,6 +8,8 @@ memory, so old networks need not be kept.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import torch
 
 from ecd_robot.rl.networks import MultiHeadActor
@@ -47,3 +49,25 @@ def distillation_loss(
     else:
         raise ValueError(f"unknown KL direction {direction!r}")
     return kl.mean()
+
+
+@dataclass(frozen=True)
+class KlTerm:
+    """One update's distillation term as data: `weight * distillation_loss(...)` on these rows.
+    Given as data (not a loss tensor) so an update can differentiate it without autograd."""
+
+    obs: torch.Tensor
+    task: torch.Tensor
+    mu_old: torch.Tensor
+    log_std_old: torch.Tensor
+    weight: float
+    direction: str = "old_new"
+    log_std_floor: float = -5.0
+
+    def loss(self, actor: MultiHeadActor) -> torch.Tensor:
+        """The term through autograd."""
+        kl = distillation_loss(
+            actor, self.obs, self.task, self.mu_old, self.log_std_old,
+            direction=self.direction, log_std_floor=self.log_std_floor,
+        )  # fmt: skip
+        return self.weight * kl

@@ -248,7 +248,35 @@ def sac_gradients(
     )  # fmt: skip
 
 
+@torch.no_grad()
+def kl_gradients(actor, term, heads: Heads) -> tuple[torch.Tensor, list[torch.Tensor]]:
+    """`term.loss(actor)` (a KlTerm) and its gradient for every actor parameter, by hand."""
+    n = len(term.obs)
+    mu_new, raw_log_std, log_std_new, cache = _actor_forward(actor, term.obs, heads)
+    log_std_old = term.log_std_old.clamp_min(term.log_std_floor)
+    var_new, var_old = (2.0 * log_std_new).exp(), (2.0 * log_std_old).exp()
+    diff = mu_new - term.mu_old
+    if term.direction == "old_new":  # KL(old || new): the new Gaussian is the second argument
+        kl = log_std_new - log_std_old + (var_old + diff.square()) / (2.0 * var_new) - 0.5
+        d_mu = diff / var_new
+        d_log_std = 1.0 - (var_old + diff.square()) / var_new
+    elif term.direction == "new_old":
+        kl = log_std_old - log_std_new + (var_new + diff.square()) / (2.0 * var_old) - 0.5
+        d_mu = diff / var_old
+        d_log_std = var_new / var_old - 1.0
+    else:
+        raise ValueError(f"unknown KL direction {term.direction!r}")
+    scale = term.weight / n
+    in_range = (raw_log_std >= actor.spec.log_std_min) & (raw_log_std <= actor.spec.log_std_max)
+    h = cache.out
+    dh_mu, mu_grads = head_backward(actor.mu, h, heads, d_mu * scale, True)
+    dh_ls, ls_grads = head_backward(actor.log_std, h, heads, d_log_std * scale * in_range, True)
+    _, trunk_grads = trunk_backward(actor.trunk, cache, dh_mu + dh_ls, True, False)
+    return term.weight * kl.sum(-1).mean(), trunk_grads + mu_grads + ls_grads
+
+
 _COMPILED = None
+_COMPILED_KL = None
 
 
 def compiled_sac_gradients():
@@ -258,3 +286,11 @@ def compiled_sac_gradients():
     if _COMPILED is None:
         _COMPILED = torch.compile(sac_gradients, fullgraph=True, dynamic=False)
     return _COMPILED
+
+
+def compiled_kl_gradients():
+    """`kl_gradients` compiled once per process, like `compiled_sac_gradients`."""
+    global _COMPILED_KL
+    if _COMPILED_KL is None:
+        _COMPILED_KL = torch.compile(kl_gradients, fullgraph=True, dynamic=False)
+    return _COMPILED_KL

@@ -17,11 +17,24 @@ import torch
 
 from ecd_robot.config import SACConfig, cw_target_entropy
 from ecd_robot.errors import NonFiniteLossError
-from ecd_robot.rl.manual_grad import Heads, compiled_sac_gradients, sac_gradients
+from ecd_robot.rl.manual_grad import (
+    Heads,
+    compiled_kl_gradients,
+    compiled_sac_gradients,
+    kl_gradients,
+    sac_gradients,
+)
 from ecd_robot.rl.networks import MultiHeadActor, MultiHeadCritic, NetworkSpec
 from ecd_robot.rl.replay import Batch
 
 log = logging.getLogger(__name__)
+
+
+def _accumulate(grads: list[torch.Tensor], more) -> None:
+    """grads[i] += more[i] where a gradient exists."""
+    for i, g in enumerate(more):
+        if g is not None:
+            grads[i] = grads[i] + g
 
 
 class UpdateHooks(Protocol):
@@ -38,6 +51,10 @@ class UpdateHooks(Protocol):
     def adjust_gradients(self, sac: SAC, batch: Batch) -> None:
         """Called with gradients in `.grad`, before the optimiser step (e.g. A-GEM's projection)."""
         ...
+
+    # Optional: `actor_kl(sac, batch) -> KlTerm | None`. A method whose actor term is the policy
+    # distillation KL may give it as data; the manual/compiled backends then differentiate it
+    # by hand (and call it instead of `actor_loss`), the autograd backend uses `actor_loss`.
 
 
 @dataclass
@@ -178,18 +195,7 @@ class SAC:
         extra: dict[str, torch.Tensor] = {}
         actor_grads, critic_grads = grads.actor, grads.critic1 + grads.critic2
         if hooks is not None:
-            for name, loss, params in (
-                ("method_actor_loss", hooks.actor_loss(self, batch), self.actor_params),
-                ("method_critic_loss", hooks.critic_loss(self, batch), self.critic_params),
-            ):
-                if loss is None:
-                    continue
-                extra[name] = loss.detach()
-                more = torch.autograd.grad(loss, params, allow_unused=True)
-                grads_so_far = actor_grads if params is self.actor_params else critic_grads
-                for i, g in enumerate(more):
-                    if g is not None:
-                        grads_so_far[i] = grads_so_far[i] + g
+            self._add_method_terms(hooks, batch, actor_grads, critic_grads, extra)
         total = grads.critic_loss + grads.actor_loss + grads.alpha_loss + sum(extra.values())
         if not torch.isfinite(total):
             parts = {"critic": grads.critic_loss, "actor": grads.actor_loss, **extra}
@@ -207,6 +213,32 @@ class SAC:
         with torch.no_grad():
             torch._foreach_lerp_(self._target_params, self.critic_params, 1.0 - self.config.polyak)
         return UpdateStats(grads.critic_loss, grads.actor_loss, grads.alpha_loss, extra)
+
+    def _add_method_terms(self, hooks, batch, actor_grads, critic_grads, extra) -> None:
+        """A method's extra loss terms, added to the manual gradients in place. A KL term given
+        as data (`actor_kl`) is differentiated by hand too; any other term through autograd."""
+        actor_loss = None
+        if hasattr(hooks, "actor_kl"):
+            term = hooks.actor_kl(self, batch)
+            if term is not None:
+                compiled = self.config.update_backend == "compiled" and self._compiled_ok
+                kl = compiled_kl_gradients() if compiled else kl_gradients
+                extra["method_actor_loss"], more = kl(self.actor, term, Heads.of(term.task))
+                _accumulate(actor_grads, more)
+        else:
+            actor_loss = hooks.actor_loss(self, batch)
+        for name, loss, params, grads in (
+            ("method_actor_loss", actor_loss, self.actor_params, actor_grads),
+            (
+                "method_critic_loss",
+                hooks.critic_loss(self, batch),
+                self.critic_params,
+                critic_grads,
+            ),
+        ):
+            if loss is not None:
+                extra[name] = loss.detach()
+                _accumulate(grads, torch.autograd.grad(loss, params, allow_unused=True))
 
     def _manual_gradients(self, batch: Batch, next_noise: torch.Tensor, noise: torch.Tensor):
         heads = Heads.of(batch.task)
