@@ -12,7 +12,8 @@ fuses those elementwise ops (`compiled_sac_gradients`, ~1.27x the updates/s of a
 
 `sac_gradients` returns exactly what `SAC.sac_losses` + autograd give (the tests compare every
 parameter's gradient); `SAC.update` uses it when `SACConfig.update_backend` is manual or compiled
-and keeps autograd only for a continual method's extra loss terms.
+and differentiates the policy-distillation KL by hand too (`kl_gradients`); other methods'
+extra loss terms still go through autograd.
 """
 
 from __future__ import annotations

@@ -185,8 +185,8 @@ class SAC:
         return UpdateStats(critic_loss.detach(), actor_loss.detach(), alpha_loss.detach(), extra)
 
     def _update_manual(self, batch: Batch, hooks: UpdateHooks | None) -> UpdateStats:
-        """`update` with the SAC gradients from manual_grad; a method's extra loss terms still
-        go through autograd and are added to them."""
+        """`update` with the SAC (and KL) gradients from manual_grad; any other extra loss term
+        of a method goes through autograd and is added to them."""
         n, a = len(batch.obs), self.spec.action_dim
         # The same two draws, in the same order, as sac_losses' two actor.sample calls.
         next_noise = torch.randn((n, a), device=self.device)
