@@ -191,11 +191,12 @@ class SafetyLayer:
         if np.any(safe != q):
             joints = np.flatnonzero(safe != q).tolist()
             self._event(now, "joint_limit", "clip", f"joints {joints} clipped to the limit margin")
-        safe = self._cap_motion(safe, now)
-        self._remember(safe, now)
+        safe, tcp = self._cap_motion(safe, now)
+        self._remember(safe, tcp, now)
         return safe
 
-    def _cap_motion(self, q: np.ndarray, now: float) -> np.ndarray:
+    def _cap_motion(self, q: np.ndarray, now: float) -> tuple[np.ndarray, np.ndarray]:
+        """The motion-capped command and its TCP position (FK once, on the 500 Hz path)."""
         # A late cycle is allowed at most 1.5 periods of motion, never a catch-up jump.
         dt = min(max(now - self._last_command_time, 1e-4), 1.5 * self.cfg.servo_period)
         step = q - self._last_q
@@ -220,22 +221,23 @@ class SafetyLayer:
                 f"joint acceleration {np.abs(dv).max() / dt:.2f} rad/s^2 capped",
             )
         capped = self._last_q + qd * dt
-        tcp_step = tcp_position(capped) - self._last_tcp
-        speed = float(np.linalg.norm(tcp_step)) / dt
+        tcp = tcp_position(capped)
+        speed = float(np.linalg.norm(tcp - self._last_tcp)) / dt
         if speed > self.cfg.max_tcp_speed:
             capped = self._last_q + (capped - self._last_q) * (self.cfg.max_tcp_speed / speed)
+            tcp = tcp_position(capped)
             self._event(
                 now,
                 "tcp_speed",
                 "clip",
                 f"TCP speed {speed:.3f} m/s capped to {self.cfg.max_tcp_speed}",
             )
-        return capped
+        return capped, tcp
 
-    def _remember(self, q: np.ndarray, now: float) -> None:
+    def _remember(self, q: np.ndarray, tcp: np.ndarray, now: float) -> None:
         dt = min(max(now - self._last_command_time, 1e-4), 1.5 * self.cfg.servo_period)
         self._last_qd = (q - self._last_q) / dt
-        self._last_q, self._last_tcp, self._last_command_time = q, tcp_position(q), now
+        self._last_q, self._last_tcp, self._last_command_time = q, tcp, now
 
     def resume(self, q: np.ndarray, now: float) -> None:
         """(Re)start monitoring from q at rest: after connecting, a planned move the layer did
