@@ -22,6 +22,7 @@ from ecd_robot.errors import ConfigError
 from ecd_robot.perception.camera import CameraModel, sim_camera_truth
 from ecd_robot.robot.ik import TcpIk
 from ecd_robot.robot.kinematics import HOME_Q, rotation_angle_deg
+from ecd_robot.sim.markers import add_image_material
 
 # A board of a different dictionary from the scene markers, so the two never confuse each other.
 BOARD_DICTIONARY = cv2.aruco.DICT_5X5_100
@@ -159,16 +160,12 @@ def calibrate_from_views(views: list[View], camera_name: str, rig: str = "") -> 
 def mount_board(spec: mujoco.MjSpec) -> None:
     """A ChArUco board held by the gripper, facing the scene camera at the tool-down pose."""
     image = board_image()
-    texture = spec.add_texture(name="charuco", type=mujoco.mjtTexture.mjTEXTURE_2D)
-    texture.width, texture.height, texture.nchannel = image.shape[1], image.shape[0], 3
-    texture.data = np.ascontiguousarray(np.repeat(image[:, :, None], 3, axis=2)).tobytes()
-    material = spec.add_material(name="charuco")
-    material.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = texture.name
+    material = add_image_material(spec, "charuco", np.repeat(image[:, :, None], 3, axis=2))
     half = [image.shape[1] / PIXELS_PER_M / 2, image.shape[0] / PIXELS_PER_M / 2, 0.001]
     spec.body("gripper").add_geom(
         name="charuco_board", type=mujoco.mjtGeom.mjGEOM_BOX, size=half,
         pos=[0.0, -0.06, 0.06], quat=[math.cos(math.pi / 4), math.sin(math.pi / 4), 0, 0],
-        material=material.name, contype=0, conaffinity=0, mass=0.05,
+        material=material, contype=0, conaffinity=0, mass=0.05,
     )  # fmt: skip
 
 

@@ -33,14 +33,19 @@ def plate_image(marker_id: int, pixels_per_cell: int = 32) -> np.ndarray:
     return np.repeat(plate[:, :, None], 3, axis=2)
 
 
-def add_marker_material(spec: mujoco.MjSpec, marker_id: int) -> str:
-    """A material showing marker `marker_id` once per box face; returns its name."""
-    image = plate_image(marker_id)
-    # Uploaded row by row as generated: MuJoCo shows it on a box's +z face unmirrored (a mirrored
-    # marker is not detected; tests/test_perception.py renders and detects every marker).
-    texture = spec.add_texture(name=f"aruco_{marker_id}", type=mujoco.mjtTexture.mjTEXTURE_2D)
-    texture.width, texture.height, texture.nchannel = image.shape[1], image.shape[0], 3
-    texture.data = np.ascontiguousarray(image).tobytes()
-    material = spec.add_material(name=f"aruco_{marker_id}")
+def add_image_material(spec: mujoco.MjSpec, name: str, rgb: np.ndarray) -> str:
+    """A material showing `rgb` (H x W x 3 uint8) once per box face; returns its name.
+
+    Uploaded row by row as given: MuJoCo shows it on a box's +z face unmirrored (a mirrored
+    marker is not detected; tests/test_sim_perception.py renders and detects every marker)."""
+    texture = spec.add_texture(name=name, type=mujoco.mjtTexture.mjTEXTURE_2D)
+    texture.width, texture.height, texture.nchannel = rgb.shape[1], rgb.shape[0], 3
+    texture.data = np.ascontiguousarray(rgb).tobytes()
+    material = spec.add_material(name=name)
     material.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = texture.name
     return material.name
+
+
+def add_marker_material(spec: mujoco.MjSpec, marker_id: int) -> str:
+    """A material showing marker `marker_id` once per box face; returns its name."""
+    return add_image_material(spec, f"aruco_{marker_id}", plate_image(marker_id))
