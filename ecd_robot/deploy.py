@@ -98,11 +98,14 @@ class SimDeployment:
     def __post_init__(self) -> None:
         self.scene = task_scene(self.task)
         self.model = build_scene(self.task)
-        # Meta-World's fingers take ~20 steps to close; one policy step is one Meta-World step.
-        self._gripper_travel = METAWORLD_GRIPPER_STEPS / self.policy_hz
-        self.driver = MujocoUR5eDriver(model=self.model, gripper_travel_time=self._gripper_travel)
+        self.driver = self._new_driver()
         self.camera = SimCamera(self.model, "scene_camera", IMAGE_WIDTH, IMAGE_HEIGHT)
         self.detector = MarkerDetector(self.scene.marker_sides())
+
+    def _new_driver(self) -> MujocoUR5eDriver:
+        # Meta-World's fingers take ~20 steps to close; one policy step is one Meta-World step.
+        travel = METAWORLD_GRIPPER_STEPS / self.policy_hz
+        return MujocoUR5eDriver(model=self.model, gripper_travel_time=travel)
 
     def close(self) -> None:
         self.camera.close()
@@ -117,7 +120,7 @@ class SimDeployment:
         rng = np.random.default_rng(seed)
         # Every episode is a fresh simulated robot at its home keyframe: a protective stop in
         # one episode is that episode's failure, never cleared on a person's behalf.
-        self.driver = MujocoUR5eDriver(model=self.model, gripper_travel_time=self._gripper_travel)
+        self.driver = self._new_driver()
         self.driver.connect()
         state = sample_task_state(self.scene, rng)
         place(self.model, self.driver.data, self.scene, state)

@@ -35,15 +35,16 @@ def sim_rig() -> Rig:
     return Rig(driver, lambda: driver._trip("injected by the test"), freeze)
 
 
+def rtde_driver_for(robot: FakeController) -> RtdeUR5eDriver:
+    return RtdeUR5eDriver(
+        robot.host, control_factory=robot.control_factory, receive_factory=robot.receive_factory,
+        io_factory=robot.io_factory, clock=robot.clock,
+    )  # fmt: skip
+
+
 def rtde_rig() -> Rig:
     robot = FakeController()
-    driver = RtdeUR5eDriver(
-        robot.host,
-        control_factory=robot.control_factory,
-        receive_factory=robot.receive_factory,
-        io_factory=robot.io_factory,
-        clock=robot.clock,
-    )
+    driver = rtde_driver_for(robot)
     return Rig(
         driver, robot.trigger_protective_stop, lambda: setattr(robot, "frozen_packets", True)
     )
@@ -123,6 +124,14 @@ def stack_on(rig: Rig) -> ControlStack:
     return stack
 
 
+def stream_goal(stack: ControlStack, offset: list[float], cycles: int) -> None:
+    """Send a TCP goal offset from home every cycle for `cycles` servo periods."""
+    goal = tcp_position(HOME_Q) + np.array(offset)
+    for _ in range(cycles):
+        stack.set_goal(goal)
+        stack.cycle()
+
+
 def test_the_stack_moves_the_tcp(rig):
     stack = stack_on(rig)
     goal = tcp_position(HOME_Q) + np.array([0.03, -0.02, -0.04])
@@ -133,10 +142,7 @@ def test_the_stack_moves_the_tcp(rig):
 
 def test_the_stack_stops_on_a_frozen_state_stream(rig):
     stack = stack_on(rig)
-    goal = tcp_position(HOME_Q) + np.array([0.03, 0.0, 0.0])
-    for _ in range(20):
-        stack.set_goal(goal)
-        stack.cycle()
+    stream_goal(stack, [0.03, 0.0, 0.0], 20)
     rig.freeze_state()
     with pytest.raises(SafetyStop, match="stale_state"):
         for _ in range(200):
@@ -145,25 +151,13 @@ def test_the_stack_stops_on_a_frozen_state_stream(rig):
 
 def test_the_stack_stops_on_a_protective_stop_mid_motion(rig):
     stack = stack_on(rig)
-    goal = tcp_position(HOME_Q) + np.array([0.05, 0.0, 0.0])
-    for _ in range(50):
-        stack.set_goal(goal)
-        stack.cycle()
+    stream_goal(stack, [0.05, 0.0, 0.0], 50)
     rig.trigger_protective_stop()
     with pytest.raises((SafetyStop, ProtectiveStopError)):
-        for _ in range(10):
-            stack.set_goal(goal)
-            stack.cycle()
+        stream_goal(stack, [0.05, 0.0, 0.0], 10)
     assert stack.safety.stopped or rig.driver.read_state().protective_stop
     with pytest.raises((SafetyStop, ProtectiveStopError)):
         stack.cycle()  # and it stays stopped
-
-
-def rtde_driver_for(robot: FakeController) -> RtdeUR5eDriver:
-    return RtdeUR5eDriver(
-        robot.host, control_factory=robot.control_factory, receive_factory=robot.receive_factory,
-        io_factory=robot.io_factory, clock=robot.clock,
-    )  # fmt: skip
 
 
 def test_the_stack_refuses_a_controller_tcp_that_differs_from_the_model():
