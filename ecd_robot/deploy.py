@@ -36,7 +36,6 @@ from ecd_robot.sim.scenes import (
 )
 
 Policy = Callable[[np.ndarray], np.ndarray]  # 12-D observation -> 4-D action
-METAWORLD_GRIPPER_STEPS = 20  # env steps for the Sawyer fingers to close (measured, effort 0.6)
 
 
 def scripted_policy(task: str) -> Policy:
@@ -94,6 +93,7 @@ class SimDeployment:
     policy_hz: float = 10.0
     stop_at_success: bool = True
     calibration: CameraModel | None = None  # the calibrated camera; None: the sim's truth
+    gripper_speed: float = 0.02  # m/s per finger
 
     def __post_init__(self) -> None:
         self.scene = task_scene(self.task)
@@ -103,9 +103,7 @@ class SimDeployment:
         self.detector = MarkerDetector(self.scene.marker_sides())
 
     def _new_driver(self) -> MujocoUR5eDriver:
-        # Meta-World's fingers take ~20 steps to close; one policy step is one Meta-World step.
-        travel = METAWORLD_GRIPPER_STEPS / self.policy_hz
-        return MujocoUR5eDriver(model=self.model, gripper_travel_time=travel)
+        return MujocoUR5eDriver(model=self.model, gripper_speed=self.gripper_speed)
 
     def close(self) -> None:
         self.camera.close()

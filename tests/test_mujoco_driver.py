@@ -176,3 +176,54 @@ def test_control_config_keeps_the_planner_under_the_safety_caps():
     assert cfg.trajectory.max_velocity < caps.max_joint_velocity
     assert cfg.trajectory.max_acceleration < caps.max_joint_acceleration
     assert cfg.tcp_speed < caps.max_tcp_speed
+
+
+def finger_forces(driver) -> dict[str, float]:
+    """Normal force (N) each finger presses on the scene's object."""
+    import mujoco
+
+    m, d, force = driver.model, driver.data, np.zeros(6)
+    out = {"finger_left": 0.0, "finger_right": 0.0}
+    for i in range(d.ncon):
+        bodies = {m.body(m.geom_bodyid[g]).name for g in (d.contact[i].geom1, d.contact[i].geom2)}
+        for finger in out:
+            if bodies == {finger, "obj"}:
+                mujoco.mj_contactForce(m, d, i, force)
+                out[finger] += abs(force[0])
+    return out
+
+
+def test_the_gripper_closes_at_its_speed_squeezes_with_its_force_and_holds_a_moving_puck():
+    from ecd_robot.robot import ur5e_description as desc
+    from ecd_robot.sim.frames import base_to_mw
+    from ecd_robot.sim.scenes import TaskState, build_scene, object_position_mw, place, task_scene
+
+    scene = task_scene("push-v3")
+    driver = MujocoUR5eDriver(model=build_scene("push-v3"), gripper_speed=0.02)
+    driver.connect()
+    puck = np.array([-0.15, 0.45, 0.02])
+    place(driver.model, driver.data, scene, TaskState(base_to_mw(puck), np.array([0, 0.9, 0.02])))
+    driver.set_gripper(False)
+    opened_at = driver.now()
+    while driver.finger_opening() < desc.FINGER_TRAVEL - 1e-3:
+        driver.idle()
+    # Open from closed: FINGER_TRAVEL at 0.02 m/s is 2 s (plus the servo's own settling).
+    assert 1.9 < driver.now() - opened_at < 2.5
+    stack = ControlStack(driver, SafetyLayer())
+    stack.start()
+    grasp = puck + [0, 0, 0.035]  # the pads' centre 15 mm above the puck's, fingertips clear
+    stack.move_to(grasp + [0, 0, 0.1], tolerance=2e-3)
+    stack.move_to(grasp, tolerance=2e-3)
+    driver.set_gripper(True)
+    for _ in range(1000):  # 2 s: contact after ~1 s, then the force limit
+        stack.set_goal(grasp)
+        stack.cycle()
+    forces = finger_forces(driver)
+    # The coupled fingers share the driven finger's force: half of it on each side.
+    for force in forces.values():
+        assert force == pytest.approx(desc.GRIPPER_FORCE / 2, rel=0.3)
+    # A fast move along the pads (the direction only friction resists) carries the puck along.
+    start = object_position_mw(driver.model, driver.data, scene) - base_to_mw(stack.state.tcp_position)
+    stack.move_to(grasp + [0.0, 0.06, 0.0], tolerance=2e-3)
+    end = object_position_mw(driver.model, driver.data, scene) - base_to_mw(stack.state.tcp_position)
+    assert np.linalg.norm(end - start) < 0.003

@@ -115,6 +115,12 @@ def test_an_unseen_marker_is_held_then_refused():
     assert status == "hold" and missing == [scene.objects[0].name]
     builder.update({scene.goal_marker_id: seen[scene.goal_marker_id]}, now=1.6)
     assert builder.status(1.6)[0] == "stop"
+    # The goal, fixed to the table, is held longer: the arm covers it when it gets there.
+    objects_only = {i: pose for i, pose in seen.items() if i != scene.goal_marker_id}
+    builder.update(objects_only, now=4.0)
+    assert builder.status(4.0) == ("hold", ["goal"])
+    builder.update(objects_only, now=6.7)
+    assert builder.status(6.7) == ("stop", ["goal"])
 
 
 def test_one_short_closed_loop_episode_of_the_scripted_expert():

@@ -62,7 +62,7 @@ class MujocoUR5eDriver:
         max_deviation: float = 0.25,  # rad servo target vs joint before the controller stops
         realtime: bool = False,
         scene: Path | None = None,
-        gripper_travel_time: float = 1.0,  # s from open to closed, like a real parallel gripper
+        gripper_speed: float = 0.04,  # m/s of each finger's target (a 2F-85 spans 0.01-0.075)
     ) -> None:
         settings = settings if settings is not None else ServoSettings()
         self.settings = settings
@@ -72,14 +72,12 @@ class MujocoUR5eDriver:
         self.max_contact_force = max_contact_force
         self.max_deviation = max_deviation
         self.realtime = realtime
-        # A force-limited parallel gripper: the fingers travel at most FINGER_TRAVEL per
-        # `gripper_travel_time` (the actuator's damping against its force limit sets the speed)
-        # and squeeze with the full force as soon as they touch. kv = F_max * t / travel.
-        gripper = self.model.actuator("gripper")
-        max_force = float(gripper.forcerange[1])
-        self.model.actuator_biasprm[gripper.id, 2] = (
-            -max_force * gripper_travel_time / desc.FINGER_TRAVEL
-        )
+        if gripper_speed <= 0:
+            raise DriverError(f"gripper_speed must be positive, got {gripper_speed} m/s")
+        # The gripper's own controller: the finger target moves at `gripper_speed` toward open
+        # (FINGER_TRAVEL) or past closed (the actuator's lower ctrl limit), where the force limit
+        # takes over as soon as the pads touch something.
+        self.gripper_speed = gripper_speed
         substeps = settings.period / self.model.opt.timestep
         if abs(substeps - round(substeps)) > 1e-6 or round(substeps) < 1:
             raise DriverError(
@@ -103,6 +101,7 @@ class MujocoUR5eDriver:
         self.protective_stop_reason = ""
         self.cycle = 0
         self._gripper_closed = False
+        self._finger_goal = self._finger_target = desc.FINGER_TRAVEL
         self._frozen: RobotState | None = None
         self._reset_servo(HOME_Q)
 
@@ -124,7 +123,11 @@ class MujocoUR5eDriver:
         mujoco.mj_forward(self.model, self.data)
         self._reset_servo(self.data.qpos[self._qadr].copy())
         self.connected, self.cycle, self._frozen = True, 0, None
-        self._gripper_closed = bool(self.data.ctrl[self._gripper_act] < desc.FINGER_TRAVEL / 2)
+        self._finger_target = float(self.data.ctrl[self._gripper_act])
+        self._gripper_closed = self._finger_target < desc.FINGER_TRAVEL / 2
+        self._finger_goal = self._finger_closed_target() if self._gripper_closed else (
+            desc.FINGER_TRAVEL
+        )
         self._wall_start = time.monotonic() - self.data.time
 
     def disconnect(self) -> None:
@@ -213,6 +216,11 @@ class MujocoUR5eDriver:
                 if speed > 1.0:  # a target the arm cannot follow: the controller's own stop
                     self._trip(f"target needs {speed:.1f}x the joint speed limit")
             self.data.ctrl[self._act] = self._servo_q + self._ff * self._servo_qd
+            step = self.gripper_speed * self.settings.period
+            self._finger_target += float(
+                np.clip(self._finger_goal - self._finger_target, -step, step)
+            )
+            self.data.ctrl[self._gripper_act] = self._finger_target
             for _ in range(self._substeps):
                 mujoco.mj_step(self.model, self.data)
             if not self.protective_stop:
@@ -281,7 +289,14 @@ class MujocoUR5eDriver:
     def set_gripper(self, closed: bool) -> None:
         self._require_link()
         self._gripper_closed = bool(closed)
-        self.data.ctrl[self._gripper_act] = 0.0 if closed else desc.FINGER_TRAVEL
+        self._finger_goal = self._finger_closed_target() if closed else desc.FINGER_TRAVEL
+
+    def _finger_closed_target(self) -> float:
+        return float(self.model.actuator_ctrlrange[self._gripper_act, 0])
+
+    def finger_opening(self) -> float:
+        """The driven finger's opening (m, 0 = closed): what a gripper reports as its position."""
+        return float(self.data.qpos[self.model.joint(desc.FINGER_JOINTS[0]).qposadr[0]])
 
     def stop(self) -> None:
         """Like servoStop: hold the current position with zero velocity."""

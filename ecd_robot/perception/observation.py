@@ -5,8 +5,9 @@ coordinates. Objects and goal come from their markers (marker pose + marker-to-o
 smoothed by an exponential filter; object 2 is zeros where the task has none, as in Meta-World.
 Each object carries several markers; each detected one votes for the object's centre (the marker
 plane pushed back along its normal by the face's depth). A thing not seen keeps its last
-position ("hold") for up to `stop_after` seconds, then the builder reports "stop": a policy is
-never fed a position older than that.
+position ("hold") for up to `stop_after` seconds (`goal_stop_after` for the goal, which is fixed
+to the table for the whole episode and is covered whenever the arm or the object reaches it),
+then the builder reports "stop": a policy is never fed a position older than that.
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ class ObservationBuilder:
     scene: TaskScene
     smoothing: float = 0.5  # weight of a new measurement in the exponential filter
     stop_after: float = 1.0  # s without seeing any of a thing's markers before refusing
+    goal_stop_after: float = 5.0  # s for the goal marker (static; hidden on arrival)
     tracks: dict[str, Track] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -64,11 +66,14 @@ class ObservationBuilder:
         missing = [n for n, t in self.tracks.items() if t.seen_at is None or t.seen_at < now]
         never = [n for n in missing if self.tracks[n].seen_at is None]
         stale = [
-            n for n in missing if n not in never and now - self.tracks[n].seen_at > self.stop_after
+            n for n in missing if n not in never and now - self.tracks[n].seen_at > self._limit(n)
         ]
         if never or stale:
             return "stop", missing
         return ("hold" if missing else "ok"), missing
+
+    def _limit(self, name: str) -> float:
+        return self.goal_stop_after if name == "goal" else self.stop_after
 
     def observation(self, tcp_base: np.ndarray) -> np.ndarray:
         """The 12-D observation; call only when `status` is not "stop"."""

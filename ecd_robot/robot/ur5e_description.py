@@ -83,6 +83,13 @@ JOINT_DAMPING = (2.0, 2.0, 2.0, 0.5, 0.5, 0.5)
 GRIPPER_MASS = 0.8
 FINGER_MASS = 0.05
 FINGER_TRAVEL = 0.04
+# Like an adaptive gripper's own controller (Robotiq 2F-85: speed 20-150 mm/s, force 20-235 N),
+# the fingers' position target moves at a set speed; "closed" aims GRIP_OVERTRAVEL past full
+# closure, so once the pads touch an object the servo (kp * overtravel > force limit) squeezes it
+# with the full GRIPPER_FORCE instead of a force that depends on the object's width.
+GRIPPER_KP = 4000.0
+GRIPPER_FORCE = 40.0  # N on the driven finger; the coupled pair holds an object with half each
+GRIP_OVERTRAVEL = 0.02
 # m along tool z from tool0 to the centre of the finger pads, 40 mm above the fingertips: the
 # point Meta-World reports as its hand (its pads reach 45 mm below it), so grasps transfer
 TCP_OFFSET = 0.11
@@ -246,7 +253,9 @@ def build_mjcf() -> str:
         GENERATED_NOTE,
         '<mujoco model="ur5e">',
         '  <compiler angle="radian" autolimits="true"/>',
-        '  <option timestep="0.002" integrator="implicitfast"/>',
+        # Elliptic friction cones with impratio 10 make friction stiff: with MuJoCo's default
+        # (pyramidal, 1) a grasped puck crept 1 cm out of a 40 N grip in a 4 cm move.
+        '  <option timestep="0.002" integrator="implicitfast" cone="elliptic" impratio="10"/>',
         "  <default>",
         '    <default class="ur5e">',
         '      <joint axis="0 0 1" actuatorgravcomp="true"/>',
@@ -287,7 +296,10 @@ def build_mjcf() -> str:
     lines += _mjcf_gripper(indent)
     lines += reversed(closers)
     lines += ["    </body>", "  </worldbody>", "  <equality>"]
-    lines.append(f'    <joint joint1="{FINGER_JOINTS[1]}" joint2="{FINGER_JOINTS[0]}"/>')
+    # A stiff coupling: with MuJoCo's default the undriven finger lagged 7 mm behind in a grasp.
+    lines.append(
+        f'    <joint joint1="{FINGER_JOINTS[1]}" joint2="{FINGER_JOINTS[0]}" solref="0.004 1"/>'
+    )
     lines += ["  </equality>", "  <actuator>"]
     for i, name in enumerate(ACTUATOR_NAMES):
         lines.append(
@@ -296,8 +308,9 @@ def build_mjcf() -> str:
             f'forcerange="{_fmt((-JOINT_TORQUE_LIMIT[i], JOINT_TORQUE_LIMIT[i]))}"/>'
         )
     lines.append(
-        f'    <position name="gripper" joint="{FINGER_JOINTS[0]}" kp="2000" kv="20" '
-        f'ctrlrange="0 {FINGER_TRAVEL}" forcerange="-40 40"/>'
+        f'    <position name="gripper" joint="{FINGER_JOINTS[0]}" kp="{GRIPPER_KP}" kv="40" '
+        f'ctrlrange="{_fmt((-GRIP_OVERTRAVEL, FINGER_TRAVEL))}" '
+        f'forcerange="{_fmt((-GRIPPER_FORCE, GRIPPER_FORCE))}"/>'
     )
     lines += ["  </actuator>", "  <keyframe>"]
     lines.append(
@@ -396,7 +409,7 @@ def build_urdf() -> str:
             f'    <child link="finger_{side}"/>',
             '    <origin xyz="0 0 0" rpy="0 0 0"/>',
             f'    <axis xyz="{sign} 0 0"/>',
-            f'    <limit lower="0" upper="{FINGER_TRAVEL}" effort="40" velocity="0.1"/>',
+            f'    <limit lower="0" upper="{FINGER_TRAVEL}" effort="{GRIPPER_FORCE:g}" velocity="0.1"/>',
             "  </joint>",
         ]
     lines += ["</robot>", ""]
