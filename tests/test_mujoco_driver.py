@@ -211,8 +211,9 @@ def test_the_gripper_closes_at_its_speed_squeezes_with_its_force_and_holds_a_mov
     assert 1.9 < driver.now() - opened_at < 2.5
     stack = ControlStack(driver, SafetyLayer())
     stack.start()
-    grasp = puck + [0, 0, 0.035]  # the pads' centre 15 mm above the puck's, fingertips clear
-    stack.move_to(grasp + [0, 0, 0.1], tolerance=2e-3)
+    # The pads' centre 15 mm above the puck's, the fingertips clear of the table.
+    grasp = puck + np.array([0, 0, 0.035])
+    stack.move_to(grasp + np.array([0, 0, 0.1]), tolerance=2e-3)
     stack.move_to(grasp, tolerance=2e-3)
     driver.set_gripper(True)
     for _ in range(1000):  # 2 s: contact after ~1 s, then the force limit
@@ -222,8 +223,12 @@ def test_the_gripper_closes_at_its_speed_squeezes_with_its_force_and_holds_a_mov
     # The coupled fingers share the driven finger's force: half of it on each side.
     for force in forces.values():
         assert force == pytest.approx(desc.GRIPPER_FORCE / 2, rel=0.3)
+
     # A fast move along the pads (the direction only friction resists) carries the puck along.
-    start = object_position_mw(driver.model, driver.data, scene) - base_to_mw(stack.state.tcp_position)
-    stack.move_to(grasp + [0.0, 0.06, 0.0], tolerance=2e-3)
-    end = object_position_mw(driver.model, driver.data, scene) - base_to_mw(stack.state.tcp_position)
-    assert np.linalg.norm(end - start) < 0.003
+    def puck_in_hand():
+        held = object_position_mw(driver.model, driver.data, scene)
+        return held - base_to_mw(stack.state.tcp_position)
+
+    start = puck_in_hand()
+    stack.move_to(grasp + np.array([0.0, 0.06, 0.0]), tolerance=2e-3)
+    assert np.linalg.norm(puck_in_hand() - start) < 0.003

@@ -125,8 +125,8 @@ class MujocoUR5eDriver:
         self.connected, self.cycle, self._frozen = True, 0, None
         self._finger_target = float(self.data.ctrl[self._gripper_act])
         self._gripper_closed = self._finger_target < desc.FINGER_TRAVEL / 2
-        self._finger_goal = self._finger_closed_target() if self._gripper_closed else (
-            desc.FINGER_TRAVEL
+        self._finger_goal = (
+            self._finger_closed_target() if self._gripper_closed else (desc.FINGER_TRAVEL)
         )
         self._wall_start = time.monotonic() - self.data.time
 
@@ -233,19 +233,27 @@ class MujocoUR5eDriver:
                 time.sleep(lag)
 
     def _check_collision(self) -> None:
-        force = np.zeros(6)
+        """An arm link touching anything, or a net external force on the gripper above the
+        limit. Net, like the controller's estimate of the external wrench: a grasp's squeeze is
+        internal and cancels; pressing on the table does not (and spreads over several
+        contacts, none of which alone need exceed the limit)."""
+        force, net, where = np.zeros(6), np.zeros(3), ""
         for i in range(self.data.ncon):
             contact = self.data.contact[i]
-            bodies = {self.model.geom_bodyid[contact.geom1], self.model.geom_bodyid[contact.geom2]}
-            if not bodies & self._robot_bodies or contact.dist > 0:
+            body1 = self.model.geom_bodyid[contact.geom1]
+            body2 = self.model.geom_bodyid[contact.geom2]
+            if not {body1, body2} & self._robot_bodies or contact.dist > 0:
                 continue
-            mujoco.mj_contactForce(self.model, self.data, i, force)
-            if bodies & self._arm_bodies:
+            if {body1, body2} & self._arm_bodies:
                 self._trip(f"arm collision (contact {self._contact_names(contact)})")
                 return
-            if abs(force[0]) > self.max_contact_force:
-                self._trip(f"contact force {abs(force[0]):.0f} N at {self._contact_names(contact)}")
-                return
+            mujoco.mj_contactForce(self.model, self.data, i, force)
+            # mj_contactForce is in the contact frame (rows of `frame`), acting on geom2.
+            on_geom2 = contact.frame.reshape(3, 3).T @ force[:3]
+            net += on_geom2 if body2 in self._robot_bodies else -on_geom2
+            where = where or self._contact_names(contact)
+        if np.linalg.norm(net) > self.max_contact_force:
+            self._trip(f"contact force {np.linalg.norm(net):.0f} N at {where}")
 
     def _check_deviation(self) -> None:
         """The arm far from where its servo wants it (blocked, overloaded): protective stop."""

@@ -409,7 +409,8 @@ def build_urdf() -> str:
             f'    <child link="finger_{side}"/>',
             '    <origin xyz="0 0 0" rpy="0 0 0"/>',
             f'    <axis xyz="{sign} 0 0"/>',
-            f'    <limit lower="0" upper="{FINGER_TRAVEL}" effort="{GRIPPER_FORCE:g}" velocity="0.1"/>',
+            f'    <limit lower="0" upper="{FINGER_TRAVEL}" effort="{GRIPPER_FORCE:g}" '
+            'velocity="0.1"/>',
             "  </joint>",
         ]
     lines += ["</robot>", ""]
