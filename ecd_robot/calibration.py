@@ -27,7 +27,7 @@ from ecd_robot.sim.markers import add_image_material
 # A board of a different dictionary from the scene markers, so the two never confuse each other.
 BOARD_DICTIONARY = cv2.aruco.DICT_5X5_100
 BOARD_SQUARES = (5, 7)
-SQUARE_M, MARKER_M = 0.025, 0.018
+SQUARE_M, MARKER_M = 0.04, 0.03  # a 0.2 x 0.28 m board (A4), large in a 0.7 m view
 PIXELS_PER_M = 4000
 MARGIN_PX = 40
 CALIBRATION_FORMAT = "ecd-camera-calibration"

@@ -58,8 +58,11 @@ def test_success_fires_on_a_hand_made_success_state(task):
     place(model, data, scene, state)
     assert not success(scene, object_position_mw(model, data, scene), state.goal)
     at_goal = state.goal.copy()
-    at_goal[2] = scene.objects[0].half_height  # object resting at the goal
+    # The object resting at the goal: on the table, or on the shelf's board.
+    at_goal[2] = scene.goal_surface_z + scene.objects[0].half_height
     place(model, data, scene, TaskState(at_goal, state.goal))
+    for _ in range(250):  # and it stays there
+        mujoco.mj_step(model, data)
     assert success(scene, object_position_mw(model, data, scene), state.goal)
 
 

@@ -262,9 +262,11 @@ class MujocoUR5eDriver:
             self._trip(f"position deviation {deviation:.3f} rad (blocked or overloaded)")
 
     def _contact_names(self, contact) -> str:
-        names = [
-            self.model.body(self.model.geom_bodyid[g]).name for g in (contact.geom1, contact.geom2)
-        ]
+        """ "body / body", with the geoms' names where they have one (which shelf board)."""
+        names = []
+        for g in (contact.geom1, contact.geom2):
+            body, geom = self.model.body(self.model.geom_bodyid[g]).name, self.model.geom(g).name
+            names.append(f"{body} ({geom})" if geom else body)
         return " / ".join(names)
 
     def _trip(self, reason: str) -> None:

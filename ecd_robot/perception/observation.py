@@ -80,5 +80,5 @@ class ObservationBuilder:
         objects = [self.tracks[obj.name].position for obj in self.scene.objects]
         obj1 = base_to_mw(objects[0])
         obj2 = base_to_mw(objects[1]) if len(objects) > 1 else np.zeros(3)
-        goal = base_to_mw(self.tracks["goal"].position)
+        goal = base_to_mw(self.tracks["goal"].position) - np.array(self.scene.goal_marker_offset_mw)
         return np.concatenate([base_to_mw(tcp_base), obj1, obj2, goal]).astype(np.float32)

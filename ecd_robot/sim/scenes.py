@@ -3,8 +3,12 @@ frame through `frames.t_base_mw`, ArUco marker plates on the objects and the goa
 640x480 RGB camera. Composed with MjSpec at build time.
 
 Each task keeps Meta-World v3's object dimensions, masses, placement ranges (sampled as Continual
-World does, a fresh seeded configuration per reset) and success test. Tasks so far: push-v3 and
-push-wall-v3; shelf-place-v3 and hammer-v3 are not built yet (`SceneError` lists what is).
+World does, a fresh seeded configuration per reset) and success test. Tasks so far: push-v3,
+push-wall-v3 and shelf-place-v3; hammer-v3 is not built yet (`SceneError` lists what is).
+
+Where a Meta-World fixture moves with the goal (the shelf), it is a mocap body placed with the
+goal at every reset. The goal's marker always lies on the table, at a fixed offset from the
+goal point: under it (push), or in front of the shelf where the camera sees it (shelf-place).
 """
 
 from __future__ import annotations
@@ -17,14 +21,16 @@ import numpy as np
 
 from ecd_robot.errors import UnknownNameError
 from ecd_robot.robot import ur5e_description as desc
-from ecd_robot.sim.frames import base_to_mw, mw_to_base
+from ecd_robot.sim.frames import base_to_mw, mw_to_base, vector_mw_to_base
 from ecd_robot.sim.markers import add_marker_material, marker_side
 
 IMAGE_WIDTH, IMAGE_HEIGHT = 640, 480
-CAMERA_FOVY_DEG = 45.0
-# Opposite the arm, looking down at 45 degrees onto the middle of the mapped Meta-World region.
-CAMERA_POS = np.array([-0.175, 0.80, 0.38])
-CAMERA_TARGET = np.array([-0.175, 0.46, 0.02])
+CAMERA_FOVY_DEG = 40.0
+# Opposite the arm on Meta-World's +x side, high enough to keep a block lifted into the shelf
+# (0.3 m) in view and far enough that the shelf and the hammer's nail box stay inside the frame
+# (the first rig, at 0.38 m and 0.34 m away, lost both).
+CAMERA_POS = np.array([-0.15, 1.0, 0.55])
+CAMERA_TARGET = np.array([-0.15, 0.46, 0.12])
 
 
 def camera_rig() -> str:
@@ -58,6 +64,10 @@ class SceneObject:
     markers: tuple[MarkerMount, ...]
     friction: tuple[float, float, float] = (1.0, 0.1, 0.002)
     rgba: tuple[float, float, float, float] = (0.8, 0.2, 0.2, 1.0)
+    # Contact softness: None keeps MuJoCo's default, whose stiffness scales with the mass, so
+    # a light object sinks into the fingers; Meta-World stiffens its 10 g block the same way.
+    solref: tuple[float, float] | None = None
+    solimp: tuple[float, float, float] | None = None
 
     @property
     def half_height(self) -> float:
@@ -91,8 +101,14 @@ class TaskScene:
     success_radius: float  # obj-to-goal distance that counts as success (Meta-World's)
     min_goal_distance: float = 0.15  # Meta-World resamples until goal and object are this far
     goal_marker_id: int = 0
-    goal_plate: float = 0.05
+    goal_plate: float = 0.08  # on the table, seen at a grazing angle: larger than the objects'
     statics: tuple[StaticBox, ...] = field(default_factory=tuple)
+    # Boxes that move with the goal (pos_mw relative to the goal point), e.g. the shelf.
+    goal_fixture: tuple[StaticBox, ...] = field(default_factory=tuple)
+    # The goal marker's centre relative to the goal point (Meta-World axes). The marker always
+    # lies on the table: z is what the observation adds back (the shelf's goal is 0.3 m up).
+    goal_marker_offset_mw: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    goal_surface_z: float = 0.0  # Meta-World z of what an object at the goal rests on
 
     def marker_sides(self) -> dict[int, float]:
         """Every marker's black-square side (m), goal included: what the detector looks for."""
@@ -106,6 +122,36 @@ PUCK = SceneObject(
     markers=(MarkerMount(1, "top", 0.038), MarkerMount(2, "front", 0.036)),
 )  # fmt: skip
 
+BLOCK = SceneObject(
+    "obj", "box", (0.02, 0.02, 0.02), 0.01, friction=(2.0, 0.1, 0.002), rgba=(0.1, 0.2, 0.9, 1),
+    markers=(MarkerMount(1, "top", 0.038), MarkerMount(2, "front", 0.036)),
+    solref=(0.01, 1.0), solimp=(0.99, 0.99, 0.01),
+)  # fmt: skip
+
+
+def _shelf() -> tuple[StaticBox, ...]:
+    """Meta-World's shelf (objects/assets/shelf.xml) relative to the goal point, which is 0.3 m
+    above the shelf's origin. Two changes, both for the UR5e's sake: the side walls are open
+    frames (posts at their front and back edges), since solid ones hid the block from the
+    camera once it was on the board; and above the board there is only the back wall, since the
+    UR5e's wrist rides about 0.3 m above the TCP and 0.18 m to its side, where the roof and the
+    side walls' upper halves were (its wrist_1 link hit them in every trial)."""
+    wood = (0.55, 0.4, 0.25, 1.0)
+    boxes = [
+        ("shelf_board", (0.1, 0.095, 0.01), (0.0, -0.015, 0.24)),
+        ("shelf_low_board", (0.1, 0.095, 0.01), (0.0, -0.015, 0.05)),
+        ("shelf_back", (0.1, 0.01, 0.32), (0.0, 0.09, 0.32)),
+        ("shelf_foot", (0.1, 0.088, 0.021), (0.0, -0.008, 0.021)),
+    ]
+    boxes += [
+        (f"shelf_post_{i}", (0.01, 0.01, 0.125), (x, y, 0.125))
+        for i, (x, y) in enumerate(((-0.11, -0.09), (0.11, -0.09), (-0.11, 0.09), (0.11, 0.09)))
+    ]
+    return tuple(
+        StaticBox(name, half, (pos[0], pos[1], pos[2] - 0.3), wood) for name, half, pos in boxes
+    )
+
+
 TASKS: dict[str, TaskScene] = {
     "push-v3": TaskScene(
         "push-v3", (PUCK,), (-0.1, 0.6, 0.02), (0.1, 0.7, 0.02), (-0.1, 0.8, 0.01),
@@ -115,6 +161,11 @@ TASKS: dict[str, TaskScene] = {
         "push-wall-v3", (PUCK,), (-0.05, 0.6, 0.015), (0.05, 0.65, 0.015), (-0.05, 0.85, 0.01),
         (0.05, 0.9, 0.02), success_radius=0.07,
         statics=(StaticBox("wall", (0.12, 0.01, 0.06), (0.1, 0.75, 0.06)),),
+    ),
+    "shelf-place-v3": TaskScene(
+        "shelf-place-v3", (BLOCK,), (-0.1, 0.5, 0.019), (0.1, 0.6, 0.021), (-0.1, 0.8, 0.299),
+        (0.1, 0.9, 0.301), success_radius=0.07, min_goal_distance=0.1, goal_fixture=_shelf(),
+        goal_marker_offset_mw=(0.0, -0.16, -0.3), goal_surface_z=0.25,
     ),
 }  # fmt: skip
 
@@ -145,10 +196,14 @@ def _add_object(spec: mujoco.MjSpec, obj: SceneObject) -> None:
     body.add_freejoint(name=f"{obj.name}_joint")
     kind = mujoco.mjtGeom.mjGEOM_CYLINDER if obj.shape == "cylinder" else mujoco.mjtGeom.mjGEOM_BOX
     size = [*obj.size, 0.0][:3]
-    body.add_geom(
+    geom = body.add_geom(
         name=f"{obj.name}_geom", type=kind, size=size, mass=obj.mass, friction=list(obj.friction),
         rgba=list(obj.rgba), condim=4,
     )  # fmt: skip
+    if obj.solref is not None:
+        geom.solref = list(obj.solref)
+    if obj.solimp is not None:
+        geom.solimp = [*obj.solimp, 0.5, 2.0]
     for mount in obj.markers:
         centre = obj.face_depth(mount.face) - STICKER_THICKNESS / 2
         # A thin box whose +z face carries the marker (the face MuJoCo shows unmirrored).
@@ -189,6 +244,14 @@ def scene_spec(task: str) -> mujoco.MjSpec:
             pos=list(mw_to_base(box.pos_mw)), quat=QUAT_RZ_90,
             rgba=list(box.rgba),
         )  # fmt: skip
+    if scene.goal_fixture:
+        fixture = spec.worldbody.add_body(name="goal_fixture", mocap=True, pos=[0, 0, -2])
+        for box in scene.goal_fixture:
+            fixture.add_geom(
+                name=box.name, type=mujoco.mjtGeom.mjGEOM_BOX, size=list(box.half_size),
+                pos=list(vector_mw_to_base(np.array(box.pos_mw))), quat=QUAT_RZ_90,
+                rgba=list(box.rgba),
+            )  # fmt: skip
     spec.worldbody.add_camera(
         name="scene_camera", pos=list(CAMERA_POS),
         quat=list(_look_at_quat(CAMERA_POS, CAMERA_TARGET)),
@@ -197,7 +260,8 @@ def scene_spec(task: str) -> mujoco.MjSpec:
     spec.visual.global_.offwidth, spec.visual.global_.offheight = IMAGE_WIDTH, IMAGE_HEIGHT
     home = spec.key("home")  # extend the arm's keyframe: objects parked, goal marker hidden
     home.qpos = [*home.qpos, *[v for _ in scene.objects for v in (0.0, 0.0, 1.0, 1, 0, 0, 0)]]
-    home.mpos, home.mquat = [0.0, 0.0, -1.0], [1.0, 0.0, 0.0, 0.0]
+    mocaps = 2 if scene.goal_fixture else 1
+    home.mpos, home.mquat = [0.0, 0.0, -1.0] * mocaps, [1.0, 0.0, 0.0, 0.0] * mocaps
     return spec
 
 
@@ -227,10 +291,17 @@ def place(model: mujoco.MjModel, data: mujoco.MjData, scene: TaskScene, state: T
     data.qpos[adr : adr + 3] = mw_to_base(state.obj)
     data.qpos[adr + 3 : adr + 7] = (1, 0, 0, 0)
     data.qvel[dof : dof + 6] = 0
-    goal = mw_to_base(state.goal)
-    goal[2] = STICKER_THICKNESS / 2  # the goal marker lies on the table under the goal point
-    data.mocap_pos[model.body("goal").mocapid[0]] = goal
+    data.mocap_pos[model.body("goal").mocapid[0]] = goal_marker_position(scene, state.goal)
+    if scene.goal_fixture:
+        data.mocap_pos[model.body("goal_fixture").mocapid[0]] = mw_to_base(state.goal)
     mujoco.mj_forward(model, data)
+
+
+def goal_marker_position(scene: TaskScene, goal_mw: np.ndarray) -> np.ndarray:
+    """Base-frame centre of the goal marker (on the table) for a goal point."""
+    marker = mw_to_base(np.asarray(goal_mw, float) + np.array(scene.goal_marker_offset_mw))
+    marker[2] = STICKER_THICKNESS / 2
+    return marker
 
 
 def object_position_mw(model: mujoco.MjModel, data: mujoco.MjData, scene: TaskScene) -> np.ndarray:
