@@ -308,10 +308,77 @@ def _policy_path(target: Path, checkpoint: Path | None) -> Path:
     return path
 
 
+def _eval_ur5e_sim(
+    source: str,
+    checkpoint: Path | None,
+    tasks: str | None,
+    episodes: int,
+    seed: int,
+    camera,
+    out: Path | None,
+) -> None:
+    """`ecd eval --robot ur5e-sim`: each task's deterministic policy on the simulated UR5e and in
+    Meta-World, seeds seed..seed+episodes-1."""
+    from ecd_robot.deploy import ur5e_sim_table
+    from ecd_robot.sim.scenes import TASKS, task_scene
+
+    policy_tasks = sorted(TASKS)
+    path = None
+    if source != "scripted":
+        from ecd_robot.policy import load_policy
+
+        path = _policy_path(Path(source), checkpoint)
+        policy_tasks = load_policy(path).meta.tasks
+    chosen = [t.strip() for t in tasks.split(",")] if tasks else [
+        t for t in policy_tasks if t in TASKS
+    ]  # fmt: skip
+    if not chosen:
+        raise ConfigError(
+            f"none of the policy's tasks ({', '.join(policy_tasks)}) has a UR5e scene; "
+            f"scenes: {', '.join(sorted(TASKS))}"
+        )
+    for task in chosen:  # every name is checked before any episode runs
+        task_scene(task)
+        if task not in policy_tasks:
+            raise ConfigError(f"policy {path} has no head for {task}; its tasks: "
+                              f"{', '.join(policy_tasks)}")  # fmt: skip
+    seeds = list(range(seed, seed + episodes))
+    records = []
+    for task in chosen:
+        console.print(f"[bold]{task}[/bold]")
+        act = _deploy_policy(source if path is None else str(path), task)
+        records.append(ur5e_sim_table(task, act, seeds, camera=camera, on_episode=_print_episode))
+    _print_ur5e_table([r["summary"] for r in records])
+    record = {
+        "robot": "ur5e-sim",
+        "policy": source if path is None else str(path),
+        "seeds": seeds,
+        "tasks": records,
+    }
+    if out is None:
+        base = Path.cwd() if path is None else path.parent
+        out = base / f"eval-ur5e-sim-{time.strftime('%Y%m%d-%H%M%S')}.json"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(record, indent=2) + "\n")
+    console.print(f"written: {out}")
+
+
 @app.command("eval")
 @handle_errors
 def eval_cmd(
-    target: Annotated[Path, typer.Argument(help="run directory or policy.pt file")],
+    target: Annotated[
+        Optional[Path],  # noqa: UP045
+        typer.Argument(help="run directory or policy.pt file (or give --policy)"),
+    ] = None,
+    policy_opt: Annotated[
+        Optional[str],  # noqa: UP045
+        typer.Option(
+            "--policy", help="run directory, policy.pt, or 'scripted' (--robot ur5e-sim only)"
+        ),
+    ] = None,
+    robot: Annotated[
+        str, typer.Option(help="'metaworld' (the Sawyer in Meta-World) or 'ur5e-sim'")
+    ] = "metaworld",
     checkpoint: Annotated[
         Optional[Path],  # noqa: UP045
         typer.Option(help="a policy.pt (or a checkpoints/task-XX directory) to use instead"),
@@ -326,13 +393,34 @@ def eval_cmd(
     out: Annotated[
         Optional[Path], typer.Option(help="where to write the JSON table")  # noqa: UP045
     ] = None,
+    calibration: Annotated[
+        Optional[Path],  # noqa: UP045
+        typer.Option(help="ur5e-sim: camera calibration (default calibration/scene_camera.yaml)"),
+    ] = None,
+    ground_truth_calibration: Annotated[
+        bool, typer.Option(help="ur5e-sim: use the simulated camera's true model")
+    ] = False,
 ) -> None:
-    """Evaluate a policy checkpoint on its tasks and print a per-task success table."""
+    """Evaluate a policy on its tasks and print a per-task success table: in Meta-World, or
+    (--robot ur5e-sim) on the simulated UR5e through the full deployment pipeline next to
+    Meta-World on the same seeds, Table IV's two rows."""
     from ecd_robot.continual.evaluation import Evaluator
     from ecd_robot.policy import load_policy
 
     if episodes <= 0 or deterministic_episodes < 0 or workers < 0:
         raise ConfigError("--episodes must be positive; --deterministic-episodes, --workers >= 0")
+    if (target is None) == (policy_opt is None):
+        raise ConfigError("give the policy once: as the argument or as --policy")
+    source = str(target) if target is not None else policy_opt
+    if robot == "ur5e-sim":
+        camera = _deploy_camera(calibration, ground_truth_calibration)
+        _eval_ur5e_sim(source, checkpoint, tasks, episodes, seed, camera, out)
+        return
+    if robot != "metaworld":
+        raise ConfigError(f"unknown robot {robot!r}; valid: metaworld, ur5e-sim")
+    if source == "scripted":
+        raise ConfigError("--policy scripted is for --robot ur5e-sim (the deployment pipeline)")
+    target = Path(source)
     path = _policy_path(target, checkpoint)
     policy = load_policy(path)
     indices = list(range(len(policy.tasks)))
@@ -540,57 +628,60 @@ def deploy(
 ) -> None:
     """Run a policy on the UR5e through the full pipeline: camera, ArUco perception, 12-D
     observation, policy, action adapter, IK, ruckig, safety, driver."""
-    from ecd_robot.deploy import (
-        DEFAULT_CALIBRATION,
-        SimDeployment,
-        calibrated_camera,
-        checkpoint_policy,
-        metaworld_success,
-        scripted_policy,
-    )
+    from ecd_robot.deploy import ur5e_sim_table
 
     if not sim:
         raise EcdError("only --sim is available: the hardware deployment path is not built yet")
-    camera = (
-        None if ground_truth_calibration else calibrated_camera(calibration or DEFAULT_CALIBRATION)
-    )
     if episodes < 1 or max_steps < 1:
         raise EcdError("--episodes and --max-steps must be at least 1")
+    camera = _deploy_camera(calibration, ground_truth_calibration)
+    act = _deploy_policy(policy, task)
+    seeds = list(range(seed, seed + episodes))
+    record = ur5e_sim_table(
+        task, act, seeds, camera=camera, compare=compare, max_steps=max_steps,
+        policy_hz=policy_hz, on_episode=_print_episode,
+    )  # fmt: skip
+    record["summary"]["policy"] = policy
+    _print_ur5e_table([record["summary"]])
+    if json_out is not None:
+        json_out.write_text(json.dumps(record, indent=2))
+
+
+def _deploy_camera(calibration: Path | None, ground_truth: bool):
+    """The calibrated scene camera (refused if missing or stale), or None for the sim's truth."""
+    from ecd_robot.deploy import DEFAULT_CALIBRATION, calibrated_camera
+
+    return None if ground_truth else calibrated_camera(calibration or DEFAULT_CALIBRATION)
+
+
+def _deploy_policy(policy: str, task: str):
+    """'scripted' (Meta-World's expert for `task`) or a policy checkpoint's head for `task`."""
+    from ecd_robot.deploy import checkpoint_policy, scripted_policy
     from ecd_robot.sim.scenes import task_scene
 
     task_scene(task)  # unknown tasks fail here, listing the supported ones
-    act = scripted_policy(task) if policy == "scripted" else checkpoint_policy(Path(policy), task)
-    deployment = SimDeployment(
-        task, act, max_steps=max_steps, policy_hz=policy_hz, calibration=camera
+    return scripted_policy(task) if policy == "scripted" else checkpoint_policy(Path(policy), task)
+
+
+def _print_episode(row: dict) -> None:
+    console.print(
+        f"seed {row['seed']}: {'success' if row['success'] else 'failure'} after {row['steps']} "
+        f"steps ({row['ended_by']}), object {100 * row['final_distance_m']:.1f} cm from the "
+        f"goal, perception {row['perception_ms']:.1f} ms/frame"
+        + (f", stops: {', '.join(row['stops'])}" if row["stops"] else "")
     )
-    seeds = list(range(seed, seed + episodes))
-    rows = []
-    try:
-        for episode_seed in seeds:
-            r = deployment.run_episode(episode_seed)
-            stops = sorted({e.rule for e in r.events if e.action == "stop"})
-            rows.append({"seed": r.seed, "success": r.success, "steps": r.steps,
-                         "ended_by": r.ended_by, "final_distance_m": round(r.final_distance, 4),
-                         "perception_ms": round(r.perception_ms, 2), "stops": stops})  # fmt: skip
-            console.print(f"seed {r.seed}: {'success' if r.success else 'failure'} after "
-                          f"{r.steps} steps ({r.ended_by}), object {100 * r.final_distance:.1f} cm "
-                          f"from the goal, perception {r.perception_ms:.1f} ms/frame"
-                          + (f", stops: {', '.join(stops)}" if stops else ""))  # fmt: skip
-    finally:
-        deployment.close()
-    summary = {"task": task, "policy": policy, "episodes": episodes, "seeds": seeds,
-               "ur5e_sim_success": sum(r["success"] for r in rows) / episodes}  # fmt: skip
-    if compare:
-        mw = metaworld_success(task, act, seeds, max_steps)
-        summary["metaworld_success"] = sum(mw) / episodes
-        for row, ok in zip(rows, mw, strict=True):
-            row["metaworld_success"] = ok
-    table = Table("task", "UR5e (sim) success", "Meta-World success", "episodes")
-    metaworld = f"{summary['metaworld_success']:.2f}" if compare else "-"
-    table.add_row(task, f"{summary['ur5e_sim_success']:.2f}", metaworld, str(episodes))
+
+
+def _print_ur5e_table(summaries: list[dict]) -> None:
+    table = Table("task", "UR5e (sim) success", "Meta-World success", "ratio", "episodes")
+    for s in summaries:
+        metaworld = s.get("metaworld_success")
+        ratio = "-" if not metaworld else f"{s['ur5e_sim_success'] / metaworld:.2f}"
+        table.add_row(
+            s["task"], f"{s['ur5e_sim_success']:.2f}",
+            "-" if metaworld is None else f"{metaworld:.2f}", ratio, str(s["episodes"]),
+        )  # fmt: skip
     console.print(table)
-    if json_out is not None:
-        json_out.write_text(json.dumps({"summary": summary, "episodes": rows}, indent=2))
 
 
 @app.command()

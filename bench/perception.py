@@ -50,7 +50,7 @@ def measure(task: str, scenes: int, calibration: Path) -> list[dict]:
     scene, model = task_scene(task), build_scene(task)
     data = mujoco.MjData(model)
     camera = SimCamera(model, "scene_camera", IMAGE_WIDTH, IMAGE_HEIGHT)
-    detector = MarkerDetector(scene.marker_sides())
+    detector = MarkerDetector(scene.marker_sides(), scene.marker_normals())
     frames = []
     for seed in range(scenes):
         mujoco.mj_resetDataKeyframe(model, data, model.key("home").id)

@@ -100,7 +100,7 @@ class SimDeployment:
         self.model = build_scene(self.task)
         self.driver = self._new_driver()
         self.camera = SimCamera(self.model, "scene_camera", IMAGE_WIDTH, IMAGE_HEIGHT)
-        self.detector = MarkerDetector(self.scene.marker_sides())
+        self.detector = MarkerDetector(self.scene.marker_sides(), self.scene.marker_normals())
 
     def _new_driver(self) -> MujocoUR5eDriver:
         return MujocoUR5eDriver(model=self.model, gripper_speed=self.gripper_speed)
@@ -205,3 +205,54 @@ def calibrated_camera(path: Path) -> CameraModel:
     from ecd_robot.sim.scenes import camera_rig
 
     return load_calibration(path, "scene_camera", (IMAGE_WIDTH, IMAGE_HEIGHT), camera_rig()).camera
+
+
+def episode_row(result: EpisodeResult) -> dict:
+    """One episode as a JSON row (what `ecd deploy --json` and `ecd eval --robot` write)."""
+    return {
+        "seed": result.seed,
+        "success": result.success,
+        "steps": result.steps,
+        "ended_by": result.ended_by,
+        "final_distance_m": round(result.final_distance, 4),
+        "perception_ms": round(result.perception_ms, 2),
+        "stops": sorted({e.rule for e in result.events if e.action == "stop"}),
+    }
+
+
+def ur5e_sim_table(
+    task: str,
+    policy: Policy,
+    seeds: list[int],
+    *,
+    camera: CameraModel | None,
+    compare: bool = True,
+    max_steps: int = 200,
+    policy_hz: float = 10.0,
+    on_episode: Callable[[dict], None] | None = None,
+) -> dict:
+    """Table IV's two cells for one task: the policy's success on the simulated UR5e (full
+    pipeline, one episode per seed) and, with `compare`, in Meta-World on the same seeds."""
+    deployment = SimDeployment(
+        task, policy, max_steps=max_steps, policy_hz=policy_hz, calibration=camera
+    )
+    rows = []
+    try:
+        for seed in seeds:
+            rows.append(episode_row(deployment.run_episode(seed)))
+            if on_episode is not None:
+                on_episode(rows[-1])
+    finally:
+        deployment.close()
+    summary = {
+        "task": task,
+        "episodes": len(seeds),
+        "seeds": seeds,
+        "ur5e_sim_success": sum(r["success"] for r in rows) / len(seeds),
+    }
+    if compare:
+        metaworld = metaworld_success(task, policy, seeds, max_steps)
+        summary["metaworld_success"] = sum(metaworld) / len(seeds)
+        for row, ok in zip(rows, metaworld, strict=True):
+            row["metaworld_success"] = ok
+    return {"summary": summary, "episodes": rows}

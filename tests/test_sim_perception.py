@@ -72,7 +72,7 @@ def test_unknown_scene_task_lists_the_supported_ones():
 
 
 def detector_for(scene):
-    return MarkerDetector(scene.marker_sides())
+    return MarkerDetector(scene.marker_sides(), scene.marker_normals())
 
 
 def test_aruco_positions_on_rendered_images_are_within_5mm_and_fast_enough():
@@ -170,3 +170,60 @@ def test_a_nan_action_stops_the_episode_without_moving_the_arm():
         deployment.close()
     assert result.ended_by == "safety" and result.steps == 1
     assert [e.rule for e in result.events if e.action == "stop"] == ["invalid_action"]
+
+
+def _untrained_policy(path, tasks):
+    from ecd_robot.policy import PolicyMeta, identity_normalisation, save_policy
+    from ecd_robot.rl.networks import MultiHeadActor, NetworkSpec
+
+    spec = NetworkSpec(12, 4, len(tasks), hidden_size=16, hidden_layers=2)
+    mean, std = identity_normalisation(12)
+    save_policy(path, MultiHeadActor(spec), PolicyMeta(tuple(tasks), "cw12", spec, mean, std))
+    return path
+
+
+def test_eval_on_the_simulated_ur5e_puts_both_rows_side_by_side(tmp_path):
+    import json
+
+    from typer.testing import CliRunner
+
+    from cli import app
+
+    runner = CliRunner()
+    policy = _untrained_policy(tmp_path / "policy.pt", ["hammer-v3", "push-v3"])
+    out = tmp_path / "table.json"
+    ran = runner.invoke(app, ["eval", "--robot", "ur5e-sim", "--policy", str(policy),
+                              "--episodes", "1", "--ground-truth-calibration",
+                              "--out", str(out)])  # fmt: skip
+    assert ran.exit_code == 0, ran.output
+    assert "UR5e (sim) success" in ran.output and "Meta-World success" in ran.output
+    record = json.loads(out.read_text())
+    # Only the policy's tasks that have a UR5e scene run; hammer-v3 has none yet.
+    [push] = record["tasks"]
+    assert push["summary"]["task"] == "push-v3" and push["summary"]["episodes"] == 1
+    assert {"ur5e_sim_success", "metaworld_success"} <= set(push["summary"])
+    assert push["episodes"][0]["steps"] >= 1
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--robot", "ur5e-sim", "--policy", "scripted", "--tasks", "reach-v3"], "push-wall-v3"),
+        (["--robot", "ur5e-sim", "--policy", "POLICY", "--tasks", "shelf-place-v3"], "no head"),
+        (["--robot", "ur5e-sim", "--policy", "OTHER"], "has a UR5e scene"),
+        (["--robot", "sawyer", "--policy", "POLICY"], "ur5e-sim"),
+        (["--policy", "scripted"], "--robot ur5e-sim"),
+        (["POLICY", "--policy", "POLICY"], "once"),
+    ],
+)
+def test_eval_on_the_ur5e_refuses_bad_input_before_running(tmp_path, args, message):
+    from typer.testing import CliRunner
+
+    from cli import app
+
+    policy = _untrained_policy(tmp_path / "policy.pt", ["push-v3"])
+    other = _untrained_policy(tmp_path / "other.pt", ["reach-v3"])
+    args = [str(policy) if a == "POLICY" else str(other) if a == "OTHER" else a for a in args]
+    result = CliRunner().invoke(app, ["eval", *args, "--ground-truth-calibration"])
+    assert result.exit_code == 1 and message in result.output, result.output
+    assert "Traceback" not in result.output

@@ -116,6 +116,14 @@ class TaskScene:
         sides[self.goal_marker_id] = marker_side(self.goal_plate)
         return sides
 
+    def marker_normals(self) -> dict[int, np.ndarray]:
+        """Every marker's nominal normal in the base frame (objects upright as placed): what
+        resolves a marker's two-fold pose ambiguity."""
+        face_normal = {"top": np.array([0.0, 0.0, 1.0]), "front": np.array([0.0, 1.0, 0.0])}
+        normals = {m.marker_id: face_normal[m.face] for obj in self.objects for m in obj.markers}
+        normals[self.goal_marker_id] = face_normal["top"]  # it lies on the table
+        return normals
+
 
 PUCK = SceneObject(
     "obj", "cylinder", (0.02, 0.02), 0.75,
