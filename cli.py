@@ -314,7 +314,7 @@ def _eval_ur5e_sim(
     tasks: str | None,
     episodes: int,
     seed: int,
-    camera,
+    cameras: tuple[Path | None, bool],
     out: Path | None,
 ) -> None:
     """`ecd eval --robot ur5e-sim`: each task's deterministic policy on the simulated UR5e and in
@@ -337,8 +337,10 @@ def _eval_ur5e_sim(
             f"none of the policy's tasks ({', '.join(policy_tasks)}) has a UR5e scene; "
             f"scenes: {', '.join(sorted(TASKS))}"
         )
-    for task in chosen:  # every name is checked before any episode runs
+    camera = {}
+    for task in chosen:  # every name and calibration is checked before any episode runs
         task_scene(task)
+        camera[task] = _deploy_camera(task, *cameras)
         if task not in policy_tasks:
             raise ConfigError(f"policy {path} has no head for {task}; its tasks: "
                               f"{', '.join(policy_tasks)}")  # fmt: skip
@@ -347,7 +349,9 @@ def _eval_ur5e_sim(
     for task in chosen:
         console.print(f"[bold]{task}[/bold]")
         act = _deploy_policy(source if path is None else str(path), task)
-        records.append(ur5e_sim_table(task, act, seeds, camera=camera, on_episode=_print_episode))
+        records.append(
+            ur5e_sim_table(task, act, seeds, camera=camera[task], on_episode=_print_episode)
+        )
     _print_ur5e_table([r["summary"] for r in records])
     record = {
         "robot": "ur5e-sim",
@@ -395,7 +399,7 @@ def eval_cmd(
     ] = None,
     calibration: Annotated[
         Optional[Path],  # noqa: UP045
-        typer.Option(help="ur5e-sim: camera calibration (default calibration/scene_camera.yaml)"),
+        typer.Option(help="ur5e-sim: camera calibration (default calibration/<task's rig>.yaml)"),
     ] = None,
     ground_truth_calibration: Annotated[
         bool, typer.Option(help="ur5e-sim: use the simulated camera's true model")
@@ -413,8 +417,8 @@ def eval_cmd(
         raise ConfigError("give the policy once: as the argument or as --policy")
     source = str(target) if target is not None else policy_opt
     if robot == "ur5e-sim":
-        camera = _deploy_camera(calibration, ground_truth_calibration)
-        _eval_ur5e_sim(source, checkpoint, tasks, episodes, seed, camera, out)
+        cameras = (calibration, ground_truth_calibration)
+        _eval_ur5e_sim(source, checkpoint, tasks, episodes, seed, cameras, out)
         return
     if robot != "metaworld":
         raise ConfigError(f"unknown robot {robot!r}; valid: metaworld, ur5e-sim")
@@ -615,7 +619,7 @@ def deploy(
     policy_hz: Annotated[float, typer.Option(help="policy rate (one Meta-World step each)")] = 10.0,
     calibration: Annotated[
         Optional[Path],  # noqa: UP045
-        typer.Option(help="camera calibration YAML (default calibration/scene_camera.yaml)"),
+        typer.Option(help="camera calibration YAML (default calibration/<task's rig>.yaml)"),
     ] = None,
     ground_truth_calibration: Annotated[
         bool, typer.Option(help="simulation only: use the simulated camera's true model")
@@ -634,8 +638,8 @@ def deploy(
         raise EcdError("only --sim is available: the hardware deployment path is not built yet")
     if episodes < 1 or max_steps < 1:
         raise EcdError("--episodes and --max-steps must be at least 1")
-    camera = _deploy_camera(calibration, ground_truth_calibration)
     act = _deploy_policy(policy, task)
+    camera = _deploy_camera(task, calibration, ground_truth_calibration)
     seeds = list(range(seed, seed + episodes))
     record = ur5e_sim_table(
         task, act, seeds, camera=camera, compare=compare, max_steps=max_steps,
@@ -647,11 +651,12 @@ def deploy(
         json_out.write_text(json.dumps(record, indent=2))
 
 
-def _deploy_camera(calibration: Path | None, ground_truth: bool):
-    """The calibrated scene camera (refused if missing or stale), or None for the sim's truth."""
-    from ecd_robot.deploy import DEFAULT_CALIBRATION, calibrated_camera
+def _deploy_camera(task: str, calibration: Path | None, ground_truth: bool):
+    """The task's calibrated scene camera (refused if missing or stale), or None for the sim's
+    truth."""
+    from ecd_robot.deploy import calibrated_camera
 
-    return None if ground_truth else calibrated_camera(calibration or DEFAULT_CALIBRATION)
+    return None if ground_truth else calibrated_camera(task, calibration)
 
 
 def _deploy_policy(policy: str, task: str):
@@ -693,18 +698,22 @@ def calibrate(
     task: Annotated[str, typer.Option(help="the scene to calibrate in")] = "push-v3",
     views: Annotated[int, typer.Option(help="board views to render")] = 25,
     seed: Annotated[int, typer.Option(help="seed of the arm configurations")] = 0,
-    out: Annotated[Path, typer.Option(help="calibration YAML to write")] = Path(
-        "calibration/scene_camera.yaml"
-    ),
+    out: Annotated[
+        Optional[Path],  # noqa: UP045
+        typer.Option(help="calibration YAML to write (default: calibration/<the task's rig>.yaml)"),
+    ] = None,
 ) -> None:
-    """Camera intrinsics (ChArUco) and eye-to-hand extrinsics (board held by the gripper)."""
+    """Camera intrinsics (ChArUco) and eye-to-hand extrinsics (board held by the gripper), for
+    the camera rig of `--task`'s scene."""
     from ecd_robot.calibration import calibrate_from_views, extrinsic_error, simulated_views
-    from ecd_robot.sim.scenes import camera_rig
+    from ecd_robot.sim.scenes import task_scene
 
     if not sim:
         raise EcdError("only --sim is available: calibrating a real camera is not built yet")
+    rig = task_scene(task).camera
+    out = out or rig.calibration_path
     images, truth = simulated_views(task, views, seed)
-    result = calibrate_from_views(images, "scene_camera", camera_rig())
+    result = calibrate_from_views(images, "scene_camera", rig.describe())
     position, rotation = extrinsic_error(result.camera, truth)
     focal = abs(result.camera.K[0, 0] - truth.K[0, 0])
     console.print(
@@ -718,7 +727,7 @@ def calibrate(
             "calibration outside its bounds (RMS < 0.5 px, < 5 mm, < 0.5 deg): not saved"
         )
     result.save(out)
-    console.print(f"saved {out}")
+    console.print(f"saved {out} (rig {rig.name})")
 
 
 # --------------------------------------------------------------------------- robot

@@ -5,7 +5,7 @@ Prints one JSON line per task and camera model (the simulated camera's truth, an
 calibration): median / p90 / max object-centre and goal errors over fresh random scenes, the
 share of scenes with everything seen, and per-frame time of detection + pose + observation.
 
-Usage: python bench/perception.py [--scenes 40] [--calibration calibration/scene_camera.yaml]
+Usage: python bench/perception.py [--scenes 40]   (each task's rig calibration, calibration/*.yaml)
 """
 
 from __future__ import annotations
@@ -14,7 +14,6 @@ import argparse
 import json
 import os
 import time
-from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
@@ -46,7 +45,7 @@ def millimetres(errors: list[float]) -> dict[str, float]:
     }
 
 
-def measure(task: str, scenes: int, calibration: Path) -> list[dict]:
+def measure(task: str, scenes: int) -> list[dict]:
     scene, model = task_scene(task), build_scene(task)
     data = mujoco.MjData(model)
     camera = SimCamera(model, "scene_camera", IMAGE_WIDTH, IMAGE_HEIGHT)
@@ -60,7 +59,7 @@ def measure(task: str, scenes: int, calibration: Path) -> list[dict]:
     camera.close()
     truth = sim_camera_truth(model, data, "scene_camera", IMAGE_WIDTH, IMAGE_HEIGHT)
     rows = []
-    for name, cam in (("ground_truth", truth), ("calibrated", calibrated_camera(calibration))):
+    for name, cam in (("ground_truth", truth), ("calibrated", calibrated_camera(task))):
         obj_err, goal_err, times, complete = [], [], [], 0
         for image, obj, goal in frames:
             builder = ObservationBuilder(scene)
@@ -92,10 +91,9 @@ def measure(task: str, scenes: int, calibration: Path) -> list[dict]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scenes", type=int, default=40)
-    parser.add_argument("--calibration", type=Path, default=Path("calibration/scene_camera.yaml"))
     args = parser.parse_args()
     for task in sorted(TASKS):
-        for row in measure(task, args.scenes, args.calibration):
+        for row in measure(task, args.scenes):
             print(json.dumps(row))
 
 

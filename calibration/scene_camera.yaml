@@ -1,6 +1,6 @@
 format: ecd-camera-calibration
 camera: scene_camera
-created: '2026-12-13T20:19:12+00:00'
+created: '2026-12-13T20:32:53+00:00'
 image_size:
 - 640
 - 480

@@ -28,11 +28,10 @@ from ecd_robot.sim.scenes import (
     IMAGE_HEIGHT,
     IMAGE_WIDTH,
     build_scene,
-    object_position_mw,
     place,
     sample_task_state,
-    success,
     task_scene,
+    task_success,
 )
 
 Policy = Callable[[np.ndarray], np.ndarray]  # 12-D observation -> 4-D action
@@ -78,7 +77,7 @@ class EpisodeResult:
     seed: int
     success: bool
     steps: int
-    final_distance: float  # object to goal at the end (m, ground truth)
+    final_distance: float  # object to goal at the end (m, ground truth); hammer: nail to go
     ended_by: str  # "success" | "steps" | "perception" | "safety"
     events: list[SafetyEvent] = field(default_factory=list)
     perception_ms: float = 0.0  # median per frame: detection + observation
@@ -158,17 +157,12 @@ class SimDeployment:
             except (SafetyStop, EcdError):
                 ended_by = "safety"
                 break
-            obj = object_position_mw(self.model, self.driver.data, self.scene)
-            if success(self.scene, obj, state.goal):
+            if task_success(self.model, self.driver.data, self.scene, state)[0]:
                 succeeded = True
                 if self.stop_at_success:
                     ended_by = "success"
                     break
-        final = float(
-            np.linalg.norm(
-                object_position_mw(self.model, self.driver.data, self.scene) - state.goal
-            )
-        )
+        final = task_success(self.model, self.driver.data, self.scene, state)[1]
         return EpisodeResult(
             self.task, seed, succeeded, steps, final, ended_by, list(stack.safety.events),
             1000 * float(np.median(timings)) if timings else 0.0, seen,
@@ -196,15 +190,15 @@ def metaworld_success(
     return results
 
 
-DEFAULT_CALIBRATION = Path("calibration") / "scene_camera.yaml"
-
-
-def calibrated_camera(path: Path) -> CameraModel:
-    """The scene camera as calibrated by `ecd calibrate` (refused if missing, foreign, stale)."""
+def calibrated_camera(task: str, path: Path | None = None) -> CameraModel:
+    """The task's scene camera as calibrated by `ecd calibrate` (default: its rig's file,
+    `calibration/<rig>.yaml`), refused if missing, foreign or made for another rig."""
     from ecd_robot.calibration import load_calibration
-    from ecd_robot.sim.scenes import camera_rig
 
-    return load_calibration(path, "scene_camera", (IMAGE_WIDTH, IMAGE_HEIGHT), camera_rig()).camera
+    rig = task_scene(task).camera
+    path = path or rig.calibration_path
+    size = (IMAGE_WIDTH, IMAGE_HEIGHT)
+    return load_calibration(path, "scene_camera", size, rig.describe()).camera
 
 
 def episode_row(result: EpisodeResult) -> dict:

@@ -12,15 +12,16 @@ from ecd_robot.calibration import (
     simulated_views,
 )
 from ecd_robot.errors import ConfigError
-from ecd_robot.sim.scenes import IMAGE_HEIGHT, IMAGE_WIDTH, camera_rig
+from ecd_robot.sim.scenes import IMAGE_HEIGHT, IMAGE_WIDTH, task_scene
 
 SIZE = (IMAGE_WIDTH, IMAGE_HEIGHT)
+RIG = task_scene("push-v3").camera.describe()
 
 
 @pytest.fixture(scope="module")
 def calibrated():
     views, truth = simulated_views("push-v3", count=25, seed=0)
-    return calibrate_from_views(views, "scene_camera", camera_rig()), truth
+    return calibrate_from_views(views, "scene_camera", RIG), truth
 
 
 def test_calibration_in_simulation_is_within_the_bounds(calibrated):
@@ -36,7 +37,7 @@ def test_saved_calibration_round_trips_and_bad_files_are_refused(calibrated, tmp
     result, _ = calibrated
     path = tmp_path / "cam.yaml"
     result.save(path)
-    loaded = load_calibration(path, "scene_camera", SIZE, camera_rig())
+    loaded = load_calibration(path, "scene_camera", SIZE, RIG)
     np.testing.assert_allclose(loaded.camera.T_base_cam, result.camera.T_base_cam)
     with pytest.raises(ConfigError, match="no camera calibration"):
         load_calibration(tmp_path / "missing.yaml", "scene_camera", SIZE)

@@ -23,6 +23,7 @@ from ecd_robot.sim.scenes import (
     sample_task_state,
     success,
     task_scene,
+    task_success,
 )
 
 
@@ -57,18 +58,25 @@ def test_success_fires_on_a_hand_made_success_state(task):
     state = sample_task_state(scene, np.random.default_rng(1))
     place(model, data, scene, state)
     assert not success(scene, object_position_mw(model, data, scene), state.goal)
+    if scene.success_joint is not None:  # hammer: the nail driven in, not the hammer placed
+        assert not task_success(model, data, scene, state)[0]
+        data.qpos[model.joint(scene.success_joint).qposadr[0]] = scene.success_joint_min + 0.005
+        mujoco.mj_forward(model, data)
+        assert task_success(model, data, scene, state)[0]
+        return
     at_goal = state.goal.copy()
     # The object resting at the goal: on the table, or on the shelf's board.
-    at_goal[2] = scene.goal_surface_z + scene.objects[0].half_height
+    at_goal[2] = scene.goal_surface_z + scene.objects[0].resting_z
     place(model, data, scene, TaskState(at_goal, state.goal))
     for _ in range(250):  # and it stays there
         mujoco.mj_step(model, data)
     assert success(scene, object_position_mw(model, data, scene), state.goal)
+    assert task_success(model, data, scene, state)[0]
 
 
 def test_unknown_scene_task_lists_the_supported_ones():
     with pytest.raises(SceneError, match="push-v3"):
-        task_scene("hammer-v3")
+        task_scene("reach-v3")
 
 
 def detector_for(scene):
@@ -150,7 +158,7 @@ def test_deploy_cli_refuses_without_calibration_and_runs_a_short_episode(tmp_pat
     base = ["deploy", "--task", "push-v3", "--policy", "scripted", "--sim"]
     refused = runner.invoke(app, [*base, "--calibration", str(tmp_path / "none.yaml")])
     assert refused.exit_code == 1 and "ecd calibrate" in refused.output
-    unknown = runner.invoke(app, [*base[:2], "hammer-v3", *base[3:], "--ground-truth-calibration"])
+    unknown = runner.invoke(app, [*base[:2], "reach-v3", *base[3:], "--ground-truth-calibration"])
     assert unknown.exit_code == 1 and "push-wall-v3" in unknown.output
     out = tmp_path / "deploy.json"
     ran = runner.invoke(app, [*base, "--ground-truth-calibration", "--max-steps", "15",
@@ -190,7 +198,7 @@ def test_eval_on_the_simulated_ur5e_puts_both_rows_side_by_side(tmp_path):
     from cli import app
 
     runner = CliRunner()
-    policy = _untrained_policy(tmp_path / "policy.pt", ["hammer-v3", "push-v3"])
+    policy = _untrained_policy(tmp_path / "policy.pt", ["reach-v3", "push-v3"])
     out = tmp_path / "table.json"
     ran = runner.invoke(app, ["eval", "--robot", "ur5e-sim", "--policy", str(policy),
                               "--episodes", "1", "--ground-truth-calibration",
@@ -198,7 +206,7 @@ def test_eval_on_the_simulated_ur5e_puts_both_rows_side_by_side(tmp_path):
     assert ran.exit_code == 0, ran.output
     assert "UR5e (sim) success" in ran.output and "Meta-World success" in ran.output
     record = json.loads(out.read_text())
-    # Only the policy's tasks that have a UR5e scene run; hammer-v3 has none yet.
+    # Only the policy's tasks that have a UR5e scene run; reach-v3 has none.
     [push] = record["tasks"]
     assert push["summary"]["task"] == "push-v3" and push["summary"]["episodes"] == 1
     assert {"ur5e_sim_success", "metaworld_success"} <= set(push["summary"])
@@ -227,3 +235,34 @@ def test_eval_on_the_ur5e_refuses_bad_input_before_running(tmp_path, args, messa
     result = CliRunner().invoke(app, ["eval", *args, "--ground-truth-calibration"])
     assert result.exit_code == 1 and message in result.output, result.output
     assert "Traceback" not in result.output
+
+
+def test_the_nominal_normal_resolves_the_two_fold_pose_ambiguity_of_a_small_marker():
+    import cv2
+
+    from ecd_robot.perception.aruco import marker_object_points
+    from ecd_robot.perception.camera import CameraModel
+
+    # A 28 mm marker lying flat 0.7 m from the camera, seen at 50 degrees: the two IPPE poses
+    # reproject within a small fraction of a pixel of each other once corners carry noise.
+    camera = CameraModel(np.array([[660.0, 0, 320], [0, 660.0, 240], [0, 0, 1]]), np.zeros(5),
+                         640, 480, np.eye(4))  # fmt: skip
+    side = 0.028
+    tilt = np.radians(50.0)
+    R = cv2.Rodrigues(np.array([tilt, 0.0, 0.0]))[0]  # marker frame in the camera frame
+    t = np.array([0.0, 0.0, 0.7])
+    image, _ = cv2.projectPoints(marker_object_points(side), cv2.Rodrigues(R)[0], t, camera.K,
+                                 camera.dist)  # fmt: skip
+    true_normal = R[:, 2]
+    rng = np.random.default_rng(0)
+    picked_wrong, plain_wrong = 0, 0
+    for _ in range(200):
+        noisy = image.reshape(4, 2) + rng.normal(0, 0.3, (4, 2))
+        with_prior = MarkerDetector({1: side}, {1: true_normal})._pose(
+            noisy, side, camera, true_normal
+        )
+        plain = MarkerDetector({1: side})._pose(noisy, side, camera, None)
+        picked_wrong += with_prior[0][:3, 2] @ true_normal < np.cos(np.radians(20))
+        plain_wrong += plain[0][:3, 2] @ true_normal < np.cos(np.radians(20))
+    assert picked_wrong == 0
+    assert plain_wrong > 0  # without the prior, the flipped pose wins sometimes

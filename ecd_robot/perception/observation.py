@@ -3,11 +3,14 @@
 Layout (Continual World's cw12): hand (the TCP), object 1, object 2, goal, each xyz in Meta-World
 coordinates. Objects and goal come from their markers (marker pose + marker-to-object offset),
 smoothed by an exponential filter; object 2 is zeros where the task has none, as in Meta-World.
-Each object carries several markers; each detected one votes for the object's centre (the marker
-plane pushed back along its normal by the face's depth). A thing not seen keeps its last
-position ("hold") for up to `stop_after` seconds (`goal_stop_after` for the goal, which is fixed
-to the table for the whole episode and is covered whenever the arm or the object reaches it),
-then the builder reports "stop": a policy is never fed a position older than that.
+Each object carries several markers; each detected one votes for the object's origin (the
+marker's pose applied to the origin's fixed offset in the marker's frame, `sim.objects`).
+
+A thing not seen keeps its last position ("hold") for up to `stop_after` seconds, then the
+builder reports "stop": a policy is never fed a position older than that. Things that move
+only when the arm reaches them are held longer: the goal (`goal_stop_after`; fixed for the
+episode, covered on arrival) and objects with their own `hold_s` (the nail, covered by the
+hammer that strikes it).
 """
 
 from __future__ import annotations
@@ -36,12 +39,14 @@ class ObservationBuilder:
     tracks: dict[str, Track] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        # Each marker votes for the centre of what it is stuck on: depth along its -z axis.
-        self._mounts: dict[int, tuple[str, float]] = {}
+        # Each marker votes for the origin of what it is stuck on, at a fixed offset in its frame.
+        self._mounts: dict[int, tuple[str, np.ndarray]] = {}
+        self._holds: dict[str, float] = {"goal": self.goal_stop_after}
         for obj in self.scene.objects:
             for mount in obj.markers:
-                self._mounts[mount.marker_id] = (obj.name, obj.face_depth(mount.face))
-        self._mounts[self.scene.goal_marker_id] = ("goal", 0.0)
+                self._mounts[mount.marker_id] = (obj.name, obj.marker_offset(mount))
+            self._holds[obj.name] = obj.hold_s if obj.hold_s is not None else self.stop_after
+        self._mounts[self.scene.goal_marker_id] = ("goal", np.zeros(3))
         self.tracks = {name: Track() for name, _ in self._mounts.values()}
 
     def update(self, detections: dict[int, MarkerPose], now: float) -> None:
@@ -50,9 +55,9 @@ class ObservationBuilder:
         for marker_id, pose in detections.items():
             if marker_id not in self._mounts:
                 continue
-            name, depth = self._mounts[marker_id]
+            name, offset = self._mounts[marker_id]
             t = pose.T_base_marker
-            votes.setdefault(name, []).append(t[:3, 3] - depth * t[:3, 2])
+            votes.setdefault(name, []).append(t[:3, 3] + t[:3, :3] @ offset)
         for name, measured in votes.items():
             track, position = self.tracks[name], np.mean(measured, axis=0)
             if track.position is None:
@@ -73,7 +78,7 @@ class ObservationBuilder:
         return ("hold" if missing else "ok"), missing
 
     def _limit(self, name: str) -> float:
-        return self.goal_stop_after if name == "goal" else self.stop_after
+        return self._holds[name]
 
     def observation(self, tcp_base: np.ndarray) -> np.ndarray:
         """The 12-D observation; call only when `status` is not "stop"."""

@@ -3,8 +3,8 @@ frame through `frames.t_base_mw`, ArUco marker plates on the objects and the goa
 640x480 RGB camera. Composed with MjSpec at build time.
 
 Each task keeps Meta-World v3's object dimensions, masses, placement ranges (sampled as Continual
-World does, a fresh seeded configuration per reset) and success test. Tasks so far: push-v3,
-push-wall-v3 and shelf-place-v3; hammer-v3 is not built yet (`SceneError` lists what is).
+World does, a fresh seeded configuration per reset) and success test: push-v3, push-wall-v3,
+shelf-place-v3 and hammer-v3 (`SceneError` lists them). The objects are in `sim.objects`.
 
 Where a Meta-World fixture moves with the goal (the shelf), it is a mocap body placed with the
 goal at every reset. The goal's marker always lies on the table, at a fixed offset from the
@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import mujoco
 import numpy as np
@@ -23,61 +24,52 @@ from ecd_robot.errors import UnknownNameError
 from ecd_robot.robot import ur5e_description as desc
 from ecd_robot.sim.frames import base_to_mw, mw_to_base, vector_mw_to_base
 from ecd_robot.sim.markers import add_marker_material, marker_side
+from ecd_robot.sim.objects import (
+    FACE_QUAT,
+    STICKER_THICKNESS,
+    SceneObject,
+    add_object,
+    block,
+    hammer,
+    nail,
+    puck,
+    quat_matrix,
+)
 
 IMAGE_WIDTH, IMAGE_HEIGHT = 640, 480
-CAMERA_FOVY_DEG = 40.0
-# Opposite the arm on Meta-World's +x side, high enough to keep a block lifted into the shelf
-# (0.3 m) in view and far enough that the shelf and the hammer's nail box stay inside the frame
-# (the first rig, at 0.38 m and 0.34 m away, lost both).
-CAMERA_POS = np.array([-0.15, 1.0, 0.55])
-CAMERA_TARGET = np.array([-0.15, 0.46, 0.12])
-
-
-def camera_rig() -> str:
-    """How the scene camera is mounted, in words: a calibration made for another rig is stale."""
-    pos, target = np.round(CAMERA_POS, 4).tolist(), np.round(CAMERA_TARGET, 4).tolist()
-    return f"sim scene_camera at {pos} looking at {target}, fovy {CAMERA_FOVY_DEG}"
-
-
-STICKER_THICKNESS = 0.0005  # m: a printed marker stuck on a face
-QUAT_RZ_90 = [math.cos(math.pi / 4), 0.0, 0.0, math.sin(math.pi / 4)]  # Meta-World x -> base y
 
 
 @dataclass(frozen=True)
-class MarkerMount:
-    """A square marker plate stuck on a face: "top" (+z) or "front" (+y, toward the camera)."""
-
-    marker_id: int
-    face: str
-    plate: float  # side (m) of the plate; the black square is 6/8 of it
-
-
-@dataclass(frozen=True)
-class SceneObject:
-    """A free object as in Meta-World (half sizes as MuJoCo's), with marker plates on it. More
-    than one marker keeps it visible while the gripper covers its top."""
+class CameraRig:
+    """A static camera's mount: where it is, what it looks at, its vertical field of view. Each
+    rig has its own calibration file, `calibration/<name>.yaml`; a calibration made for another
+    rig is stale (its description differs)."""
 
     name: str
-    shape: str  # "cylinder" (size: radius, half height) or "box" (half sizes)
-    size: tuple[float, ...]
-    mass: float
-    markers: tuple[MarkerMount, ...]
-    friction: tuple[float, float, float] = (1.0, 0.1, 0.002)
-    rgba: tuple[float, float, float, float] = (0.8, 0.2, 0.2, 1.0)
-    # Contact softness: None keeps MuJoCo's default, whose stiffness scales with the mass, so
-    # a light object sinks into the fingers; Meta-World stiffens its 10 g block the same way.
-    solref: tuple[float, float] | None = None
-    solimp: tuple[float, float, float] | None = None
+    pos: tuple[float, float, float]
+    target: tuple[float, float, float]
+    fovy_deg: float
+
+    def describe(self) -> str:
+        pos, target = np.round(self.pos, 4).tolist(), np.round(self.target, 4).tolist()
+        return f"sim {self.name} at {pos} looking at {target}, fovy {self.fovy_deg}"
 
     @property
-    def half_height(self) -> float:
-        return self.size[1] if self.shape == "cylinder" else self.size[2]
+    def calibration_path(self) -> Path:
+        return Path("calibration") / f"{self.name}.yaml"
 
-    def face_depth(self, face: str) -> float:
-        """Distance from the object's centre to the face's outer plane (sticker included)."""
-        if face == "top":
-            return self.half_height + STICKER_THICKNESS
-        return (self.size[0] if self.shape == "cylinder" else self.size[1]) + STICKER_THICKNESS
+
+# Opposite the arm on Meta-World's +x side, high enough to keep a block lifted into the shelf
+# (0.3 m) in view, close enough (0.7 m) that the 28 mm markers on the puck and the block span
+# about 25 px. (The first rig, 0.38 m up and 0.34 m away, lost the lifted block and the shelf.)
+TABLE_CAMERA = CameraRig("scene_camera", (-0.15, 1.0, 0.55), (-0.15, 0.46, 0.12), 40.0)
+# Hammer: higher and steeper, to see the hammer's head (0.16 m nearer the camera than its
+# handle) and the nail in front of its box. Too far for the puck's markers (lost in half the
+# scenes), fine for the hammer's larger ones and the nail's, which is nearer.
+HAMMER_CAMERA = CameraRig("hammer_camera", (-0.15, 1.0, 0.70), (-0.15, 0.46, 0.06), 40.0)
+
+
+QUAT_RZ_90 = [math.cos(math.pi / 4), 0.0, 0.0, math.sin(math.pi / 4)]  # Meta-World x -> base y
 
 
 @dataclass(frozen=True)
@@ -100,15 +92,22 @@ class TaskScene:
     goal_high: tuple[float, float, float]
     success_radius: float  # obj-to-goal distance that counts as success (Meta-World's)
     min_goal_distance: float = 0.15  # Meta-World resamples until goal and object are this far
+    # Success by a joint instead (hammer: the nail's slide joint beyond this many metres).
+    success_joint: str | None = None
+    success_joint_min: float = 0.0
     goal_marker_id: int = 0
     goal_plate: float = 0.08  # on the table, seen at a grazing angle: larger than the objects'
     statics: tuple[StaticBox, ...] = field(default_factory=tuple)
     # Boxes that move with the goal (pos_mw relative to the goal point), e.g. the shelf.
     goal_fixture: tuple[StaticBox, ...] = field(default_factory=tuple)
-    # The goal marker's centre relative to the goal point (Meta-World axes). The marker always
-    # lies on the table: z is what the observation adds back (the shelf's goal is 0.3 m up).
+    # The goal marker's centre relative to the goal point (Meta-World axes): what the
+    # observation subtracts. The marker lies flat on a surface at `goal_marker_surface_z` (the
+    # table, or the nail box's top); its offset's z is the nominal height of that surface below
+    # or above the goal (the shelf's goal is 0.3 m above the table).
     goal_marker_offset_mw: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    goal_marker_surface_z: float = 0.0
     goal_surface_z: float = 0.0  # Meta-World z of what an object at the goal rests on
+    camera: CameraRig = TABLE_CAMERA
 
     def marker_sides(self) -> dict[int, float]:
         """Every marker's black-square side (m), goal included: what the detector looks for."""
@@ -119,22 +118,29 @@ class TaskScene:
     def marker_normals(self) -> dict[int, np.ndarray]:
         """Every marker's nominal normal in the base frame (objects upright as placed): what
         resolves a marker's two-fold pose ambiguity."""
-        face_normal = {"top": np.array([0.0, 0.0, 1.0]), "front": np.array([0.0, 1.0, 0.0])}
-        normals = {m.marker_id: face_normal[m.face] for obj in self.objects for m in obj.markers}
-        normals[self.goal_marker_id] = face_normal["top"]  # it lies on the table
+        normals = {
+            m.marker_id: quat_matrix(FACE_QUAT[m.face])[:, 2]
+            for obj in self.objects
+            for m in obj.markers
+        }
+        normals[self.goal_marker_id] = np.array([0.0, 0.0, 1.0])  # it lies flat
         return normals
 
 
-PUCK = SceneObject(
-    "obj", "cylinder", (0.02, 0.02), 0.75,
-    markers=(MarkerMount(1, "top", 0.038), MarkerMount(2, "front", 0.036)),
-)  # fmt: skip
-
-BLOCK = SceneObject(
-    "obj", "box", (0.02, 0.02, 0.02), 0.01, friction=(2.0, 0.1, 0.002), rgba=(0.1, 0.2, 0.9, 1),
-    markers=(MarkerMount(1, "top", 0.038), MarkerMount(2, "front", 0.036)),
-    solref=(0.01, 1.0), solimp=(0.99, 0.99, 0.01),
-)  # fmt: skip
+def _nail_box() -> tuple[StaticBox, ...]:
+    """Meta-World's nail box (objects/assets/hammerblock.xml) at (0.24, 0.85, 0): two blocks
+    with the nail's slot between two bars."""
+    box = (
+        (0.0, 0.0, 0.172, (0.1, 0.1, 0.048)),
+        (0.058, 0.0, 0.11, (0.042, 0.1, 0.014)),
+        (-0.058, 0.0, 0.11, (0.042, 0.1, 0.014)),
+        (0.0, 0.0, 0.048, (0.1, 0.1, 0.048)),
+    )
+    grey = (0.45, 0.45, 0.5, 1.0)
+    return tuple(
+        StaticBox(f"nail_box_{i}", half, (0.24 + x, 0.85 + y, z), grey)
+        for i, (x, y, z, half) in enumerate(box)
+    )
 
 
 def _shelf() -> tuple[StaticBox, ...]:
@@ -162,18 +168,27 @@ def _shelf() -> tuple[StaticBox, ...]:
 
 TASKS: dict[str, TaskScene] = {
     "push-v3": TaskScene(
-        "push-v3", (PUCK,), (-0.1, 0.6, 0.02), (0.1, 0.7, 0.02), (-0.1, 0.8, 0.01),
+        "push-v3", (puck(),), (-0.1, 0.6, 0.02), (0.1, 0.7, 0.02), (-0.1, 0.8, 0.01),
         (0.1, 0.9, 0.02), success_radius=0.05,
     ),
     "push-wall-v3": TaskScene(
-        "push-wall-v3", (PUCK,), (-0.05, 0.6, 0.015), (0.05, 0.65, 0.015), (-0.05, 0.85, 0.01),
+        "push-wall-v3", (puck(),), (-0.05, 0.6, 0.015), (0.05, 0.65, 0.015), (-0.05, 0.85, 0.01),
         (0.05, 0.9, 0.02), success_radius=0.07,
         statics=(StaticBox("wall", (0.12, 0.01, 0.06), (0.1, 0.75, 0.06)),),
     ),
     "shelf-place-v3": TaskScene(
-        "shelf-place-v3", (BLOCK,), (-0.1, 0.5, 0.019), (0.1, 0.6, 0.021), (-0.1, 0.8, 0.299),
+        "shelf-place-v3", (block(),), (-0.1, 0.5, 0.019), (0.1, 0.6, 0.021), (-0.1, 0.8, 0.299),
         (0.1, 0.9, 0.301), success_radius=0.07, min_goal_distance=0.1, goal_fixture=_shelf(),
         goal_marker_offset_mw=(0.0, -0.16, -0.3), goal_surface_z=0.25,
+    ),
+    # The goal is fixed (Meta-World's goal site, on the nail box's front); success is the nail
+    # driven in by more than 9 cm. Its marker lies on the box's top.
+    "hammer-v3": TaskScene(
+        "hammer-v3", (hammer(), nail()), (-0.1, 0.4, 0.0), (0.1, 0.5, 0.0), (0.24, 0.74, 0.11),
+        (0.24, 0.74, 0.11), success_radius=0.0, min_goal_distance=0.0,
+        success_joint="nail_joint", success_joint_min=0.09, statics=_nail_box(),
+        goal_marker_offset_mw=(0.0, 0.11, 0.11), goal_marker_surface_z=0.22, goal_plate=0.07,
+        camera=HAMMER_CAMERA,
     ),
 }  # fmt: skip
 
@@ -199,35 +214,6 @@ def _look_at_quat(pos: np.ndarray, target: np.ndarray) -> np.ndarray:
     return quat
 
 
-def _add_object(spec: mujoco.MjSpec, obj: SceneObject) -> None:
-    body = spec.worldbody.add_body(name=obj.name, pos=[0, 0, 1])
-    body.add_freejoint(name=f"{obj.name}_joint")
-    kind = mujoco.mjtGeom.mjGEOM_CYLINDER if obj.shape == "cylinder" else mujoco.mjtGeom.mjGEOM_BOX
-    size = [*obj.size, 0.0][:3]
-    geom = body.add_geom(
-        name=f"{obj.name}_geom", type=kind, size=size, mass=obj.mass, friction=list(obj.friction),
-        rgba=list(obj.rgba), condim=4,
-    )  # fmt: skip
-    if obj.solref is not None:
-        geom.solref = list(obj.solref)
-    if obj.solimp is not None:
-        geom.solimp = [*obj.solimp, 0.5, 2.0]
-    for mount in obj.markers:
-        centre = obj.face_depth(mount.face) - STICKER_THICKNESS / 2
-        # A thin box whose +z face carries the marker (the face MuJoCo shows unmirrored).
-        pos, quat = (
-            ([0, 0, centre], [1, 0, 0, 0])
-            if mount.face == "top"
-            else ([0, centre, 0], [math.cos(math.pi / 4), -math.sin(math.pi / 4), 0, 0])
-        )
-        body.add_geom(
-            name=f"{obj.name}_marker_{mount.marker_id}", type=mujoco.mjtGeom.mjGEOM_BOX,
-            size=[mount.plate / 2, mount.plate / 2, STICKER_THICKNESS / 2], pos=pos, quat=quat,
-            material=add_marker_material(spec, mount.marker_id), contype=0, conaffinity=0,
-            mass=1e-4,
-        )  # fmt: skip
-
-
 def build_scene(task: str) -> mujoco.MjModel:
     """Our UR5e scene plus `task`'s objects, goal marker and camera, compiled."""
     return scene_spec(task).compile()
@@ -239,7 +225,7 @@ def scene_spec(task: str) -> mujoco.MjSpec:
     spec = mujoco.MjSpec.from_file(str(desc.SCENE_PATH))
     spec.modelname = f"ur5e {task}"
     for obj in scene.objects:
-        _add_object(spec, obj)
+        add_object(spec, obj, None if obj.slide is None else mw_to_base(obj.slide.anchor_mw))
     goal = spec.worldbody.add_body(name="goal", mocap=True, pos=[0, 0, -1])
     goal.add_geom(
         name="goal_marker", type=mujoco.mjtGeom.mjGEOM_BOX,
@@ -260,14 +246,15 @@ def scene_spec(task: str) -> mujoco.MjSpec:
                 pos=list(vector_mw_to_base(np.array(box.pos_mw))), quat=QUAT_RZ_90,
                 rgba=list(box.rgba),
             )  # fmt: skip
+    rig = scene.camera
     spec.worldbody.add_camera(
-        name="scene_camera", pos=list(CAMERA_POS),
-        quat=list(_look_at_quat(CAMERA_POS, CAMERA_TARGET)),
-        fovy=CAMERA_FOVY_DEG,
+        name="scene_camera", pos=list(rig.pos),
+        quat=list(_look_at_quat(np.array(rig.pos), np.array(rig.target))), fovy=rig.fovy_deg,
     )  # fmt: skip
     spec.visual.global_.offwidth, spec.visual.global_.offheight = IMAGE_WIDTH, IMAGE_HEIGHT
     home = spec.key("home")  # extend the arm's keyframe: objects parked, goal marker hidden
-    home.qpos = [*home.qpos, *[v for _ in scene.objects for v in (0.0, 0.0, 1.0, 1, 0, 0, 0)]]
+    parked = [(0.0,) if o.slide else (0.0, 0.0, 1.0, 1, 0, 0, 0) for o in scene.objects]
+    home.qpos = [*home.qpos, *[v for values in parked for v in values]]
     mocaps = 2 if scene.goal_fixture else 1
     home.mpos, home.mquat = [0.0, 0.0, -1.0] * mocaps, [1.0, 0.0, 0.0, 0.0] * mocaps
     return spec
@@ -288,17 +275,24 @@ def sample_task_state(scene: TaskScene, rng: np.random.Generator) -> TaskState:
         goal = rng.uniform(scene.goal_low, scene.goal_high)
         if np.linalg.norm(goal[:2] - obj[:2]) >= scene.min_goal_distance:
             break
-    obj[2] = scene.objects[0].half_height  # resting on the table
+    obj[2] = scene.objects[0].resting_z  # resting on the table
     return TaskState(obj, goal)
 
 
 def place(model: mujoco.MjModel, data: mujoco.MjData, scene: TaskScene, state: TaskState) -> None:
-    """Put the object (upright, at rest) and the goal marker where `state` says."""
-    joint = model.joint(f"{scene.objects[0].name}_joint")
-    adr, dof = joint.qposadr[0], joint.dofadr[0]
-    data.qpos[adr : adr + 3] = mw_to_base(state.obj)
-    data.qpos[adr + 3 : adr + 7] = (1, 0, 0, 0)
-    data.qvel[dof : dof + 6] = 0
+    """Put the free object (at rest, as it lies on the table) and the goal marker (and fixture)
+    where `state` says; objects on slide joints (the nail) go back to joint position 0."""
+    for i, obj in enumerate(scene.objects):
+        joint = model.joint(f"{obj.name}_joint")
+        adr, dof = joint.qposadr[0], joint.dofadr[0]
+        if obj.slide is not None:
+            data.qpos[adr], data.qvel[dof] = 0.0, 0.0
+            continue
+        if i != 0:
+            raise ValueError(f"{scene.name}: only the first object may be free ({obj.name} is)")
+        data.qpos[adr : adr + 3] = mw_to_base(state.obj)
+        data.qpos[adr + 3 : adr + 7] = obj.rest_quat
+        data.qvel[dof : dof + 6] = 0
     data.mocap_pos[model.body("goal").mocapid[0]] = goal_marker_position(scene, state.goal)
     if scene.goal_fixture:
         data.mocap_pos[model.body("goal_fixture").mocapid[0]] = mw_to_base(state.goal)
@@ -306,17 +300,30 @@ def place(model: mujoco.MjModel, data: mujoco.MjData, scene: TaskScene, state: T
 
 
 def goal_marker_position(scene: TaskScene, goal_mw: np.ndarray) -> np.ndarray:
-    """Base-frame centre of the goal marker (on the table) for a goal point."""
+    """Base-frame centre of the goal marker, lying flat on its surface, for a goal point."""
     marker = mw_to_base(np.asarray(goal_mw, float) + np.array(scene.goal_marker_offset_mw))
-    marker[2] = STICKER_THICKNESS / 2
+    marker[2] = scene.goal_marker_surface_z + STICKER_THICKNESS / 2
     return marker
 
 
-def object_position_mw(model: mujoco.MjModel, data: mujoco.MjData, scene: TaskScene) -> np.ndarray:
-    """Ground truth: object 1's centre of mass in Meta-World coordinates."""
-    return base_to_mw(data.xipos[model.body(scene.objects[0].name).id])
+def object_position_mw(
+    model: mujoco.MjModel, data: mujoco.MjData, scene: TaskScene, index: int = 0
+) -> np.ndarray:
+    """Ground truth: an object's origin in Meta-World coordinates (what Meta-World reports)."""
+    return base_to_mw(data.xpos[model.body(scene.objects[index].name).id])
 
 
 def success(scene: TaskScene, obj_mw: np.ndarray, goal_mw: np.ndarray) -> bool:
-    """Meta-World's test for push / push-wall: object within the radius of the goal."""
+    """Meta-World's test for push / push-wall / shelf-place: object within the goal's radius."""
     return float(np.linalg.norm(obj_mw - goal_mw)) <= scene.success_radius
+
+
+def task_success(
+    model: mujoco.MjModel, data: mujoco.MjData, scene: TaskScene, state: TaskState
+) -> tuple[bool, float]:
+    """(Meta-World's success test, how far from it: metres still to go) in the current state."""
+    if scene.success_joint is not None:
+        travel = float(data.qpos[model.joint(scene.success_joint).qposadr[0]])
+        return travel > scene.success_joint_min, max(0.0, scene.success_joint_min - travel)
+    distance = float(np.linalg.norm(object_position_mw(model, data, scene) - state.goal))
+    return distance <= scene.success_radius, distance
