@@ -610,8 +610,24 @@ def tasks_cmd() -> None:
 def deploy(
     task: Annotated[str, typer.Option(help="scene task, e.g. push-v3")],
     policy: Annotated[str, typer.Option(help="'scripted' (Meta-World's expert) or a policy.pt")],
-    sim: Annotated[
-        bool, typer.Option("--sim", help="the simulated UR5e (the only one so far)")
+    sim: Annotated[bool, typer.Option("--sim", help="the simulated UR5e")] = False,
+    hardware: Annotated[
+        bool, typer.Option("--hardware", help="the real UR5e (--robot-ip) and camera (--camera)")
+    ] = False,
+    robot_ip: Annotated[
+        Optional[str], typer.Option(help="--hardware: the UR5e's IP address")  # noqa: UP045
+    ] = None,
+    camera_source: Annotated[
+        str, typer.Option("--camera", help="--hardware: camera index or video/image source")
+    ] = "0",
+    rig: Annotated[
+        str, typer.Option(help="--hardware: the camera mount its calibration was made for")
+    ] = "hardware camera",
+    live: Annotated[
+        bool, typer.Option(help="--hardware: send commands to the arm (default: dry run)")
+    ] = False,
+    yes: Annotated[
+        bool, typer.Option("--yes", help="--hardware: no confirmation or reset prompts")
     ] = False,
     episodes: Annotated[int, typer.Option(help="episodes, seeds seed..seed+episodes-1")] = 1,
     seed: Annotated[int, typer.Option(help="first episode seed")] = 0,
@@ -634,10 +650,14 @@ def deploy(
     observation, policy, action adapter, IK, ruckig, safety, driver."""
     from ecd_robot.deploy import ur5e_sim_table
 
-    if not sim:
-        raise EcdError("only --sim is available: the hardware deployment path is not built yet")
+    if sim == hardware:
+        raise EcdError("choose one of --sim (the simulated UR5e) and --hardware (the real one)")
     if episodes < 1 or max_steps < 1:
         raise EcdError("--episodes and --max-steps must be at least 1")
+    if hardware:
+        _deploy_hardware(task, policy, robot_ip, camera_source, calibration, rig, live, yes,
+                         episodes, max_steps, policy_hz, json_out)  # fmt: skip
+        return
     act = _deploy_policy(policy, task)
     camera = _deploy_camera(task, calibration, ground_truth_calibration)
     seeds = list(range(seed, seed + episodes))
@@ -648,6 +668,60 @@ def deploy(
     record["summary"]["policy"] = policy
     _print_ur5e_table([record["summary"]])
     if json_out is not None:
+        json_out.write_text(json.dumps(record, indent=2))
+
+
+def _deploy_hardware(
+    task: str,
+    policy: str,
+    robot_ip: str | None,
+    camera_source: str,
+    calibration: Path | None,
+    rig: str,
+    live: bool,
+    yes: bool,
+    episodes: int,
+    max_steps: int,
+    policy_hz: float,
+    json_out: Path | None,
+) -> None:
+    """`ecd deploy --hardware`: the real UR5e and camera, dry run unless --live."""
+    from ecd_robot import hardware
+    from ecd_robot.calibration import load_calibration
+    from ecd_robot.deploy import HardwareDeployment
+    from ecd_robot.sim.scenes import IMAGE_HEIGHT, IMAGE_WIDTH
+
+    if robot_ip is None:
+        raise EcdError("--hardware needs --robot-ip (the UR5e's address)")
+    path = calibration or hardware.HARDWARE_CALIBRATION
+    camera = load_calibration(path, "scene_camera", (IMAGE_WIDTH, IMAGE_HEIGHT), rig).camera
+    act = _deploy_policy(policy, task)
+    if live and not yes:
+        typer.confirm(f"This moves the real robot at {robot_ip}. Continue?", abort=True)
+    rows = []
+    for episode in range(episodes):
+        if episode and not yes:
+            typer.prompt("reset the scene, then press Enter", default="", show_default=False)
+        source = hardware.open_camera(camera_source)
+        try:
+            outcome = HardwareDeployment(
+                task, act, hardware.open_driver(robot_ip), source, camera, live=live,
+                max_steps=max_steps, policy_hz=policy_hz,
+            ).run_episode()  # fmt: skip
+        finally:
+            source.close()
+        stops = sorted({e.rule for e in outcome.events if e.action == "stop"})
+        rows.append({"episode": episode, "steps": outcome.steps, "ended_by": outcome.ended_by,
+                     "perception_ms": round(outcome.perception_ms, 2), "stops": stops,
+                     "live": live})  # fmt: skip
+        mode = "live" if live else "dry run: nothing sent"
+        console.print(
+            f"episode {episode}: {outcome.steps} steps ({outcome.ended_by}, {mode}), perception "
+            f"{outcome.perception_ms:.1f} ms/frame"
+            + (f", stops: {', '.join(stops)}" if stops else "")
+        )
+    if json_out is not None:
+        record = {"task": task, "policy": policy, "robot_ip": robot_ip, "episodes": rows}
         json_out.write_text(json.dumps(record, indent=2))
 
 
@@ -695,25 +769,58 @@ def calibrate(
     sim: Annotated[
         bool, typer.Option("--sim", help="calibrate the simulated scene camera")
     ] = False,
-    task: Annotated[str, typer.Option(help="the scene to calibrate in")] = "push-v3",
-    views: Annotated[int, typer.Option(help="board views to render")] = 25,
-    seed: Annotated[int, typer.Option(help="seed of the arm configurations")] = 0,
+    hardware: Annotated[
+        bool,
+        typer.Option("--hardware", help="calibrate a real camera, board held by the real arm"),
+    ] = False,
+    task: Annotated[str, typer.Option(help="--sim: the scene to calibrate in")] = "push-v3",
+    views: Annotated[int, typer.Option(help="board views")] = 25,
+    seed: Annotated[int, typer.Option(help="--sim: seed of the arm configurations")] = 0,
+    robot_ip: Annotated[
+        Optional[str], typer.Option(help="--hardware: the UR5e's IP address")  # noqa: UP045
+    ] = None,
+    camera_source: Annotated[
+        str, typer.Option("--camera", help="--hardware: camera index or video/image source")
+    ] = "0",
+    rig: Annotated[
+        str, typer.Option(help="--hardware: words naming the camera's mount")
+    ] = "hardware camera",
+    yes: Annotated[
+        bool, typer.Option("--yes", help="--hardware: take views without prompting")
+    ] = False,
     out: Annotated[
         Optional[Path],  # noqa: UP045
-        typer.Option(help="calibration YAML to write (default: calibration/<the task's rig>.yaml)"),
+        typer.Option(help="calibration YAML to write (default: calibration/<rig>.yaml)"),
     ] = None,
 ) -> None:
-    """Camera intrinsics (ChArUco) and eye-to-hand extrinsics (board held by the gripper), for
-    the camera rig of `--task`'s scene."""
+    """Camera intrinsics (ChArUco) and eye-to-hand extrinsics (board held by the gripper): for
+    the camera rig of `--task`'s scene (--sim), or a real camera (--hardware), where the
+    operator moves the arm by hand (freedrive or pendant) to each view and ecd sends no motion."""
     from ecd_robot.calibration import calibrate_from_views, extrinsic_error, simulated_views
+
+    if sim == hardware:
+        raise EcdError("choose one of --sim and --hardware")
+    if hardware:
+        from ecd_robot.hardware import HARDWARE_CALIBRATION
+
+        result = _calibrate_hardware(robot_ip, camera_source, views, rig, yes)
+        out = out or HARDWARE_CALIBRATION
+        console.print(
+            f"{result.views_used}/{views} views used; reprojection RMS "
+            f"{result.reprojection_rms_px:.3f} px"
+        )
+        if result.reprojection_rms_px >= 0.5:
+            raise EcdError("reprojection RMS is 0.5 px or more: not saved (sharper, more varied "
+                           "views; check the board's printed square size)")  # fmt: skip
+        result.save(out)
+        console.print(f"saved {out} (rig {rig!r})")
+        return
     from ecd_robot.sim.scenes import task_scene
 
-    if not sim:
-        raise EcdError("only --sim is available: calibrating a real camera is not built yet")
-    rig = task_scene(task).camera
-    out = out or rig.calibration_path
+    rig_spec = task_scene(task).camera
+    out = out or rig_spec.calibration_path
     images, truth = simulated_views(task, views, seed)
-    result = calibrate_from_views(images, "scene_camera", rig.describe())
+    result = calibrate_from_views(images, "scene_camera", rig_spec.describe())
     position, rotation = extrinsic_error(result.camera, truth)
     focal = abs(result.camera.K[0, 0] - truth.K[0, 0])
     console.print(
@@ -727,7 +834,30 @@ def calibrate(
             "calibration outside its bounds (RMS < 0.5 px, < 5 mm, < 0.5 deg): not saved"
         )
     result.save(out)
-    console.print(f"saved {out} (rig {rig.name})")
+    console.print(f"saved {out} (rig {rig_spec.name})")
+
+
+def _calibrate_hardware(robot_ip: str | None, camera_source: str, views: int, rig: str, yes: bool):
+    from ecd_robot import hardware
+    from ecd_robot.calibration import calibrate_from_views, capture_views
+
+    if robot_ip is None:
+        raise EcdError("--hardware needs --robot-ip (the UR5e's address)")
+
+    def before_each(i: int) -> None:
+        if not yes:
+            typer.prompt(f"view {i + 1}/{views}: move the arm (freedrive) so the camera sees the "
+                         "whole board, at a new angle; then press Enter", default="",
+                         show_default=False)  # fmt: skip
+
+    reader = hardware.open_pose_reader(robot_ip)
+    camera = hardware.open_camera(camera_source)
+    try:
+        captured = capture_views(reader.tcp_pose, camera.read, views, before_each)
+    finally:
+        camera.close()
+        reader.close()
+    return calibrate_from_views(captured, "scene_camera", rig)
 
 
 # --------------------------------------------------------------------------- robot

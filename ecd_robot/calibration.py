@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import datetime
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -52,6 +53,7 @@ class View:
 
     image: np.ndarray
     T_base_tool0: np.ndarray
+    q: np.ndarray | None = None  # the arm's joints, where known (simulated views)
 
 
 @dataclass(frozen=True)
@@ -196,7 +198,7 @@ def simulated_views(task: str, count: int = 25, seed: int = 0) -> tuple[list[Vie
             mujoco.mj_forward(model, data)  # kinematics and camera poses; no time passes
             pose = np.eye(4)
             pose[:3, :3], pose[:3, 3] = data.site_xmat[tool0].reshape(3, 3), data.site_xpos[tool0]
-            views.append(View(camera.render(data), pose))
+            views.append(View(camera.render(data), pose, q.copy()))
         truth = sim_camera_truth(model, data, "scene_camera", IMAGE_WIDTH, IMAGE_HEIGHT)
     finally:
         camera.close()
@@ -208,3 +210,22 @@ def extrinsic_error(calibrated: CameraModel, truth: CameraModel) -> tuple[float,
     position = float(np.linalg.norm(calibrated.T_base_cam[:3, 3] - truth.T_base_cam[:3, 3]))
     rotation = rotation_angle_deg(calibrated.T_base_cam[:3, :3], truth.T_base_cam[:3, :3])
     return position, rotation
+
+
+def capture_views(
+    read_pose: Callable[[], np.ndarray],
+    grab_frame: Callable[[], np.ndarray],
+    count: int,
+    before_each: Callable[[int], None],
+) -> list[View]:
+    """Views for `calibrate_from_views` on a real arm: before each, `before_each(i)` lets the
+    operator place the board (freedrive or pendant: ecd sends no motion), then one frame and the
+    arm's pose are taken together. Any fixed pose on the arm serves (the flange or the TCP):
+    hand-eye calibration solves for the board's mount relative to it."""
+    if count < 6:
+        raise ConfigError(f"need at least 6 views for calibration, got {count}")
+    views = []
+    for i in range(count):
+        before_each(i)
+        views.append(View(grab_frame(), np.asarray(read_pose(), float)))
+    return views

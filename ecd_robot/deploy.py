@@ -124,49 +124,87 @@ class SimDeployment:
         camera = self.calibration if self.calibration is not None else self.camera_model()
         stack = ControlStack(self.driver, SafetyLayer(), ControlConfig(policy_hz=self.policy_hz))
         stack.start()
-        builder = ObservationBuilder(self.scene)
-        adapter = ActionAdapter()
-        cycles = round(1.0 / (self.policy_hz * self.driver.settings.period))
-        timings, seen, ended_by, steps, succeeded = [], [], "steps", 0, False
-        for _ in range(self.max_steps):
-            steps += 1
-            now = self.driver.now()
-            image = self.camera.render(self.driver.data)
-            started = time.perf_counter()
-            builder.update(self.detector.detect(image, camera), now)
-            status, missing = builder.status(now)
-            if status == "stop":
-                stack.safety.note(now, "perception", "stop", f"markers {missing} not seen")
-                ended_by = "perception"
-                break
-            obs = builder.observation(stack.state.tcp_position)
-            timings.append(time.perf_counter() - started)
-            seen.append(obs)
-            try:
-                goal = adapter(self.policy(obs), stack.goal)
-            except ConfigError as exc:  # a NaN or malformed action: stop, never send it
-                stack.safety.trigger_stop(now, "invalid_action", str(exc))
-                self.driver.stop()
-                ended_by = "safety"
-                break
-            stack.set_goal(goal)
-            self.driver.set_gripper(adapter.gripper_closed)
-            try:
-                for _ in range(cycles):
-                    stack.cycle()
-            except (SafetyStop, EcdError):
-                ended_by = "safety"
-                break
-            if task_success(self.model, self.driver.data, self.scene, state)[0]:
-                succeeded = True
-                if self.stop_at_success:
-                    ended_by = "success"
-                    break
+        outcome = closed_loop(
+            stack, lambda: self.camera.render(self.driver.data), camera, self.detector,
+            ObservationBuilder(self.scene), self.policy, self.max_steps, self.policy_hz,
+            succeeded=lambda: task_success(self.model, self.driver.data, self.scene, state)[0],
+            stop_at_success=self.stop_at_success,
+        )  # fmt: skip
         final = task_success(self.model, self.driver.data, self.scene, state)[1]
         return EpisodeResult(
-            self.task, seed, succeeded, steps, final, ended_by, list(stack.safety.events),
-            1000 * float(np.median(timings)) if timings else 0.0, seen,
+            self.task, seed, outcome.succeeded, outcome.steps, final, outcome.ended_by,
+            outcome.events, outcome.perception_ms, outcome.observations,
         )  # fmt: skip
+
+
+@dataclass
+class LoopOutcome:
+    ended_by: str  # "success" | "steps" | "perception" | "safety"
+    steps: int
+    succeeded: bool
+    perception_ms: float  # median per frame: detection + observation
+    observations: list[np.ndarray]
+    events: list[SafetyEvent]
+
+
+def closed_loop(
+    stack: ControlStack,
+    grab_frame: Callable[[], np.ndarray],
+    camera: CameraModel,
+    detector: MarkerDetector,
+    builder: ObservationBuilder,
+    policy: Policy,
+    max_steps: int,
+    policy_hz: float,
+    *,
+    succeeded: Callable[[], bool] | None = None,
+    stop_at_success: bool = True,
+) -> LoopOutcome:
+    """One episode of frame -> detect -> observe -> policy -> adapter -> stack, the same on the
+    simulated and the real arm (the started `stack` wraps either driver). `succeeded` is the
+    simulator's ground-truth test; a real deployment has none and runs to the step limit."""
+    driver = stack.driver
+    adapter = ActionAdapter()
+    cycles = round(1.0 / (policy_hz * driver.settings.period))
+    timings, seen, ended_by, steps, success = [], [], "steps", 0, False
+    for _ in range(max_steps):
+        steps += 1
+        now = driver.now()
+        image = grab_frame()
+        started = time.perf_counter()
+        builder.update(detector.detect(image, camera), now)
+        status, missing = builder.status(now)
+        if status == "stop":
+            stack.safety.note(now, "perception", "stop", f"markers {missing} not seen")
+            driver.stop()
+            ended_by = "perception"
+            break
+        obs = builder.observation(stack.state.tcp_position)
+        timings.append(time.perf_counter() - started)
+        seen.append(obs)
+        try:
+            goal = adapter(policy(obs), stack.goal)
+        except ConfigError as exc:  # a NaN or malformed action: stop, never send it
+            stack.safety.trigger_stop(now, "invalid_action", str(exc))
+            driver.stop()
+            ended_by = "safety"
+            break
+        stack.set_goal(goal)
+        if not stack.safety.cfg.dry_run:
+            driver.set_gripper(adapter.gripper_closed)
+        try:
+            for _ in range(cycles):
+                stack.cycle()
+        except (SafetyStop, EcdError):
+            ended_by = "safety"
+            break
+        if succeeded is not None and succeeded():
+            success = True
+            if stop_at_success:
+                ended_by = "success"
+                break
+    median_ms = 1000 * float(np.median(timings)) if timings else 0.0
+    return LoopOutcome(ended_by, steps, success, median_ms, seen, list(stack.safety.events))
 
 
 def metaworld_success(
@@ -250,3 +288,35 @@ def ur5e_sim_table(
         for row, ok in zip(rows, metaworld, strict=True):
             row["metaworld_success"] = ok
     return {"summary": summary, "episodes": rows}
+
+
+@dataclass
+class HardwareDeployment:
+    """The same loop on the real UR5e (`RtdeUR5eDriver`) and a real camera (`OpenCVCamera`).
+
+    Dry run unless `live`: every stage runs on real images and the arm's real state, and the
+    driver only idles (nothing is sent, the gripper untouched). Nothing measures success on a
+    real arm; episodes run to the step limit or stop, and the operator judges the outcome."""
+
+    task: str
+    policy: Policy
+    driver: object  # a RobotDriver: RtdeUR5eDriver(host), or a test double behind it
+    camera: object  # has read() -> RGB frame; OpenCVCamera on the real arm
+    calibration: CameraModel
+    live: bool = False
+    max_steps: int = 200
+    policy_hz: float = 10.0
+
+    def run_episode(self) -> LoopOutcome:
+        from ecd_robot.robot.safety import SafetyConfig
+
+        scene = task_scene(self.task)
+        detector = MarkerDetector(scene.marker_sides(), scene.marker_normals())
+        with self.driver:
+            safety = SafetyLayer(SafetyConfig(dry_run=not self.live))
+            stack = ControlStack(self.driver, safety, ControlConfig(policy_hz=self.policy_hz))
+            stack.start()
+            return closed_loop(
+                stack, self.camera.read, self.calibration, detector, ObservationBuilder(scene),
+                self.policy, self.max_steps, self.policy_hz,
+            )  # fmt: skip

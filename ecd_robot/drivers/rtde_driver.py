@@ -85,6 +85,53 @@ def mode_name(table: dict[int, str], mode: int) -> str:
     return f"{table.get(mode, 'UNKNOWN')} ({mode})"
 
 
+def probe_rtde(host: str, port: int = RTDE_PORT, timeout: float = 2.0) -> None:
+    """A plain TCP connect: a wrong address fails within `timeout`, clearly."""
+    where = f"{host}:{port}"
+    try:
+        with socket.create_connection((host, port), timeout=timeout):
+            pass
+    except TimeoutError as exc:
+        raise DriverError(
+            f"no answer from the robot's RTDE port {where} within {timeout:g} s; {CHECK_NETWORK}"
+        ) from exc
+    except ConnectionRefusedError as exc:
+        raise DriverError(
+            f"{where} refused the connection: something answers at {host} but it is "
+            f"not a running UR controller's RTDE server; {CHECK_NETWORK}"
+        ) from exc
+    except OSError as exc:
+        raise DriverError(f"cannot reach the robot at {where} ({exc}); {CHECK_NETWORK}") from exc
+
+
+class RtdePoseReader:
+    """Only RTDE's receive interface: the arm's TCP pose, with no control script uploaded, so
+    the arm stays free for freedrive or the pendant (camera calibration by hand)."""
+
+    def __init__(self, host: str, receive_factory: Callable[..., Any] | None = None) -> None:
+        if receive_factory is None:
+            probe_rtde(host)
+            try:
+                import rtde_receive
+            except ImportError as exc:
+                raise DriverError(f"ur_rtde is not installed ({exc})") from exc
+            receive_factory = rtde_receive.RTDEReceiveInterface
+        try:
+            self._receive = receive_factory(host)
+        except LIBRARY_ERRORS as exc:
+            raise DriverError(
+                f"could not open RTDE receive on {host}: {exc}; {CHECK_NETWORK}"
+            ) from exc
+        self.host = host
+
+    def tcp_pose(self) -> np.ndarray:
+        """T_base_tcp (4x4) as the controller reports it (its TCP setting applied)."""
+        return pose_to_matrix(self._receive.getActualTCPPose())
+
+    def close(self) -> None:
+        self._receive.disconnect()
+
+
 def pose_to_matrix(pose: list[float] | np.ndarray) -> np.ndarray:
     """UR pose (x, y, z, rx, ry, rz; rotation as an axis-angle vector) as a 4x4 transform."""
     pose = np.asarray(pose, dtype=float)
@@ -190,25 +237,7 @@ class RtdeUR5eDriver:
             raise
 
     def _probe(self) -> None:
-        """A plain TCP connect: a wrong address fails within `connect_timeout`, clearly."""
-        where = f"{self.host}:{self.port}"
-        try:
-            with socket.create_connection((self.host, self.port), timeout=self.connect_timeout):
-                pass
-        except TimeoutError as exc:
-            raise DriverError(
-                f"no answer from the robot's RTDE port {where} within {self.connect_timeout:g} s; "
-                f"{CHECK_NETWORK}"
-            ) from exc
-        except ConnectionRefusedError as exc:
-            raise DriverError(
-                f"{where} refused the connection: something answers at {self.host} but it is "
-                f"not a running UR controller's RTDE server; {CHECK_NETWORK}"
-            ) from exc
-        except OSError as exc:
-            raise DriverError(
-                f"cannot reach the robot at {where} ({exc}); {CHECK_NETWORK}"
-            ) from exc
+        probe_rtde(self.host, self.port, self.connect_timeout)
 
     def _default_factories(
         self,
