@@ -47,32 +47,64 @@ class MarkerDetector:
         }
         self.ambiguity_px = ambiguity_px
         params = cv2.aruco.DetectorParameters()
-        # AprilTag refinement: nearly unbiased corners (SUBPIX biases depth by ~1 cm at 1 m).
-        params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_APRILTAG
-        # Sample each cell with 8x8 pixels when reading the bits (default 4): at this camera's
-        # 45-degree view the far goal marker was misread in 3 of 40 push scenes, 0 with 8.
+        # Sample each cell with 8x8 pixels when reading the bits (default 4): at a 45-degree
+        # view the far goal marker was misread in 3 of 40 push scenes, 0 with 8.
         params.perspectiveRemovePixelPerCell = 8
-        self.detector = cv2.aruco.ArucoDetector(dictionary(), params)
+        self.coarse = cv2.aruco.ArucoDetector(dictionary(), params)
+        # AprilTag refinement: nearly unbiased corners (SUBPIX put object centres 16 mm off at
+        # 0.7 m). It is the expensive step, so it runs on a crop around each marker found by the
+        # coarse pass: same corners (median object error 1.78 vs 1.76 mm over 40 push scenes),
+        # 1.9 instead of 5.7 ms per frame.
+        refine = cv2.aruco.DetectorParameters()
+        refine.perspectiveRemovePixelPerCell = 8
+        refine.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_APRILTAG
+        self.detector = cv2.aruco.ArucoDetector(dictionary(), refine)
+        # OpenCV's own threads cost more than they save on one 640x480 frame: on the 2-core box
+        # detection took 10.4 ms with its default threads and 6.4 ms with one (same frames). The
+        # setting is process-wide; the deployment loop's only other OpenCV work is this.
+        cv2.setNumThreads(1)
 
     def detect(self, rgb: np.ndarray, camera: CameraModel) -> dict[int, MarkerPose]:
         gray = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
-        corners, ids, _ = self.detector.detectMarkers(gray)
         found: dict[int, MarkerPose] = {}
-        if ids is None:
-            return found
-        for quad, marker_id in zip(corners, ids.ravel(), strict=True):
-            side = self.sides.get(int(marker_id))
-            if side is None:
-                continue
-            pose = self._pose(
-                quad.reshape(4, 2).astype(np.float64),
-                side,
-                camera,
-                self.normals.get(int(marker_id)),
-            )
+        for marker_id, quad in self._refined_corners(gray).items():
+            pose = self._pose(quad, self.sides[marker_id], camera, self.normals.get(marker_id))
             if pose is not None:
-                found[int(marker_id)] = MarkerPose(int(marker_id), *pose)
+                found[marker_id] = MarkerPose(marker_id, *pose)
         return found
+
+    def _refined_corners(self, gray: np.ndarray, pad: float = 0.6) -> dict[int, np.ndarray]:
+        """Coarse detection on the frame, then AprilTag refinement in a crop around each known
+        marker (padded by `pad` of its size); a marker the crop does not confirm is left out."""
+        corners, ids, _ = self.coarse.detectMarkers(gray)
+        refined: dict[int, np.ndarray] = {}
+        if ids is None:
+            return refined
+        for quad, marker_id in zip(corners, ids.ravel(), strict=True):
+            if int(marker_id) not in self.sides:
+                continue
+            for margin in (pad, 3 * pad):  # a wider crop where the first did not confirm it
+                fine = self._refine_in_crop(gray, quad.reshape(4, 2), int(marker_id), margin)
+                if fine is not None:
+                    refined[int(marker_id)] = fine
+                    break
+        return refined
+
+    def _refine_in_crop(
+        self, gray: np.ndarray, quad: np.ndarray, marker_id: int, pad: float
+    ) -> np.ndarray | None:
+        low, high = quad.min(axis=0), quad.max(axis=0)
+        margin = max(8.0, pad * float((high - low).max()))
+        height, width = gray.shape
+        x0, y0 = np.maximum(np.floor(low - margin).astype(int), 0)
+        x1, y1 = np.minimum(np.ceil(high + margin).astype(int), (width, height))
+        fine, fine_ids, _ = self.detector.detectMarkers(np.ascontiguousarray(gray[y0:y1, x0:x1]))
+        if fine_ids is None:
+            return None
+        for fine_quad, fine_id in zip(fine, fine_ids.ravel(), strict=True):
+            if fine_id == marker_id:
+                return fine_quad.reshape(4, 2).astype(np.float64) + np.array([x0, y0], float)
+        return None
 
     def _pose(
         self, image_points: np.ndarray, side: float, camera: CameraModel, normal: np.ndarray | None
