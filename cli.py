@@ -316,10 +316,11 @@ def _eval_ur5e_sim(
     seed: int,
     cameras: tuple[Path | None, bool],
     out: Path | None,
+    record: Path | None = None,
 ) -> None:
     """`ecd eval --robot ur5e-sim`: each task's deterministic policy on the simulated UR5e and in
     Meta-World, seeds seed..seed+episodes-1."""
-    from ecd_robot.deploy import ur5e_sim_table
+    from ecd_robot.deploy import describe_policy, ur5e_sim_table
     from ecd_robot.sim.scenes import TASKS, task_scene
 
     policy_tasks = sorted(TASKS)
@@ -350,7 +351,15 @@ def _eval_ur5e_sim(
         console.print(f"[bold]{task}[/bold]")
         act = _deploy_policy(source if path is None else str(path), task)
         records.append(
-            ur5e_sim_table(task, act, seeds, camera=camera[task], on_episode=_print_episode)
+            ur5e_sim_table(
+                task,
+                act,
+                seeds,
+                camera=camera[task],
+                on_episode=_print_episode,
+                record_dir=record,
+                policy_info=describe_policy(source),
+            )
         )
     _print_ur5e_table([r["summary"] for r in records])
     record = {
@@ -404,6 +413,10 @@ def eval_cmd(
     ground_truth_calibration: Annotated[
         bool, typer.Option(help="ur5e-sim: use the simulated camera's true model")
     ] = False,
+    record: Annotated[
+        Optional[Path],  # noqa: UP045
+        typer.Option(help="ur5e-sim: record every episode to MCAP in this directory"),
+    ] = None,
 ) -> None:
     """Evaluate a policy on its tasks and print a per-task success table: in Meta-World, or
     (--robot ur5e-sim) on the simulated UR5e through the full deployment pipeline next to
@@ -418,8 +431,10 @@ def eval_cmd(
     source = str(target) if target is not None else policy_opt
     if robot == "ur5e-sim":
         cameras = (calibration, ground_truth_calibration)
-        _eval_ur5e_sim(source, checkpoint, tasks, episodes, seed, cameras, out)
+        _eval_ur5e_sim(source, checkpoint, tasks, episodes, seed, cameras, out, record)
         return
+    if record is not None:
+        raise ConfigError("--record is for --robot ur5e-sim (Meta-World rollouts are not recorded)")
     if robot != "metaworld":
         raise ConfigError(f"unknown robot {robot!r}; valid: metaworld, ur5e-sim")
     if source == "scripted":
@@ -645,26 +660,36 @@ def deploy(
         Optional[Path],  # noqa: UP045
         typer.Option("--json", help="write the results here"),
     ] = None,
+    record_dir: Annotated[
+        Optional[Path],  # noqa: UP045
+        typer.Option(help="where each episode's MCAP goes (default recordings/<time>-<task>/)"),
+    ] = None,
+    no_record: Annotated[bool, typer.Option("--no-record", help="record nothing")] = False,
 ) -> None:
     """Run a policy on the UR5e through the full pipeline: camera, ArUco perception, 12-D
-    observation, policy, action adapter, IK, ruckig, safety, driver."""
-    from ecd_robot.deploy import ur5e_sim_table
+    observation, policy, action adapter, IK, ruckig, safety, driver. Every episode is recorded
+    to MCAP (Foxglove and Rerun open the files; `ecd_robot.recording.load_episode` reads them)."""
+    from ecd_robot.deploy import default_record_dir, describe_policy, ur5e_sim_table
 
     if sim == hardware:
         raise EcdError("choose one of --sim (the simulated UR5e) and --hardware (the real one)")
     if episodes < 1 or max_steps < 1:
         raise EcdError("--episodes and --max-steps must be at least 1")
+    record_dir = None if no_record else record_dir or default_record_dir(task)
     if hardware:
         _deploy_hardware(task, policy, robot_ip, camera_source, calibration, rig, live, yes,
-                         episodes, max_steps, policy_hz, json_out)  # fmt: skip
+                         episodes, max_steps, policy_hz, json_out, record_dir)  # fmt: skip
         return
     act = _deploy_policy(policy, task)
     camera = _deploy_camera(task, calibration, ground_truth_calibration)
     seeds = list(range(seed, seed + episodes))
     record = ur5e_sim_table(
         task, act, seeds, camera=camera, compare=compare, max_steps=max_steps,
-        policy_hz=policy_hz, on_episode=_print_episode,
+        policy_hz=policy_hz, on_episode=_print_episode, record_dir=record_dir,
+        policy_info=describe_policy(policy),
     )  # fmt: skip
+    if record_dir is not None:
+        console.print(f"recordings: {record_dir}/ (MCAP: Foxglove and Rerun open them)")
     record["summary"]["policy"] = policy
     _print_ur5e_table([record["summary"]])
     if json_out is not None:
@@ -684,11 +709,12 @@ def _deploy_hardware(
     max_steps: int,
     policy_hz: float,
     json_out: Path | None,
+    record_dir: Path | None,
 ) -> None:
     """`ecd deploy --hardware`: the real UR5e and camera, dry run unless --live."""
     from ecd_robot import hardware
     from ecd_robot.calibration import load_calibration
-    from ecd_robot.deploy import HardwareDeployment
+    from ecd_robot.deploy import HardwareDeployment, describe_policy
     from ecd_robot.sim.scenes import IMAGE_HEIGHT, IMAGE_WIDTH
 
     if robot_ip is None:
@@ -704,16 +730,20 @@ def _deploy_hardware(
             typer.prompt("reset the scene, then press Enter", default="", show_default=False)
         source = hardware.open_camera(camera_source)
         try:
+            recording = None if record_dir is None else record_dir / f"{task}-{episode:03d}.mcap"
             outcome = HardwareDeployment(
                 task, act, hardware.open_driver(robot_ip), source, camera, live=live,
-                max_steps=max_steps, policy_hz=policy_hz,
+                max_steps=max_steps, policy_hz=policy_hz, record_path=recording,
+                policy_info={**describe_policy(policy), "robot_ip": robot_ip, "rig": rig},
             ).run_episode()  # fmt: skip
         finally:
             source.close()
         stops = sorted({e.rule for e in outcome.events if e.action == "stop"})
-        rows.append({"episode": episode, "steps": outcome.steps, "ended_by": outcome.ended_by,
-                     "perception_ms": round(outcome.perception_ms, 2), "stops": stops,
-                     "live": live})  # fmt: skip
+        rows.append({
+            "episode": episode, "steps": outcome.steps, "ended_by": outcome.ended_by,
+            "perception_ms": round(outcome.perception_ms, 2), "stops": stops, "live": live,
+            "recording": None if recording is None else str(recording),
+        })  # fmt: skip
         mode = "live" if live else "dry run: nothing sent"
         console.print(
             f"episode {episode}: {outcome.steps} steps ({outcome.ended_by}, {mode}), perception "

@@ -21,6 +21,8 @@ from ecd_robot.errors import ConfigError, EcdError
 from ecd_robot.perception.aruco import MarkerDetector
 from ecd_robot.perception.camera import CameraModel, SimCamera, sim_camera_truth
 from ecd_robot.perception.observation import ObservationBuilder
+from ecd_robot.recording.topics import EPISODE_METADATA
+from ecd_robot.recording.writer import EpisodeRecorder
 from ecd_robot.robot.action_adapter import ActionAdapter
 from ecd_robot.robot.control import ControlConfig, ControlStack, SafetyStop
 from ecd_robot.robot.safety import SafetyEvent, SafetyLayer
@@ -93,6 +95,8 @@ class SimDeployment:
     stop_at_success: bool = True
     calibration: CameraModel | None = None  # the calibrated camera; None: the sim's truth
     gripper_speed: float = 0.02  # m/s per finger
+    record_dir: Path | None = None  # each episode to <record_dir>/<task>-seed<NNN>.mcap
+    policy_info: dict = field(default_factory=dict)  # what the recording says of the policy
 
     def __post_init__(self) -> None:
         self.scene = task_scene(self.task)
@@ -106,6 +110,25 @@ class SimDeployment:
 
     def close(self) -> None:
         self.camera.close()
+
+    def recording_path(self, seed: int) -> Path | None:
+        return (
+            None
+            if self.record_dir is None
+            else self.record_dir / f"{self.task}-seed{seed:03d}.mcap"
+        )
+
+    def _recorder(self, seed: int, state) -> EpisodeRecorder | None:
+        path = self.recording_path(seed)
+        if path is None:
+            return None
+        info = {
+            "task": self.task, "seed": seed, "robot": "ur5e-sim", "policy_hz": self.policy_hz,
+            "max_steps": self.max_steps, "camera_rig": self.scene.camera.describe(),
+            "calibration": "ground truth" if self.calibration is None else "calibrated",
+            "object_mw": state.obj, "goal_mw": state.goal, **self.policy_info,
+        }  # fmt: skip
+        return EpisodeRecorder(path, {EPISODE_METADATA: info})
 
     def camera_model(self) -> CameraModel:
         """Ground-truth calibration (simulation only): the camera exactly as simulated."""
@@ -124,13 +147,19 @@ class SimDeployment:
         camera = self.calibration if self.calibration is not None else self.camera_model()
         stack = ControlStack(self.driver, SafetyLayer(), ControlConfig(policy_hz=self.policy_hz))
         stack.start()
-        outcome = closed_loop(
-            stack, lambda: self.camera.render(self.driver.data), camera, self.detector,
-            ObservationBuilder(self.scene), self.policy, self.max_steps, self.policy_hz,
-            succeeded=lambda: task_success(self.model, self.driver.data, self.scene, state)[0],
-            stop_at_success=self.stop_at_success,
-        )  # fmt: skip
-        final = task_success(self.model, self.driver.data, self.scene, state)[1]
+        recorder = self._recorder(seed, state)
+        outcome: LoopOutcome | None = None
+        try:
+            outcome = closed_loop(
+                stack, lambda: self.camera.render(self.driver.data), camera, self.detector,
+                ObservationBuilder(self.scene), self.policy, self.max_steps, self.policy_hz,
+                succeeded=lambda: task_success(self.model, self.driver.data, self.scene, state)[0],
+                stop_at_success=self.stop_at_success, recorder=recorder,
+            )  # fmt: skip
+        finally:  # a recording is finished even when the episode raised
+            final = task_success(self.model, self.driver.data, self.scene, state)[1]
+            if recorder is not None:
+                recorder.close(outcome_metadata(outcome) | {"final_distance_m": final})
         return EpisodeResult(
             self.task, seed, outcome.succeeded, outcome.steps, final, outcome.ended_by,
             outcome.events, outcome.perception_ms, outcome.observations,
@@ -147,6 +176,13 @@ class LoopOutcome:
     events: list[SafetyEvent]
 
 
+def outcome_metadata(outcome: LoopOutcome | None) -> dict:
+    """What a recording's outcome metadata says; None: the episode raised before its end."""
+    if outcome is None:
+        return {"success": False, "ended_by": "error", "steps": 0}
+    return {"success": outcome.succeeded, "ended_by": outcome.ended_by, "steps": outcome.steps}
+
+
 def closed_loop(
     stack: ControlStack,
     grab_frame: Callable[[], np.ndarray],
@@ -159,20 +195,25 @@ def closed_loop(
     *,
     succeeded: Callable[[], bool] | None = None,
     stop_at_success: bool = True,
+    recorder: EpisodeRecorder | None = None,
 ) -> LoopOutcome:
     """One episode of frame -> detect -> observe -> policy -> adapter -> stack, the same on the
     simulated and the real arm (the started `stack` wraps either driver). `succeeded` is the
-    simulator's ground-truth test; a real deployment has none and runs to the step limit."""
+    simulator's ground-truth test; a real deployment has none and runs to the step limit.
+    With a `recorder`, every servo cycle's joints, every frame and every step go to MCAP (queued,
+    never waited for)."""
     driver = stack.driver
     adapter = ActionAdapter()
     cycles = round(1.0 / (policy_hz * driver.settings.period))
     timings, seen, ended_by, steps, success = [], [], "steps", 0, False
+    events_recorded = 0
     for _ in range(max_steps):
         steps += 1
         now = driver.now()
         image = grab_frame()
         started = time.perf_counter()
-        builder.update(detector.detect(image, camera), now)
+        detections = detector.detect(image, camera)
+        builder.update(detections, now)
         status, missing = builder.status(now)
         if status == "stop":
             stack.safety.note(now, "perception", "stop", f"markers {missing} not seen")
@@ -180,10 +221,13 @@ def closed_loop(
             ended_by = "perception"
             break
         obs = builder.observation(stack.state.tcp_position)
-        timings.append(time.perf_counter() - started)
+        perceived = time.perf_counter()
+        timings.append(perceived - started)
         seen.append(obs)
         try:
-            goal = adapter(policy(obs), stack.goal)
+            action = np.asarray(policy(obs), dtype=float)
+            decided = time.perf_counter()
+            goal = adapter(action, stack.goal)
         except ConfigError as exc:  # a NaN or malformed action: stop, never send it
             stack.safety.trigger_stop(now, "invalid_action", str(exc))
             driver.stop()
@@ -192,19 +236,60 @@ def closed_loop(
         stack.set_goal(goal)
         if not stack.safety.cfg.dry_run:
             driver.set_gripper(adapter.gripper_closed)
+        if recorder is not None:
+            recorder.camera(now, image, camera)
+            seconds = (perceived - started, decided - perceived)
+            record = _step_record(stack, camera, builder, detections, obs, action, adapter,
+                                  status, missing, seconds)  # fmt: skip
+            recorder.step(now, record)
         try:
             for _ in range(cycles):
-                stack.cycle()
+                state = stack.cycle()
+                if recorder is not None:
+                    recorder.joint_state(driver.now(), state.q, state.qd, stack.q_sent)
         except (SafetyStop, EcdError):
             ended_by = "safety"
             break
+        finally:
+            events_recorded = _record_events(recorder, stack, events_recorded)
         if succeeded is not None and succeeded():
             success = True
             if stop_at_success:
                 ended_by = "success"
                 break
+    _record_events(recorder, stack, events_recorded)
     median_ms = 1000 * float(np.median(timings)) if timings else 0.0
     return LoopOutcome(ended_by, steps, success, median_ms, seen, list(stack.safety.events))
+
+
+def _step_record(stack, camera, builder, detections, obs, action, adapter, status, missing,
+                 seconds) -> dict:  # fmt: skip
+    """What one policy step leaves in the recording."""
+    goal = np.eye(4)
+    goal[:3, :3], goal[:3, 3] = stack.state.tcp_pose[:3, :3], stack.goal
+    return {
+        "T_base_tcp": stack.state.tcp_pose,
+        "T_base_goal": goal,
+        "T_base_cam": camera.T_base_cam,
+        "detections": [
+            {"id": i, "T_base_marker": p.T_base_marker, "reprojection_px": p.reprojection_px}
+            for i, p in detections.items()
+        ],
+        "observation": {"obs": obs, "task": builder.scene.name, "status": status,
+                        "missing": missing},
+        "action": {"action": action, "gripper_closed": adapter.gripper_closed,
+                   "goal": stack.goal},
+        "timing": {"perception_ms": 1000 * seconds[0], "policy_ms": 1000 * seconds[1]},
+    }  # fmt: skip
+
+
+def _record_events(recorder: EpisodeRecorder | None, stack: ControlStack, done: int) -> int:
+    """Safety events since the last call go to the recording; returns how many are recorded."""
+    events = stack.safety.events
+    if recorder is not None:
+        for event in events[done:]:
+            recorder.event(event.time, event.rule, event.action, event.detail)
+    return len(events)
 
 
 def metaworld_success(
@@ -262,16 +347,21 @@ def ur5e_sim_table(
     max_steps: int = 200,
     policy_hz: float = 10.0,
     on_episode: Callable[[dict], None] | None = None,
+    record_dir: Path | None = None,
+    policy_info: dict | None = None,
 ) -> dict:
     """Table IV's two cells for one task: the policy's success on the simulated UR5e (full
     pipeline, one episode per seed) and, with `compare`, in Meta-World on the same seeds."""
     deployment = SimDeployment(
-        task, policy, max_steps=max_steps, policy_hz=policy_hz, calibration=camera
-    )
+        task, policy, max_steps=max_steps, policy_hz=policy_hz, calibration=camera,
+        record_dir=record_dir, policy_info=policy_info or {},
+    )  # fmt: skip
     rows = []
     try:
         for seed in seeds:
             rows.append(episode_row(deployment.run_episode(seed)))
+            if record_dir is not None:
+                rows[-1]["recording"] = str(deployment.recording_path(seed))
             if on_episode is not None:
                 on_episode(rows[-1])
     finally:
@@ -306,17 +396,48 @@ class HardwareDeployment:
     live: bool = False
     max_steps: int = 200
     policy_hz: float = 10.0
+    record_path: Path | None = None
+    policy_info: dict = field(default_factory=dict)
 
     def run_episode(self) -> LoopOutcome:
         from ecd_robot.robot.safety import SafetyConfig
 
         scene = task_scene(self.task)
         detector = MarkerDetector(scene.marker_sides(), scene.marker_normals())
-        with self.driver:
-            safety = SafetyLayer(SafetyConfig(dry_run=not self.live))
-            stack = ControlStack(self.driver, safety, ControlConfig(policy_hz=self.policy_hz))
-            stack.start()
-            return closed_loop(
-                stack, self.camera.read, self.calibration, detector, ObservationBuilder(scene),
-                self.policy, self.max_steps, self.policy_hz,
-            )  # fmt: skip
+        recorder = None
+        if self.record_path is not None:
+            info = {
+                "task": self.task, "robot": "ur5e", "live": self.live,
+                "policy_hz": self.policy_hz, "max_steps": self.max_steps, **self.policy_info,
+            }  # fmt: skip
+            recorder = EpisodeRecorder(self.record_path, {EPISODE_METADATA: info})
+        outcome: LoopOutcome | None = None
+        try:
+            with self.driver:
+                safety = SafetyLayer(SafetyConfig(dry_run=not self.live))
+                stack = ControlStack(self.driver, safety, ControlConfig(policy_hz=self.policy_hz))
+                stack.start()
+                outcome = closed_loop(
+                    stack, self.camera.read, self.calibration, detector, ObservationBuilder(scene),
+                    self.policy, self.max_steps, self.policy_hz, recorder=recorder,
+                )  # fmt: skip
+        finally:
+            if recorder is not None:
+                recorder.close(outcome_metadata(outcome))
+        return outcome
+
+
+def describe_policy(policy: str) -> dict[str, str]:
+    """What recordings say of a policy: 'scripted', or a checkpoint's path and SHA-256."""
+    if policy == "scripted":
+        return {"policy": "scripted (Meta-World's expert)"}
+    import hashlib
+
+    path = Path(policy)
+    checkpoint = path / "policy.pt" if path.is_dir() else path
+    digest = hashlib.sha256(checkpoint.read_bytes()).hexdigest() if checkpoint.is_file() else ""
+    return {"policy": str(checkpoint), "policy_sha256": digest}
+
+
+def default_record_dir(task: str) -> Path:
+    return Path("recordings") / f"{time.strftime('%Y%m%d-%H%M%S')}-{task}"

@@ -131,19 +131,25 @@ def real_setup(tmp_path, monkeypatch):
 def test_hardware_deploy_is_a_dry_run_unless_live(real_setup, tmp_path):
     robot, base = real_setup
     out = tmp_path / "dry.json"
-    result = runner.invoke(app, [*base, "--json", str(out)])
+    result = runner.invoke(app, [*base, "--json", str(out), "--record-dir", str(tmp_path / "rec")])
     assert result.exit_code == 0, result.output
     assert "dry run" in result.output
     [episode] = json.loads(out.read_text())["episodes"]
     assert episode["steps"] == 5 and episode["ended_by"] == "steps" and episode["perception_ms"] > 0
     assert robot.names("control.__init__") and not robot.names("control.servoJ")  # nothing sent
-    live = runner.invoke(app, [*base, "--live", "--yes"])
+    from ecd_robot.recording.reader import load_episode
+
+    recorded = load_episode(episode["recording"])
+    assert recorded.episode_info["live"] is False and recorded.image_count == 5
+    assert recorded.joint_positions()[1].shape[0] == 5 * 50  # every servo cycle
+    live = runner.invoke(app, [*base, "--live", "--yes", "--no-record"])
     assert live.exit_code == 0, live.output
     assert robot.names("control.servoJ")  # the expert's first steps, streamed to the arm
 
 
 def test_hardware_deploy_refuses_what_it_cannot_run(real_setup, tmp_path):
     _, base = real_setup
+    base = [*base, "--no-record"]
     no_ip = [a for a in base if a not in ("--robot-ip", "192.168.1.10")]
     result = runner.invoke(app, no_ip)
     assert result.exit_code == 1 and "--robot-ip" in result.output

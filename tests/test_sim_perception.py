@@ -162,12 +162,18 @@ def test_deploy_cli_refuses_without_calibration_and_runs_a_short_episode(tmp_pat
     assert unknown.exit_code == 1 and "push-wall-v3" in unknown.output
     out = tmp_path / "deploy.json"
     ran = runner.invoke(app, [*base, "--ground-truth-calibration", "--max-steps", "15",
-                              "--json", str(out)])  # fmt: skip
+                              "--json", str(out),
+                              "--record-dir", str(tmp_path / "rec")])  # fmt: skip
     assert ran.exit_code == 0, ran.output
     import json
 
+    from ecd_robot.recording.reader import load_episode
+
     episode = json.loads(out.read_text())["episodes"][0]
     assert episode["steps"] == 15 and episode["perception_ms"] > 0
+    recorded = load_episode(episode["recording"])  # every deployed episode is recorded
+    assert recorded.observations()[1].shape == (15, 12) and not recorded.problems
+    assert recorded.episode_info["policy"].startswith("scripted")
 
 
 def test_a_nan_action_stops_the_episode_without_moving_the_arm():

@@ -1,0 +1,1 @@
+"""Rollout recording (MCAP) and reading."""
