@@ -620,6 +620,15 @@ def tasks_cmd() -> None:
     console.print("[bold]Meta-World v3 tasks[/bold]: " + ", ".join(metaworld_task_names()))
 
 
+# Options that `deploy --hardware` and `calibrate --hardware` share.
+RobotIpOption = Annotated[
+    Optional[str], typer.Option(help="--hardware: the UR5e's IP address")  # noqa: UP045
+]
+CameraSourceOption = Annotated[
+    str, typer.Option("--camera", help="--hardware: camera index or video/image source")
+]
+
+
 @app.command()
 @handle_errors
 def deploy(
@@ -629,12 +638,8 @@ def deploy(
     hardware: Annotated[
         bool, typer.Option("--hardware", help="the real UR5e (--robot-ip) and camera (--camera)")
     ] = False,
-    robot_ip: Annotated[
-        Optional[str], typer.Option(help="--hardware: the UR5e's IP address")  # noqa: UP045
-    ] = None,
-    camera_source: Annotated[
-        str, typer.Option("--camera", help="--hardware: camera index or video/image source")
-    ] = "0",
+    robot_ip: RobotIpOption = None,
+    camera_source: CameraSourceOption = "0",
     rig: Annotated[
         str, typer.Option(help="--hardware: the camera mount its calibration was made for")
     ] = "hardware camera",
@@ -806,12 +811,8 @@ def calibrate(
     task: Annotated[str, typer.Option(help="--sim: the scene to calibrate in")] = "push-v3",
     views: Annotated[int, typer.Option(help="board views")] = 25,
     seed: Annotated[int, typer.Option(help="--sim: seed of the arm configurations")] = 0,
-    robot_ip: Annotated[
-        Optional[str], typer.Option(help="--hardware: the UR5e's IP address")  # noqa: UP045
-    ] = None,
-    camera_source: Annotated[
-        str, typer.Option("--camera", help="--hardware: camera index or video/image source")
-    ] = "0",
+    robot_ip: RobotIpOption = None,
+    camera_source: CameraSourceOption = "0",
     rig: Annotated[
         str, typer.Option(help="--hardware: words naming the camera's mount")
     ] = "hardware camera",
