@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed-stamp
 export MUJOCO_GL ?= egl
 
-.PHONY: setup demo test lint format bench clean
+.PHONY: setup demo test lint format bench clean browser
 
 $(STAMP): pyproject.toml requirements.lock
 	$(PYTHON) -m venv $(VENV)
@@ -22,7 +22,13 @@ demo: $(STAMP)
 		--eval-every 2000 --eval-episodes 5 --checkpoint-every 2000 --seed 0 \
 		--out runs/demo-$$(date +%Y%m%d-%H%M%S)
 
-test: $(STAMP)
+# The viewer's end-to-end test drives Debian's headless Chromium; install it where it is missing.
+browser:
+	@command -v chromium >/dev/null 2>&1 || command -v chromium-browser >/dev/null 2>&1 || \
+		{ echo "installing chromium for the viewer's browser test"; \
+		  apt-get update -qq && apt-get install -y -qq chromium >/dev/null; }
+
+test: $(STAMP) browser
 	$(BIN)/python -m pytest
 
 lint: $(STAMP)

@@ -891,6 +891,33 @@ def _calibrate_hardware(robot_ip: str | None, camera_source: str, views: int, ri
     return calibrate_from_views(captured, "scene_camera", rig)
 
 
+@app.command()
+@handle_errors
+def view(
+    paths: Annotated[list[Path], typer.Argument(help="recordings, their directories, or runs")],
+    port: Annotated[int, typer.Option(help="port to serve on (the next free one if taken)")] = 8080,
+    host: Annotated[str, typer.Option(help="address to listen on")] = "127.0.0.1",
+) -> None:
+    """Browse recorded episodes (and training runs' success curves) in a web viewer."""
+    from ecd_robot.viewer.app import RolloutViewer
+
+    viewer = RolloutViewer(paths, host=host, port=port)
+    if viewer.port != port and port != 0:
+        console.print(f"port {port} is taken; serving on {viewer.port} instead")
+    console.print(
+        f"ecd view: {len(viewer.recordings)} recordings, {len(viewer.runs)} runs at "
+        f"http://{host}:{viewer.port}  (Ctrl-C to stop)"
+    )
+    for path, problems in viewer.problems.items():
+        for problem in problems:
+            console.print(f"  {path}: {problem}", markup=False, highlight=False)
+    try:
+        while True:
+            time.sleep(1.0)
+    except KeyboardInterrupt:
+        viewer.close()
+
+
 # --------------------------------------------------------------------------- robot
 robot_app = typer.Typer(no_args_is_help=True, help="The UR5e model and control stack.")
 app.add_typer(robot_app, name="robot")

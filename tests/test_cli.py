@@ -149,6 +149,7 @@ def test_sigterm_checkpoints_and_resume_finishes(tmp_path):
         "tasks",
         "calibrate",
         "deploy",
+        "view",
         "robot check",
         "robot jog",
     ],

@@ -1,0 +1,1 @@
+"""The rollout viewer (`ecd view`)."""

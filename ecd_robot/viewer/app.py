@@ -1,0 +1,308 @@
+"""`ecd view`: recorded episodes (MCAP) and training runs in a Viser web viewer.
+
+Paths may be recordings, directories of them, or training run directories (their metrics.jsonl
+gives per-task success curves, like the paper's Fig. 5; recordings below them are listed too).
+The page has an episode picker, a timeline (slider, play/pause, speed), the 3-D scene, the
+camera's frame, plots of the actions and the safety events with jump-to-time.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import viser
+import viser.uplot as uplot
+from scipy.spatial.transform import Rotation
+
+from ecd_robot.errors import ConfigError
+from ecd_robot.recording import topics as T
+from ecd_robot.recording.reader import Episode, RecordingError, load_episode
+from ecd_robot.viewer.scene import EpisodeScene
+
+
+def _matrix(translation, rotation) -> np.ndarray:
+    pose = np.eye(4)
+    pose[:3, :3] = Rotation.from_quat([rotation.x, rotation.y, rotation.z, rotation.w]).as_matrix()
+    pose[:3, 3] = translation.x, translation.y, translation.z
+    return pose
+
+
+@dataclass
+class RecordedEpisode:
+    """An episode as the viewer steps through it: per policy step, what was seen and done."""
+
+    path: Path
+    episode: Episode
+    step_times: np.ndarray
+    joint_times: np.ndarray
+    joints: np.ndarray
+
+    @staticmethod
+    def load(path: Path) -> RecordedEpisode:
+        episode = load_episode(path)
+        step_times, _ = episode.observations()
+        joint_times, joints = episode.joint_positions()
+        return RecordedEpisode(path, episode, step_times, joint_times, joints)
+
+    @property
+    def task(self) -> str:
+        return str(self.episode.episode_info.get("task", ""))
+
+    @property
+    def duration(self) -> float:
+        ends = [t[-1] for t in (self.step_times, self.joint_times) if len(t)]
+        return float(max(ends, default=0.0))
+
+    def step_index(self, t: float) -> int:
+        """The last policy step at or before t."""
+        return max(0, int(np.searchsorted(self.step_times, t, side="right")) - 1)
+
+    def joints_at(self, t: float) -> np.ndarray | None:
+        if not len(self.joint_times):
+            return None
+        i = min(len(self.joints) - 1, int(np.searchsorted(self.joint_times, t)))
+        return self.joints[i]
+
+    def step_at(self, index: int) -> dict:
+        topics = self.episode.topics
+        step: dict = {"markers": {}}
+        for topic, key in ((T.OBSERVATION, "observation"), (T.ACTION, "action")):
+            data = topics.get(topic)
+            if data is not None and index < len(data.messages):
+                step[key] = data.messages[index]
+        if "observation" in step:
+            step["obs"] = np.array(step["observation"]["obs"])
+        if "action" in step:
+            step["goal"] = np.array(step["action"].get("goal", np.zeros(3)))
+            step["gripper_closed"] = bool(step["action"]["gripper_closed"])
+        tcp = topics.get(T.TCP_POSE)
+        if tcp is not None and index < len(tcp.messages):
+            position = tcp.messages[index].pose.position
+            step["tcp"] = np.array([position.x, position.y, position.z])
+        tf = topics.get(T.TF)
+        if tf is not None and index < len(tf.messages):
+            for transform in tf.messages[index].transforms:
+                pose = _matrix(transform.translation, transform.rotation)
+                if transform.child_frame_id.startswith("marker_"):
+                    step["markers"][int(transform.child_frame_id[7:])] = pose
+                elif transform.child_frame_id == T.CAMERA_FRAME:
+                    step["T_base_cam"] = pose
+        return step
+
+    def camera_fov(self) -> float:
+        calibration = self.episode.topics.get(T.CALIBRATION)
+        if calibration is None or not calibration.messages:
+            return math.radians(40.0)
+        message = calibration.messages[0]
+        return 2 * math.atan(message.height / 2 / message.K[4])
+
+
+NO_EVENT = "(pick one to jump to it)"
+COLORS = ("#e6194b", "#3cb44b", "#4363d8", "#f58231", "#911eb4", "#42d4f4", "#f032e6",
+          "#bfef45", "#469990", "#9a6324")  # fmt: skip
+
+
+def _line_plot(server: viser.ViserServer, x: np.ndarray, ys: dict[str, np.ndarray], title: str):
+    """x against named series, plain numbers on the x axis (not uPlot's default dates)."""
+    series = [uplot.Series(label="x")] + [
+        uplot.Series(label=name, stroke=COLORS[i % len(COLORS)], width=1.5)
+        for i, name in enumerate(ys)
+    ]
+    return server.gui.add_uplot(
+        (np.asarray(x, float), *(np.asarray(y, float) for y in ys.values())), tuple(series),
+        title=title, scales={"x": uplot.Scale(time=False)}, aspect=1.5,
+    )  # fmt: skip
+
+
+def find_sources(paths: list[Path]) -> tuple[list[Path], list[Path]]:
+    """(recordings, training run directories) under the given paths, refusing unknown ones."""
+    recordings, runs = [], []
+    for path in paths:
+        if not path.exists():
+            raise ConfigError(f"no such file or directory: {path}")
+        if path.is_file():
+            if path.suffix != ".mcap":
+                raise ConfigError(f"{path} is not a recording (.mcap) or a directory")
+            recordings.append(path)
+            continue
+        if (path / "metrics.jsonl").is_file():
+            runs.append(path)
+        recordings += sorted(path.rglob("*.mcap"))
+    if not recordings and not runs:
+        raise ConfigError(f"no recordings (.mcap) or training runs (metrics.jsonl) in {paths}")
+    return recordings, runs
+
+
+def success_curves(run: Path) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """Per-task success over training steps from a run's metrics.jsonl (names: config.json)."""
+    config = run / "config.json"
+    tasks = json.loads(config.read_text()).get("tasks", []) if config.is_file() else []
+    steps, rows = [], []
+    for line in (run / "metrics.jsonl").read_text().splitlines():
+        if line.strip():
+            row = json.loads(line)
+            steps.append(row["step"])
+            rows.append(row["success"])
+    if not rows:
+        return np.zeros(0), {}
+    success = np.array(rows, float)
+    names = (
+        tasks if len(tasks) == success.shape[1] else [f"task {i}" for i in range(success.shape[1])]
+    )
+    return np.array(steps, float), {name: success[:, i] for i, name in enumerate(names)}
+
+
+class RolloutViewer:
+    def __init__(self, paths: list[Path], host: str = "127.0.0.1", port: int = 8080) -> None:
+        self.recordings, self.runs = find_sources(paths)
+        self.server = viser.ViserServer(host=host, port=port, verbose=False)
+        # Start looking at the workspace from the camera's side, a little above it.
+        self.server.initial_camera.position = (0.6, 1.4, 0.9)
+        self.server.initial_camera.look_at = (-0.15, 0.4, 0.1)
+        self.port = self.server.get_port()
+        self.requested_port = port
+        self.problems: dict[str, list[str]] = {}
+        self.current: RecordedEpisode | None = None
+        self.scene: EpisodeScene | None = None
+        self._lock = threading.RLock()
+        self._opening, self._events = False, []  # setting a slider from here calls its on_update
+        self._build_gui()
+        for run in self.runs:
+            self._add_run(run)
+        if self.recordings:
+            self.open(self.recordings[0])
+        self._playing = threading.Event()
+        self._stop = threading.Event()
+        self._player = threading.Thread(target=self._play, name="viewer-player", daemon=True)
+        self._player.start()
+
+    # -- GUI ---------------------------------------------------------------------------------
+    def _build_gui(self) -> None:
+        gui = self.server.gui
+        names = [str(p) for p in self.recordings] or ["(no recordings)"]
+        self.picker = gui.add_dropdown("episode", names, initial_value=names[0])
+        self.picker.on_update(lambda _: self.open(Path(self.picker.value)))
+        self.time = gui.add_slider("time (s)", 0.0, 1.0, 0.01, 0.0)
+        self.time.on_update(lambda _: self.show(self.time.value))
+        self.play = gui.add_checkbox("playing", False)
+        self.play.on_update(lambda _: self._set_playing(self.play.value))
+        self.speed = gui.add_slider("speed", 0.25, 4.0, 0.25, 1.0)
+        self.summary = gui.add_markdown("")
+        self.events = gui.add_dropdown("safety events", [NO_EVENT])
+        self.events.on_update(lambda _: self._jump_to_event())
+        self.image = gui.add_image(np.zeros((48, 64, 3), np.uint8), label="camera")
+        self.plot_folder = gui.add_folder("actions")
+        self._actions_plot = None
+
+    def _add_run(self, run: Path) -> None:
+        steps, curves = success_curves(run)
+        if not len(steps) or not curves:
+            self.problems[str(run)] = ["metrics.jsonl has no success rows"]
+            return
+        with self.server.gui.add_folder(f"training: {run.name}"):
+            _line_plot(self.server, steps, curves, "success per task over training steps")
+
+    # -- episodes and time ---------------------------------------------------------------------
+    def open(self, path: Path) -> None:
+        with self._lock:
+            try:
+                episode = RecordedEpisode.load(path)
+            except RecordingError as exc:
+                self.problems[str(path)] = [str(exc)]
+                self.summary.content = f"**{path.name}**: cannot open: {exc}"
+                return
+            self.problems[str(path)] = list(episode.episode.problems)
+            if self.scene is None or self.scene.task != episode.task:
+                self.server.scene.reset()
+                self.scene = EpisodeScene(self.server, episode.task)
+            self.current = episode
+            self.time.max = max(episode.duration, 0.01)
+            self.time.value = 0.0
+            outcome, info = episode.episode.outcome, episode.episode.episode_info
+            lines = [
+                f"**{path.name}**: {info.get('task', '?')}, {info.get('robot', '?')}, "
+                f"policy {info.get('policy', '?')}",
+                f"outcome: {outcome.get('ended_by', 'unknown')}, success "
+                f"{outcome.get('success', '?')}, {outcome.get('steps', '?')} steps",
+            ]
+            lines += [f"- {p}" for p in episode.episode.problems]
+            if episode.episode.image_count == 0:
+                lines.append("- this recording has no images")
+            self.summary.content = "\n\n".join(lines)
+            events = episode.episode.events()
+            self._events = events
+            self.events.options = [
+                f"{e['time']:.2f} s {e['rule']} {e['action']}" for e in events
+            ] or ["(none)"]
+            self._plot_actions(episode)
+        self.show(0.0)
+
+    def _plot_actions(self, episode: RecordedEpisode) -> None:
+        if self._actions_plot is not None:
+            self._actions_plot.remove()
+        times, actions = episode.episode.actions()
+        if not len(times):
+            self._actions_plot = None
+            return
+        with self.plot_folder:
+            names = ("dx", "dy", "dz", "grip")
+            self._actions_plot = _line_plot(
+                self.server, times, dict(zip(names, actions.T, strict=True)), "policy actions (s)"
+            )
+
+    def show(self, t: float) -> None:
+        """Pose everything as it was at time t of the current episode."""
+        with self._lock:
+            episode, scene = self.current, self.scene
+            if episode is None or scene is None:
+                return
+            index = episode.step_index(t)
+            step = episode.step_at(index) if len(episode.step_times) else {"markers": {}}
+            with self.server.atomic():
+                q = episode.joints_at(t)
+                if q is not None:
+                    scene.show_robot(q, step.get("gripper_closed", False))
+                scene.show_step(step)
+                if step.get("T_base_cam") is not None:
+                    image = (
+                        episode.episode.image(index)
+                        if index < episode.episode.image_count
+                        else None
+                    )
+                    scene.show_camera(step["T_base_cam"], image, episode.camera_fov())
+                    if image is not None:
+                        self.image.image = image[::4, ::4]
+
+    def _jump_to_event(self) -> None:
+        if self._opening:
+            return
+        for event, label in zip(self._events, self.events.options[1:], strict=False):
+            if label == self.events.value:
+                self.time.value = min(self.time.max, event["time"])
+
+    def _set_playing(self, playing: bool) -> None:
+        (self._playing.set if playing else self._playing.clear)()
+
+    def _play(self) -> None:
+        frame = 1 / 20
+        while not self._stop.is_set():
+            if not self._playing.wait(timeout=0.2):
+                continue
+            time.sleep(frame)
+            if self.current is None:
+                continue
+            t = self.time.value + frame * self.speed.value
+            if t > self.time.max:
+                t, self.play.value = self.time.max, False
+                self._playing.clear()
+            self.time.value = t  # its on_update poses the scene
+
+    def close(self) -> None:
+        self._stop.set()
+        self.server.stop()

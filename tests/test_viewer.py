@@ -1,0 +1,130 @@
+"""`ecd view`: the Viser viewer tested through its websocket (the messages a browser gets) and
+end to end in a real headless Chromium, which must draw the scene."""
+
+import shutil
+import subprocess
+import time
+from collections import Counter
+from pathlib import Path
+
+import cv2
+import msgspec
+import numpy as np
+import pytest
+import viser
+import zstandard
+from websockets.sync.client import connect
+
+from ecd_robot.deploy import SimDeployment, scripted_policy
+from ecd_robot.viewer.app import RolloutViewer
+
+ARTIFACTS = Path(__file__).resolve().parent.parent / "test-artifacts"
+RUN = Path(__file__).resolve().parent.parent / "results" / "finetune-3task"  # a real run
+
+
+@pytest.fixture(scope="module")
+def recordings(tmp_path_factory) -> Path:
+    directory = tmp_path_factory.mktemp("view")
+    deployment = SimDeployment(
+        "push-v3", scripted_policy("push-v3"), max_steps=20, record_dir=directory,
+        policy_info={"policy": "scripted"},
+    )  # fmt: skip
+    try:
+        deployment.run_episode(seed=0)
+    finally:
+        deployment.close()
+    return directory
+
+
+def messages(ws, until_replay: bool = True, seconds: float = 5.0) -> list[dict]:
+    """Decoded viser messages: [8 B length][8 B compressed length][zstd msgpack][buffers]."""
+    out, end = [], time.time() + seconds
+    while time.time() < end:
+        try:
+            frame = ws.recv(timeout=1)
+        except TimeoutError:
+            break
+        size, compressed = (int.from_bytes(frame[i : i + 8], "little") for i in (0, 8))
+        payload = zstandard.ZstdDecompressor().decompress(frame[16 : 16 + compressed], size)
+        out += msgspec.msgpack.decode(payload)["messages"]
+        if until_replay and any(m["type"] == "ReplayDoneMessage" for m in out):
+            break
+    return out
+
+
+def client(viewer: RolloutViewer):
+    return connect(f"ws://127.0.0.1:{viewer.port}", subprotocols=[f"viser-v{viser.__version__}"])
+
+
+def test_the_scene_and_gui_arrive_and_the_timeline_moves_the_robot(recordings):
+    viewer = RolloutViewer([recordings, RUN], port=0)
+    try:
+        with client(viewer) as ws:
+            first = messages(ws)
+            types = Counter(m["type"] for m in first)
+            assert types["MeshMessage"] >= 5 and types["BoxMessage"] >= 2  # the arm, the box
+            assert types["GuiSliderMessage"] >= 2 and types["GuiUplotMessage"] >= 2
+            assert types["CameraFrustumMessage"] == 1
+            robot = {m["name"] for m in first if str(m.get("name", "")).startswith("/robot/")}
+            assert robot
+            viewer.time.value = viewer.time.max  # the end of the episode
+            later = messages(ws, until_replay=False, seconds=2)
+        moved = [m for m in later if m["type"] == "SetPositionMessage" and m["name"] in robot]
+        assert moved  # moving the timeline moves the robot
+    finally:
+        viewer.close()
+
+
+def test_a_taken_port_gets_the_next_one_and_bad_paths_are_refused(recordings, tmp_path):
+    first = RolloutViewer([recordings], port=0)
+    try:
+        second = RolloutViewer([recordings], port=first.port)
+        try:
+            assert second.port != first.port
+        finally:
+            second.close()
+    finally:
+        first.close()
+    from ecd_robot.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="no such file"):
+        RolloutViewer([tmp_path / "nothing"], port=0)
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(ConfigError, match="no recordings"):
+        RolloutViewer([tmp_path / "empty"], port=0)
+
+
+def test_a_damaged_recording_opens_with_what_is_readable(recordings, tmp_path):
+    [good] = sorted(recordings.glob("*.mcap"))
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(good.read_bytes()[: good.stat().st_size * 2 // 3])
+    viewer = RolloutViewer([cut], port=0)
+    try:
+        assert viewer.current is not None and viewer.problems[str(cut)]
+        assert "stopped" in viewer.summary.content
+    finally:
+        viewer.close()
+
+
+def test_a_real_browser_draws_the_viewer(recordings):
+    chromium = shutil.which("chromium") or shutil.which("chromium-browser")
+    assert chromium, "the browser test needs Debian's chromium (make test installs it)"
+    viewer = RolloutViewer([recordings], port=0)
+    ARTIFACTS.mkdir(exist_ok=True)
+    shot = ARTIFACTS / "viewer.png"
+    shot.unlink(missing_ok=True)
+    try:
+        subprocess.run(
+            [chromium, "--headless", "--no-sandbox", "--use-angle=swiftshader",
+             "--enable-unsafe-swiftshader", "--window-size=1280,800",
+             "--virtual-time-budget=20000", f"--screenshot={shot}",
+             f"http://127.0.0.1:{viewer.port}"],
+            capture_output=True, timeout=180, check=True,
+        )  # fmt: skip
+    finally:
+        viewer.close()
+    image = cv2.imread(str(shot))
+    assert image is not None
+    canvas = image[200:700, 100:900]  # the 3-D view, left of the GUI panel
+    # Not blank: the arm, the grid and the workspace box give it structure and colour.
+    assert canvas.std() > 15 and len(np.unique(canvas.reshape(-1, 3), axis=0)) > 200
