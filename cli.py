@@ -784,6 +784,8 @@ def _print_episode(row: dict) -> None:
         f"goal, perception {row['perception_ms']:.1f} ms/frame"
         + (f", stops: {', '.join(row['stops'])}" if row["stops"] else "")
     )
+    if row.get("recording_dropped"):
+        console.print(f"  its recording dropped {row['recording_dropped']} messages (queue full)")
 
 
 def _print_ur5e_table(summaries: list[dict]) -> None:

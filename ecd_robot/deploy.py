@@ -21,7 +21,7 @@ from ecd_robot.errors import ConfigError, EcdError
 from ecd_robot.perception.aruco import MarkerDetector
 from ecd_robot.perception.camera import CameraModel, SimCamera, sim_camera_truth
 from ecd_robot.perception.observation import ObservationBuilder
-from ecd_robot.recording.topics import EPISODE_METADATA
+from ecd_robot.recording.topics import CALIBRATION_METADATA, EPISODE_METADATA
 from ecd_robot.recording.writer import EpisodeRecorder
 from ecd_robot.robot.action_adapter import ActionAdapter
 from ecd_robot.robot.control import ControlConfig, ControlStack, SafetyStop
@@ -97,6 +97,7 @@ class SimDeployment:
     gripper_speed: float = 0.02  # m/s per finger
     record_dir: Path | None = None  # each episode to <record_dir>/<task>-seed<NNN>.mcap
     policy_info: dict = field(default_factory=dict)  # what the recording says of the policy
+    last_recording_dropped: int = 0  # messages the last episode's recording could not keep
 
     def __post_init__(self) -> None:
         self.scene = task_scene(self.task)
@@ -118,7 +119,7 @@ class SimDeployment:
             else self.record_dir / f"{self.task}-seed{seed:03d}.mcap"
         )
 
-    def _recorder(self, seed: int, state) -> EpisodeRecorder | None:
+    def _recorder(self, seed: int, state, camera: CameraModel) -> EpisodeRecorder | None:
         path = self.recording_path(seed)
         if path is None:
             return None
@@ -128,7 +129,9 @@ class SimDeployment:
             "calibration": "ground truth" if self.calibration is None else "calibrated",
             "object_mw": state.obj, "goal_mw": state.goal, **self.policy_info,
         }  # fmt: skip
-        return EpisodeRecorder(path, {EPISODE_METADATA: info})
+        return EpisodeRecorder(
+            path, {EPISODE_METADATA: info, CALIBRATION_METADATA: camera_metadata(camera)}
+        )
 
     def camera_model(self) -> CameraModel:
         """Ground-truth calibration (simulation only): the camera exactly as simulated."""
@@ -147,7 +150,7 @@ class SimDeployment:
         camera = self.calibration if self.calibration is not None else self.camera_model()
         stack = ControlStack(self.driver, SafetyLayer(), ControlConfig(policy_hz=self.policy_hz))
         stack.start()
-        recorder = self._recorder(seed, state)
+        recorder = self._recorder(seed, state, camera)
         outcome: LoopOutcome | None = None
         try:
             outcome = closed_loop(
@@ -159,7 +162,8 @@ class SimDeployment:
         finally:  # a recording is finished even when the episode raised
             final = task_success(self.model, self.driver.data, self.scene, state)[1]
             if recorder is not None:
-                recorder.close(outcome_metadata(outcome) | {"final_distance_m": final})
+                stats = recorder.close(outcome_metadata(outcome) | {"final_distance_m": final})
+                self.last_recording_dropped = stats.dropped
         return EpisodeResult(
             self.task, seed, outcome.succeeded, outcome.steps, final, outcome.ended_by,
             outcome.events, outcome.perception_ms, outcome.observations,
@@ -174,6 +178,12 @@ class LoopOutcome:
     perception_ms: float  # median per frame: detection + observation
     observations: list[np.ndarray]
     events: list[SafetyEvent]
+
+
+def camera_metadata(camera: CameraModel) -> dict:
+    """The calibration an episode ran with, for its recording's metadata."""
+    return {"K": camera.K, "dist": camera.dist, "width": camera.width, "height": camera.height,
+            "T_base_cam": camera.T_base_cam}  # fmt: skip
 
 
 def outcome_metadata(outcome: LoopOutcome | None) -> dict:
@@ -362,6 +372,7 @@ def ur5e_sim_table(
             rows.append(episode_row(deployment.run_episode(seed)))
             if record_dir is not None:
                 rows[-1]["recording"] = str(deployment.recording_path(seed))
+                rows[-1]["recording_dropped"] = deployment.last_recording_dropped
             if on_episode is not None:
                 on_episode(rows[-1])
     finally:
@@ -410,7 +421,10 @@ class HardwareDeployment:
                 "task": self.task, "robot": "ur5e", "live": self.live,
                 "policy_hz": self.policy_hz, "max_steps": self.max_steps, **self.policy_info,
             }  # fmt: skip
-            recorder = EpisodeRecorder(self.record_path, {EPISODE_METADATA: info})
+            recorder = EpisodeRecorder(
+                self.record_path,
+                {EPISODE_METADATA: info, CALIBRATION_METADATA: camera_metadata(self.calibration)},
+            )
         outcome: LoopOutcome | None = None
         try:
             with self.driver:

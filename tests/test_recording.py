@@ -44,6 +44,8 @@ def test_round_trip_gives_back_what_the_loop_saw(recorded):
     assert episode.image_count == 12 and episode.image(3).shape == (480, 640, 3)
     assert episode.outcome["steps"] == 12 and episode.outcome["messages_dropped"] == 0
     assert episode.episode_info["task"] == "push-v3" and episode.episode_info["seed"] == 1
+    calibration = {k: json.loads(v) for k, v in episode.metadata[T.CALIBRATION_METADATA].items()}
+    assert np.array(calibration["K"]).shape == (3, 3) and calibration["width"] == 640
     rules = {e["rule"] for e in episode.events()}
     assert rules == {e.rule for e in result.events}
 

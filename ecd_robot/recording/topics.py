@@ -19,6 +19,7 @@ FORMAT_VERSION = "1.0"
 VERSION_METADATA = "ecd.format"
 OUTCOME_METADATA = "ecd.outcome"
 EPISODE_METADATA = "ecd.episode"
+CALIBRATION_METADATA = "ecd.calibration"
 
 WORLD_FRAME, BASE_FRAME = "world", "base"
 TCP_FRAME, GOAL_FRAME, CAMERA_FRAME = "tcp", "tcp_goal", "camera"
