@@ -415,7 +415,7 @@ def eval_cmd(
     ] = False,
     record: Annotated[
         Optional[Path],  # noqa: UP045
-        typer.Option(help="ur5e-sim: record every episode to MCAP in this directory"),
+        typer.Option(help="record every episode to MCAP in this directory (frames included)"),
     ] = None,
 ) -> None:
     """Evaluate a policy on its tasks and print a per-task success table: in Meta-World, or
@@ -433,8 +433,6 @@ def eval_cmd(
         cameras = (calibration, ground_truth_calibration)
         _eval_ur5e_sim(source, checkpoint, tasks, episodes, seed, cameras, out, record)
         return
-    if record is not None:
-        raise ConfigError("--record is for --robot ur5e-sim (Meta-World rollouts are not recorded)")
     if robot != "metaworld":
         raise ConfigError(f"unknown robot {robot!r}; valid: metaworld, ur5e-sim")
     if source == "scripted":
@@ -449,7 +447,7 @@ def eval_cmd(
         policy.tasks, policy.meta.obs_layout, episodes, deterministic_episodes, workers
     )
     try:
-        results = evaluator.evaluate(policy.actor, seed, indices, policy.meta)
+        results = evaluator.evaluate(policy.actor, seed, indices, policy.meta, record_dir=record)
     finally:
         evaluator.close()
     table = Table(title=f"{path} — {episodes} stochastic + {deterministic_episodes} deterministic")

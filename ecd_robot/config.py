@@ -88,6 +88,7 @@ class TrainConfig:
     eval_episodes: int = 10  # stochastic episodes per task per evaluation
     eval_deterministic_episodes: int = 1
     eval_workers: int = 2  # evaluation processes; 0 evaluates in the training process
+    record_eval: bool = False  # every evaluation episode to RUN/recordings/eval-NNN/ (slow)
     checkpoint_every: int = 100_000  # env steps; checkpoints also follow every task
     device: str = "cpu"  # cpu or cuda
     torch_threads: int = 1  # measured: one thread is fastest for the CW networks on 2 cores

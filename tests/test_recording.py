@@ -134,3 +134,23 @@ def test_a_recording_without_images_still_loads(tmp_path):
     episode = load_episode(tmp_path / "joints.mcap")
     assert episode.image_count == 0 and episode.joint_positions()[1].shape == (10, 6)
     assert not episode.problems
+
+
+def test_metaworld_evaluation_rollouts_are_recorded(tmp_path):
+    from ecd_robot.continual.evaluation import Evaluator
+    from ecd_robot.rl.networks import MultiHeadActor, NetworkSpec
+
+    actor = MultiHeadActor(NetworkSpec(12, 4, 1, hidden_size=16, hidden_layers=2))
+    evaluator = Evaluator(("window-close-v3",), "cw12", 1, 1, workers=0)
+    [result] = evaluator.evaluate(actor, seed=3, record_dir=tmp_path)
+    files = sorted(tmp_path.glob("*.mcap"))
+    assert [f.name for f in files] == [
+        "window-close-v3-deterministic-01.mcap", "window-close-v3-stochastic-00.mcap"
+    ]  # fmt: skip
+    episode = load_episode(files[1])
+    assert not episode.problems and episode.episode_info["robot"] == "metaworld"
+    _, observations = episode.observations()
+    assert observations.shape == (200, 12) and episode.image_count == 200
+    _, reward, success = episode.env_steps()
+    assert episode.outcome["success"] == bool(result.success) == bool(success.any())
+    assert episode.outcome["return"] == pytest.approx(reward.sum(), rel=1e-6)

@@ -128,3 +128,18 @@ def test_a_real_browser_draws_the_viewer(recordings):
     canvas = image[200:700, 100:900]  # the 3-D view, left of the GUI panel
     # Not blank: the arm, the grid and the workspace box give it structure and colour.
     assert canvas.std() > 15 and len(np.unique(canvas.reshape(-1, 3), axis=0)) > 200
+
+
+def test_a_metaworld_rollout_shows_its_camera_and_plots_without_a_ur5e(tmp_path):
+    from ecd_robot.continual.evaluation import Evaluator
+    from ecd_robot.rl.networks import MultiHeadActor, NetworkSpec
+
+    actor = MultiHeadActor(NetworkSpec(12, 4, 1, hidden_size=16, hidden_layers=2))
+    Evaluator(("reach-v3",), "cw12", 1, 0, workers=0).evaluate(actor, 0, record_dir=tmp_path)
+    viewer = RolloutViewer([tmp_path], port=0)
+    try:
+        assert viewer.current.is_metaworld and viewer.scene is None
+        assert "Meta-World rollout" in viewer.summary.content
+        viewer.time.value = 1.0  # moves through its frames
+    finally:
+        viewer.close()

@@ -13,12 +13,14 @@ import multiprocessing
 import signal
 from concurrent.futures import Executor, ProcessPoolExecutor
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import torch
 
 from ecd_robot.envs import ContinualWorldEnv
 from ecd_robot.policy import PolicyMeta
+from ecd_robot.recording.metaworld import RolloutRecorders
 from ecd_robot.rl.networks import MultiHeadActor, NetworkSpec
 
 
@@ -32,6 +34,7 @@ class EvalJob:
     seed: int
     obs_mean: tuple[float, ...] | None = None  # the policy's observation normalisation
     obs_std: tuple[float, ...] | None = None
+    record_dir: str | None = None  # each episode to MCAP here (`recording.metaworld`)
 
 
 @dataclass(frozen=True)
@@ -78,15 +81,19 @@ def run_job(spec: NetworkSpec, actor_state: dict[str, np.ndarray], job: EvalJob)
     head = torch.full((n,), job.task_index, dtype=torch.long)
     returns = np.zeros(n)
     alive = np.ones(n, dtype=bool)
+    recorders = None if job.record_dir is None else RolloutRecorders(job, envs)
     while alive.any():
         mu, log_std = actor(torch.from_numpy((obs - mean) / std), head)
         noise = torch.randn(mu.shape, generator=generator) * stochastic
         actions = torch.tanh(mu + log_std.exp() * noise).numpy()
         for i in np.flatnonzero(alive):
+            seen = obs[i].copy()
             step = envs[i].step(actions[i])
             obs[i] = step.obs
             returns[i] += step.reward
             alive[i] = not (step.truncated or step.terminated)
+            if recorders is not None:
+                recorders.step(i, seen, actions[i], step, done=not alive[i])
     success = np.array([env.episode_success for env in envs], dtype=float)
     ns = job.n_stochastic
     return TaskResult(
@@ -137,10 +144,12 @@ class Evaluator:
         seed: int,
         task_indices: list[int] | None = None,
         meta: PolicyMeta | None = None,
+        record_dir: Path | None = None,
     ) -> list[TaskResult]:
         """Evaluate the heads of `task_indices` (default: all) on their tasks.
 
-        `meta` supplies a loaded policy's observation normalisation (training uses none).
+        `meta` supplies a loaded policy's observation normalisation (training uses none);
+        `record_dir` records every episode to MCAP (rendered frames included: slow).
         """
         indices = list(range(len(self.tasks))) if task_indices is None else task_indices
         state = {k: v.detach().cpu().numpy().copy() for k, v in actor.state_dict().items()}
@@ -154,6 +163,7 @@ class Evaluator:
                 self.n_deterministic,
                 seed,
                 *norm,
+                None if record_dir is None else str(record_dir),
             )
             for i in indices
         ]

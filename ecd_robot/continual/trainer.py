@@ -221,7 +221,10 @@ class Trainer:
         s = self.state
         # Evaluation seeds depend on (run seed, evaluation index) only: resumption-proof.
         seed = episode_seed(self.config.seed, 7919, s.eval_index, 0)
-        results = self.evaluator.evaluate(self.sac.actor, seed)
+        record = None
+        if self.config.record_eval:
+            record = self.run_dir.path / "recordings" / f"eval-{s.eval_index:03d}"
+        results = self.evaluator.evaluate(self.sac.actor, seed, record_dir=record)
         sizes = self.method.memory_sizes()
         row: dict[str, Any] = {
             "step": s.global_step,

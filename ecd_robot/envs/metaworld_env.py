@@ -93,6 +93,11 @@ class ContinualWorldEnv:
         return self._env
 
     @property
+    def steps(self) -> int:
+        """Steps taken in the current episode."""
+        return self._steps
+
+    @property
     def episode_success(self) -> bool:
         """Whether `info["success"]` was true at any step of the current episode."""
         return self._success

@@ -61,8 +61,16 @@ class Episode:
         return data.times, np.array(xyz).reshape(-1, 3)
 
     def observations(self) -> tuple[np.ndarray, np.ndarray]:
+        """(times, observations (N, 12) or (N, 39) as the policy's layout was)."""
         data = self._topic(T.OBSERVATION)
-        return data.times, np.array([m["obs"] for m in data.messages]).reshape(-1, 12)
+        obs = [m["obs"] for m in data.messages]
+        return data.times, np.array(obs).reshape(len(obs), -1) if obs else np.zeros((0, 12))
+
+    def env_steps(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Meta-World rollouts: (times, reward, success) per step."""
+        data = self._topic(T.ENV_STEP)
+        reward = np.array([m["reward"] for m in data.messages], float)
+        return data.times, reward, np.array([m["success"] for m in data.messages], bool)
 
     def actions(self) -> tuple[np.ndarray, np.ndarray]:
         data = self._topic(T.ACTION)

@@ -46,6 +46,7 @@ ACTION = "/policy/action"
 DETECTIONS = "/perception/detections"
 SAFETY_EVENTS = "/safety/events"
 TIMING = "/loop/timing"
+ENV_STEP = "/env/step"  # Meta-World rollouts: reward and success per step
 STEP = "(policy step)"  # internal: one queue item that fans out to the step topics below
 
 
@@ -60,7 +61,7 @@ JSON_TOPICS: dict[str, tuple[str, dict]] = {
     }),
     OBSERVATION: ("ecd.Observation", {
         "type": "object",
-        "properties": {"obs": _numbers(12), "task": {"type": "string"},
+        "properties": {"obs": _numbers(), "task": {"type": "string"},  # 12 (cw12) or 39
                        "status": {"enum": ["ok", "hold"]},
                        "missing": {"type": "array", "items": {"type": "string"}}},
         "required": ["obs", "task", "status"],
@@ -85,6 +86,10 @@ JSON_TOPICS: dict[str, tuple[str, dict]] = {
                        "detail": {"type": "string"}},
         "required": ["rule", "action", "detail"],
     }),
+    ENV_STEP: ("ecd.EnvStep", {
+        "type": "object",
+        "properties": {"reward": {"type": "number"}, "success": {"type": "boolean"}},
+    }),
     TIMING: ("ecd.LoopTiming", {
         "type": "object",
         "properties": {"perception_ms": {"type": "number"}, "policy_ms": {"type": "number"},
@@ -94,7 +99,9 @@ JSON_TOPICS: dict[str, tuple[str, dict]] = {
 
 # Which field of a policy-step record goes to which JSON topic as it is (the step's
 # "detections", marker poses, go to /tf and, as positions and normals, to DETECTIONS).
-STEP_JSON_FIELDS = {OBSERVATION: "observation", ACTION: "action", TIMING: "timing"}
+STEP_JSON_FIELDS = {
+    OBSERVATION: "observation", ACTION: "action", TIMING: "timing", ENV_STEP: "env",
+}  # fmt: skip
 
 
 def version_metadata() -> dict[str, str]:

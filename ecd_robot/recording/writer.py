@@ -207,9 +207,17 @@ class EpisodeRecorder:
             self._write(T.CALIBRATION, ns, calibration.SerializeToString())
 
     def _write_step(self, ns: int, record: dict[str, Any]) -> None:
+        """A policy step: transforms and the TCP where the record has a robot (UR5e), then the
+        JSON fields it carries (a Meta-World rollout has only observation, action and env)."""
+        if record.get("T_base_tcp") is not None:
+            self._write_robot_step(ns, record)
+        for topic, key in T.STEP_JSON_FIELDS.items():
+            if key in record:
+                self._write(topic, ns, json.dumps(_jsonable(record[key])).encode())
+
+    def _write_robot_step(self, ns: int, record: dict[str, Any]) -> None:
         transforms = FrameTransforms()
-        world = np.eye(4)
-        transforms.transforms.append(_transform(T.WORLD_FRAME, T.BASE_FRAME, world, ns))
+        transforms.transforms.append(_transform(T.WORLD_FRAME, T.BASE_FRAME, np.eye(4), ns))
         for child, key in ((T.TCP_FRAME, "T_base_tcp"), (T.GOAL_FRAME, "T_base_goal"),
                            (T.CAMERA_FRAME, "T_base_cam")):  # fmt: skip
             if record.get(key) is not None:
@@ -229,9 +237,6 @@ class EpisodeRecorder:
         _timestamp(tcp.timestamp, ns)
         _pose(tcp.pose, np.array(record["T_base_tcp"]))
         self._write(T.TCP_POSE, ns, tcp.SerializeToString())
-        for topic, key in T.STEP_JSON_FIELDS.items():
-            if key in record:
-                self._write(topic, ns, json.dumps(_jsonable(record[key])).encode())
 
     # -- the end -------------------------------------------------------------------------------
     def close(self, outcome: dict[str, Any] | None = None) -> RecorderStats:

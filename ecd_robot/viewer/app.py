@@ -55,6 +55,10 @@ class RecordedEpisode:
         return str(self.episode.episode_info.get("task", ""))
 
     @property
+    def is_metaworld(self) -> bool:
+        return self.episode.episode_info.get("robot") == "metaworld"
+
+    @property
     def duration(self) -> float:
         ends = [t[-1] for t in (self.step_times, self.joint_times) if len(t)]
         return float(max(ends, default=0.0))
@@ -218,7 +222,10 @@ class RolloutViewer:
                 self.summary.content = f"**{path.name}**: cannot open: {exc}"
                 return
             self.problems[str(path)] = list(episode.episode.problems)
-            if self.scene is None or self.scene.task != episode.task:
+            if episode.is_metaworld:  # Meta-World's arm: no UR5e scene, camera and plots only
+                self.server.scene.reset()
+                self.scene = None
+            elif self.scene is None or self.scene.task != episode.task:
                 self.server.scene.reset()
                 self.scene = EpisodeScene(self.server, episode.task)
             self.current = episode
@@ -234,6 +241,8 @@ class RolloutViewer:
             lines += [f"- {p}" for p in episode.episode.problems]
             if episode.episode.image_count == 0:
                 lines.append("- this recording has no images")
+            if episode.is_metaworld:
+                lines.append("- a Meta-World rollout: its camera and plots (no UR5e scene)")
             self.summary.content = "\n\n".join(lines)
             events = episode.episode.events()
             self._events = events
@@ -250,19 +259,24 @@ class RolloutViewer:
         if not len(times):
             self._actions_plot = None
             return
+        series = dict(zip(("dx", "dy", "dz", "grip"), actions.T, strict=True))
+        env_times, reward, success = episode.episode.env_steps()
+        if len(env_times) == len(times):  # Meta-World rollouts: reward and success too
+            series |= {"reward / 10": reward / 10, "success": success.astype(float)}
         with self.plot_folder:
-            names = ("dx", "dy", "dz", "grip")
-            self._actions_plot = _line_plot(
-                self.server, times, dict(zip(names, actions.T, strict=True)), "policy actions (s)"
-            )
+            self._actions_plot = _line_plot(self.server, times, series, "policy actions (s)")
 
     def show(self, t: float) -> None:
         """Pose everything as it was at time t of the current episode."""
         with self._lock:
             episode, scene = self.current, self.scene
-            if episode is None or scene is None:
+            if episode is None:
                 return
             index = episode.step_index(t)
+            if scene is None:  # a Meta-World rollout: its frame only
+                if index < episode.episode.image_count:
+                    self.image.image = episode.episode.image(index)[::2, ::2]
+                return
             step = episode.step_at(index) if len(episode.step_times) else {"markers": {}}
             with self.server.atomic():
                 q = episode.joints_at(t)
