@@ -44,11 +44,8 @@ def assert_clean_error(result, *fragments: str) -> None:
 
 def test_train_then_eval(tmp_path):
     out = tmp_path / "run"
-    result = invoke("train", *TINY, "--out", str(out), "--record-eval")
+    result = invoke("train", *TINY, "--out", str(out))
     assert result.exit_code == 0, result.output
-    # --record-eval: every evaluation's episodes, one MCAP each, under the run.
-    recorded = sorted((out / "recordings").rglob("*.mcap"))
-    assert len(recorded) == 4 * 2 * 2  # 4 evaluations x 2 tasks x (1 stochastic + 1 det.)
     assert "average performance" in result.output
     assert (out / "summary.json").is_file() and (out / "policy.pt").is_file()
     config = json.loads((out / "config.json").read_text())

@@ -150,7 +150,7 @@ def test_metaworld_evaluation_rollouts_are_recorded(tmp_path):
     episode = load_episode(files[1])
     assert not episode.problems and episode.episode_info["robot"] == "metaworld"
     _, observations = episode.observations()
-    assert observations.shape == (200, 12) and episode.image_count == 200
+    assert observations.shape == (200, 12) and episode.image_count == 100
     _, reward, success = episode.env_steps()
     assert episode.outcome["success"] == bool(result.success) == bool(success.any())
     assert episode.outcome["return"] == pytest.approx(reward.sum(), rel=1e-6)

@@ -136,3 +136,17 @@ def test_two_trainers_never_share_a_run(tmp_path, tiny):
     run, _ = start(tmp_path, "lock", tiny)
     with run.exclusive(), pytest.raises(RunDirectoryError, match="another process"):
         Trainer(tiny, run).run()
+
+
+def test_record_eval_records_every_evaluation_episode_under_the_run(tmp_path):
+    config = tiny_config(sequence="window-close-v3", steps_per_task=400, eval_every=400,
+                         eval_deterministic_episodes=0, record_eval=True)  # fmt: skip
+    run, trainer = start(tmp_path, "rec", config)
+    trainer.run()
+    recorded = sorted((run.path / "recordings").rglob("*.mcap"))
+    from ecd_robot.recording.reader import load_episode
+
+    rows = [json.loads(line) for line in (run.path / "metrics.jsonl").read_text().splitlines()]
+    assert len(recorded) == len(rows)  # one task, one stochastic episode per evaluation
+    episode = load_episode(recorded[-1])
+    assert episode.outcome["success"] == bool(rows[-1]["success"][0])

@@ -2,7 +2,7 @@
 
 One MCAP per episode, in the same format as the UR5e's: the observation and action every step,
 Meta-World's reward and success (`/env/step`), and a frame from Meta-World's "corner" camera
-rendered every step. There is no UR5e here, so no joint, TCP or marker channels; the viewer then
+every FRAME_EVERY steps. There is no UR5e here, so no joint, TCP or marker channels; the viewer then
 shows the camera and the plots only.
 """
 
@@ -19,6 +19,10 @@ from ecd_robot.recording.writer import EpisodeRecorder
 
 FRAME_SIZE = (360, 480)  # height, width of the recorded frames
 CAMERA = "corner"
+FRAME_EVERY = 2  # env steps per frame (40 Hz of simulated time)
+# Software rendering of Meta-World's scene took 106 ms a frame with shadows and reflections,
+# 28 ms without (same look otherwise); frames are for seeing what happened, not for beauty.
+NO_SHADOWS = (mujoco.mjtRndFlag.mjRND_SHADOW, mujoco.mjtRndFlag.mjRND_REFLECTION)
 
 
 class RolloutRecorders:
@@ -44,6 +48,8 @@ class RolloutRecorders:
             self._renderers[i] = mujoco.Renderer(raw.model, *FRAME_SIZE)
         renderer = self._renderers[i]
         renderer.update_scene(raw.data, camera=CAMERA)
+        for flag in NO_SHADOWS:
+            renderer.scene.flags[flag] = False
         return renderer.render()
 
     def step(self, i: int, obs: np.ndarray, action: np.ndarray, step: Any, done: bool) -> None:
@@ -52,7 +58,8 @@ class RolloutRecorders:
             return
         t = float(self.envs[i].raw.data.time)
         self.returns[i] += step.reward
-        recorder.camera(t, self._frame(i), None)
+        if self.envs[i].steps % FRAME_EVERY == 1:  # the first step's frame, then every other
+            recorder.camera(t, self._frame(i), None)
         recorder.step(t, {
             "observation": {"obs": obs, "task": self.task, "status": "ok"},
             "action": {"action": action, "gripper_closed": bool(action[3] > 0)},
