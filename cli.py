@@ -376,6 +376,16 @@ def _eval_ur5e_sim(
     console.print(f"written: {out}")
 
 
+# Options that `eval --robot ur5e-sim` and `deploy --sim` share.
+CalibrationOption = Annotated[
+    Optional[Path],  # noqa: UP045
+    typer.Option(help="camera calibration YAML (default calibration/<task's rig>.yaml)"),
+]
+GroundTruthOption = Annotated[
+    bool, typer.Option(help="simulation only: use the simulated camera's true model")
+]
+
+
 @app.command("eval")
 @handle_errors
 def eval_cmd(
@@ -406,13 +416,8 @@ def eval_cmd(
     out: Annotated[
         Optional[Path], typer.Option(help="where to write the JSON table")  # noqa: UP045
     ] = None,
-    calibration: Annotated[
-        Optional[Path],  # noqa: UP045
-        typer.Option(help="ur5e-sim: camera calibration (default calibration/<task's rig>.yaml)"),
-    ] = None,
-    ground_truth_calibration: Annotated[
-        bool, typer.Option(help="ur5e-sim: use the simulated camera's true model")
-    ] = False,
+    calibration: CalibrationOption = None,
+    ground_truth_calibration: GroundTruthOption = False,
     record: Annotated[
         Optional[Path],  # noqa: UP045
         typer.Option(help="record every episode to MCAP in this directory (frames included)"),
@@ -651,13 +656,8 @@ def deploy(
     seed: Annotated[int, typer.Option(help="first episode seed")] = 0,
     max_steps: Annotated[int, typer.Option(help="policy steps per episode")] = 200,
     policy_hz: Annotated[float, typer.Option(help="policy rate (one Meta-World step each)")] = 10.0,
-    calibration: Annotated[
-        Optional[Path],  # noqa: UP045
-        typer.Option(help="camera calibration YAML (default calibration/<task's rig>.yaml)"),
-    ] = None,
-    ground_truth_calibration: Annotated[
-        bool, typer.Option(help="simulation only: use the simulated camera's true model")
-    ] = False,
+    calibration: CalibrationOption = None,
+    ground_truth_calibration: GroundTruthOption = False,
     compare: Annotated[bool, typer.Option(help="also run the policy in Meta-World itself")] = False,
     json_out: Annotated[
         Optional[Path],  # noqa: UP045
