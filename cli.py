@@ -918,6 +918,30 @@ def view(
         viewer.close()
 
 
+@app.command()
+@handle_errors
+def markers(
+    task: Annotated[str, typer.Option(help="scene task whose markers to print, e.g. push-v3")],
+    out: Annotated[Path, typer.Option(help="directory for the PNGs and markers.md")] = Path(
+        "markers"
+    ),
+    dpi: Annotated[int, typer.Option(help="printer resolution the PNGs are sized for")] = 300,
+) -> None:
+    """Printable ArUco markers for the real objects of a task, at true size, with where each
+    goes (object, face, position) in markers.md."""
+    from ecd_robot.sim.marker_sheet import write_marker_sheets
+
+    if dpi < 100:
+        raise ConfigError(f"--dpi must be at least 100, got {dpi}")
+    for printed in write_marker_sheets(task, out, dpi):
+        console.print(
+            f"id {printed.marker_id}: {printed.path} (square {printed.square_mm:.1f} mm) — "
+            f"{printed.where}",
+            markup=False, highlight=False,
+        )  # fmt: skip
+    console.print(f"where each goes: {out / 'markers.md'}")
+
+
 # --------------------------------------------------------------------------- robot
 robot_app = typer.Typer(no_args_is_help=True, help="The UR5e model and control stack.")
 app.add_typer(robot_app, name="robot")

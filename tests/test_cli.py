@@ -150,6 +150,7 @@ def test_sigterm_checkpoints_and_resume_finishes(tmp_path):
         "calibrate",
         "deploy",
         "view",
+        "markers",
         "robot check",
         "robot jog",
     ],
