@@ -630,6 +630,11 @@ RobotIpOption = Annotated[
 CameraSourceOption = Annotated[
     str, typer.Option("--camera", help="--hardware: camera index or video/image source")
 ]
+# A real camera's calibration is used only with the rig (words naming its mount) it was made for.
+DEFAULT_RIG = "hardware camera"
+RigOption = Annotated[
+    str, typer.Option(help="--hardware: words naming the camera's mount, as at calibration")
+]
 
 
 @app.command()
@@ -643,9 +648,7 @@ def deploy(
     ] = False,
     robot_ip: RobotIpOption = None,
     camera_source: CameraSourceOption = "0",
-    rig: Annotated[
-        str, typer.Option(help="--hardware: the camera mount its calibration was made for")
-    ] = "hardware camera",
+    rig: RigOption = DEFAULT_RIG,
     live: Annotated[
         bool, typer.Option(help="--hardware: send commands to the arm (default: dry run)")
     ] = False,
@@ -813,9 +816,7 @@ def calibrate(
     seed: Annotated[int, typer.Option(help="--sim: seed of the arm configurations")] = 0,
     robot_ip: RobotIpOption = None,
     camera_source: CameraSourceOption = "0",
-    rig: Annotated[
-        str, typer.Option(help="--hardware: words naming the camera's mount")
-    ] = "hardware camera",
+    rig: RigOption = DEFAULT_RIG,
     yes: Annotated[
         bool, typer.Option("--yes", help="--hardware: take views without prompting")
     ] = False,

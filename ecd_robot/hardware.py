@@ -10,9 +10,8 @@ from ecd_robot.drivers.rtde_driver import RtdePoseReader, RtdeUR5eDriver
 from ecd_robot.perception.camera import OpenCVCamera
 from ecd_robot.sim.scenes import IMAGE_HEIGHT, IMAGE_WIDTH
 
-# The real camera's calibration and the rig text it must match (`--rig` names another mount).
+# The real camera's calibration (`--calibration` names another file).
 HARDWARE_CALIBRATION = Path("calibration") / "hardware_camera.yaml"
-HARDWARE_RIG = "hardware camera"
 
 
 def open_driver(host: str) -> RtdeUR5eDriver:

@@ -35,3 +35,19 @@ def tiny_config(**overrides) -> TrainConfig:
 @pytest.fixture
 def tiny() -> TrainConfig:
     return tiny_config()
+
+
+def record_scripted_episode(directory, max_steps: int, seed: int):
+    """One scripted push-v3 episode through the whole simulated pipeline, recorded to MCAP in
+    `directory`; returns (its recording's path, the EpisodeResult)."""
+    from ecd_robot.deploy import SimDeployment, scripted_policy
+
+    deployment = SimDeployment(
+        "push-v3", scripted_policy("push-v3"), max_steps=max_steps, record_dir=directory,
+        policy_info={"policy": "scripted"},
+    )  # fmt: skip
+    try:
+        result = deployment.run_episode(seed=seed)
+    finally:
+        deployment.close()
+    return deployment.recording_path(seed), result

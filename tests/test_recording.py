@@ -6,9 +6,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import record_scripted_episode
 from mcap.reader import make_reader
 
-from ecd_robot.deploy import SimDeployment, scripted_policy
 from ecd_robot.recording import topics as T
 from ecd_robot.recording.reader import RecordingError, load_episode
 from ecd_robot.recording.writer import EpisodeRecorder
@@ -17,16 +17,7 @@ from ecd_robot.recording.writer import EpisodeRecorder
 @pytest.fixture(scope="module")
 def recorded(tmp_path_factory) -> tuple[Path, object]:
     """One short scripted push episode through the whole pipeline, recorded."""
-    directory = tmp_path_factory.mktemp("recordings")
-    deployment = SimDeployment(
-        "push-v3", scripted_policy("push-v3"), max_steps=12, record_dir=directory,
-        policy_info={"policy": "scripted"},
-    )  # fmt: skip
-    try:
-        result = deployment.run_episode(seed=1)
-    finally:
-        deployment.close()
-    return deployment.recording_path(1), result
+    return record_scripted_episode(tmp_path_factory.mktemp("recordings"), max_steps=12, seed=1)
 
 
 def test_round_trip_gives_back_what_the_loop_saw(recorded):

@@ -13,9 +13,9 @@ import numpy as np
 import pytest
 import viser
 import zstandard
+from conftest import record_scripted_episode
 from websockets.sync.client import connect
 
-from ecd_robot.deploy import SimDeployment, scripted_policy
 from ecd_robot.viewer.app import RolloutViewer
 
 ARTIFACTS = Path(__file__).resolve().parent.parent / "test-artifacts"
@@ -25,14 +25,7 @@ RUN = Path(__file__).resolve().parent.parent / "results" / "finetune-3task"  # a
 @pytest.fixture(scope="module")
 def recordings(tmp_path_factory) -> Path:
     directory = tmp_path_factory.mktemp("view")
-    deployment = SimDeployment(
-        "push-v3", scripted_policy("push-v3"), max_steps=20, record_dir=directory,
-        policy_info={"policy": "scripted"},
-    )  # fmt: skip
-    try:
-        deployment.run_episode(seed=0)
-    finally:
-        deployment.close()
+    record_scripted_episode(directory, max_steps=20, seed=0)
     return directory
 
 

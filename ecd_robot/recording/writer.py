@@ -42,7 +42,6 @@ JOINT_BATCH = 50  # servo cycles per hand-off to the writer thread (0.1 s at 500
 
 @dataclass
 class RecorderStats:
-    queued: int = 0
     written: int = 0
     dropped: int = 0
     dropped_by_topic: dict[str, int] = field(default_factory=dict)
@@ -147,7 +146,6 @@ class EpisodeRecorder:
             raise RuntimeError(f"recording {self.path} is closed")
         try:
             self._queue.put_nowait(item)
-            self.stats.queued += messages
         except queue.Full:
             self.stats.dropped += messages
             self.stats.dropped_by_topic[topic] = (

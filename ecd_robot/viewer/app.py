@@ -170,7 +170,6 @@ class RolloutViewer:
         self.server.initial_camera.position = (0.6, 1.4, 0.9)
         self.server.initial_camera.look_at = (-0.15, 0.4, 0.1)
         self.port = self.server.get_port()
-        self.requested_port = port
         self.problems: dict[str, list[str]] = {}
         self.current: RecordedEpisode | None = None
         self.scene: EpisodeScene | None = None
