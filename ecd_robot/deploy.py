@@ -107,7 +107,9 @@ class SimDeployment:
         self.detector = MarkerDetector(self.scene.marker_sides(), self.scene.marker_normals())
 
     def _new_driver(self) -> MujocoUR5eDriver:
-        return MujocoUR5eDriver(model=self.model, gripper_speed=self.gripper_speed)
+        return MujocoUR5eDriver(
+            model=self.model, gripper_speed=self.gripper_speed, grip_force=self.scene.grip_force
+        )
 
     def close(self) -> None:
         self.camera.close()

@@ -232,3 +232,53 @@ def test_the_gripper_closes_at_its_speed_squeezes_with_its_force_and_holds_a_mov
     start = puck_in_hand()
     stack.move_to(grasp + np.array([0.0, 0.06, 0.0]), tolerance=2e-3)
     assert np.linalg.norm(puck_in_hand() - start) < 0.003
+
+
+def _hammer_pitch_deg(driver) -> float:
+    """How far the hammer's handle (its body y axis) points up from horizontal."""
+    rotation = driver.data.xmat[driver.model.body("hammer").id].reshape(3, 3)
+    return float(np.degrees(np.arcsin(rotation[2, 1])))
+
+
+def _lift_the_hammer(grip_force: float | None) -> float:
+    """Grasp the resting hammer 4 cm behind its origin (fingertips 1 cm below the handle's axis),
+    lift it 8 cm and return how far it turned in the grip (degrees)."""
+    from ecd_robot.sim.scenes import build_scene, place, sample_task_state, task_scene
+
+    scene = task_scene("hammer-v3")
+    driver = MujocoUR5eDriver(model=build_scene("hammer-v3"), gripper_speed=0.02,
+                              grip_force=grip_force)  # fmt: skip
+    driver.connect()
+    place(driver.model, driver.data, scene, sample_task_state(scene, np.random.default_rng(0)))
+    driver.set_gripper(False)  # the home keyframe has it closed
+    for _ in range(1500):
+        driver.idle()
+    stack = ControlStack(driver, SafetyLayer())
+    stack.start()
+    origin = driver.data.body("hammer").xpos.copy()
+    grasp = origin + np.array([0.0, -0.04, 0.03])  # handle axis ~2.6 cm up; pads 4 cm below TCP
+    stack.move_to(grasp + np.array([0, 0, 0.1]), tolerance=2e-3)
+    stack.move_to(grasp, tolerance=2e-3)
+    before = _hammer_pitch_deg(driver)
+    driver.set_gripper(True)
+    for _ in range(1000):  # 2 s: contact after ~1 s, then the grip force at once
+        stack.set_goal(grasp)
+        stack.cycle()
+    stack.move_to(grasp + np.array([0, 0, 0.08]), tolerance=2e-3)
+    for _ in range(250):  # hold it up for 0.5 s
+        stack.cycle()
+    assert driver.data.body("hammer").xpos[2] > origin[2] + 0.06  # it came up with the hand
+    return abs(_hammer_pitch_deg(driver) - before)
+
+
+def test_a_hammer_held_far_from_its_head_stays_put_in_a_firm_grip_and_turns_in_a_light_one():
+    # 1.1 kg held 20 cm from its head: about 2 N m about the closing axis. The scene's 200 N
+    # squeeze (grip_force 400 on the driven finger) holds it; the default 20 N lets it droop.
+    assert _lift_the_hammer(400.0) < 3.0
+    assert _lift_the_hammer(None) > 10.0
+
+
+@pytest.mark.parametrize("force", [0.0, -5.0, float("nan")])
+def test_a_grip_force_that_is_not_a_positive_number_is_refused(force):
+    with pytest.raises(DriverError, match="grip_force"):
+        MujocoUR5eDriver(grip_force=force)

@@ -272,3 +272,16 @@ def test_the_nominal_normal_resolves_the_two_fold_pose_ambiguity_of_a_small_mark
         plain_wrong += plain[0][:3, 2] @ true_normal < np.cos(np.radians(20))
     assert picked_wrong == 0
     assert plain_wrong > 0  # without the prior, the flipped pose wins sometimes
+
+
+def test_the_policy_sees_the_hand_where_the_task_puts_meta_worlds_hand_point():
+    from ecd_robot.perception.aruco import MarkerPose
+
+    tcp = np.array([-0.1, 0.45, 0.07])
+    for task, above in (("push-v3", 0.0), ("hammer-v3", 0.008)):
+        scene = task_scene(task)
+        assert scene.hand_above_tcp == above
+        builder = ObservationBuilder(scene)
+        builder.update({i: MarkerPose(i, np.eye(4), 0.1) for i in scene.marker_sides()}, now=0.0)
+        hand = builder.observation(tcp)[0:3]
+        np.testing.assert_allclose(hand, base_to_mw(tcp) + np.array([0.0, 0.0, above]), atol=1e-6)

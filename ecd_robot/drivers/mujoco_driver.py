@@ -36,6 +36,10 @@ from ecd_robot.robot.trajectory import JointTrajectory, TrajectoryLimits
 
 # Bodies whose contacts are a collision whatever the force (the gripper may touch objects).
 ARM_BODIES = ("base", *desc.LINK_NAMES)
+# The fingers count as stalled on an object (a 2F-85's "object detected") once they are this
+# far behind their target and slower than this: the target then jumps to full overtravel.
+GRIP_STALL_LAG = 0.002  # m
+GRIP_STALL_SPEED = 0.002  # m/s
 GRIPPER_BODIES = ("gripper", "finger_left", "finger_right")
 
 
@@ -63,6 +67,7 @@ class MujocoUR5eDriver:
         realtime: bool = False,
         scene: Path | None = None,
         gripper_speed: float = 0.04,  # m/s of each finger's target (a 2F-85 spans 0.01-0.075)
+        grip_force: float | None = None,  # N on the driven finger; None: desc.GRIPPER_FORCE
     ) -> None:
         settings = settings if settings is not None else ServoSettings()
         self.settings = settings
@@ -78,6 +83,10 @@ class MujocoUR5eDriver:
         # (FINGER_TRAVEL) or past closed (the actuator's lower ctrl limit), where the force limit
         # takes over as soon as the pads touch something.
         self.gripper_speed = gripper_speed
+        grip_force = desc.GRIPPER_FORCE if grip_force is None else float(grip_force)
+        if not np.isfinite(grip_force) or grip_force <= 0:
+            raise DriverError(f"grip_force must be a positive number of newtons, got {grip_force}")
+        self.grip_force = grip_force
         substeps = settings.period / self.model.opt.timestep
         if abs(substeps - round(substeps)) > 1e-6 or round(substeps) < 1:
             raise DriverError(
@@ -90,6 +99,13 @@ class MujocoUR5eDriver:
         self._dadr = np.array([m.joint(n).dofadr[0] for n in desc.JOINT_NAMES])
         self._act = np.array([m.actuator(n).id for n in desc.ACTUATOR_NAMES])
         self._gripper_act = m.actuator("gripper").id
+        self._finger_dof = m.joint(desc.FINGER_JOINTS[0]).dofadr[0]
+        # The grip force is a setting of the gripper, as on a 2F-85: the force limit, and a
+        # position gain that the overtravel saturates (a position actuator: bias = -kp q).
+        kp = desc.grip_servo_gain(grip_force)
+        m.actuator_forcerange[self._gripper_act] = (-grip_force, grip_force)
+        m.actuator_gainprm[self._gripper_act, 0] = kp
+        m.actuator_biasprm[self._gripper_act, 1] = -kp
         self._tcp = m.site("tcp").id
         # Velocity feed-forward through the position servos: ctrl = q + (kv / kp) qd_target.
         self._ff = np.array(desc.SERVO_KV) / np.array(desc.SERVO_KP)
@@ -220,6 +236,8 @@ class MujocoUR5eDriver:
             self._finger_target += float(
                 np.clip(self._finger_goal - self._finger_target, -step, step)
             )
+            if self._gripper_closed and self._fingers_stalled():
+                self._finger_target = self._finger_goal
             self.data.ctrl[self._gripper_act] = self._finger_target
             for _ in range(self._substeps):
                 mujoco.mj_step(self.model, self.data)
@@ -303,6 +321,12 @@ class MujocoUR5eDriver:
 
     def _finger_closed_target(self) -> float:
         return float(self.model.actuator_ctrlrange[self._gripper_act, 0])
+
+    def _fingers_stalled(self) -> bool:
+        """The fingers held up by an object: behind their target and no longer moving."""
+        behind = self.finger_opening() - self._finger_target > GRIP_STALL_LAG
+        speed = abs(float(self.data.qvel[self._finger_dof]))
+        return behind and speed < GRIP_STALL_SPEED
 
     def finger_opening(self) -> float:
         """The driven finger's opening (m, 0 = closed): what a gripper reports as its position."""

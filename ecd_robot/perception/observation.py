@@ -1,10 +1,11 @@
 """The 12-D Meta-World observation from what the robot measures and the camera sees.
 
-Layout (Continual World's cw12): hand (the TCP), object 1, object 2, goal, each xyz in Meta-World
-coordinates. Objects and goal come from their markers (marker pose + marker-to-object offset),
-smoothed by an exponential filter; object 2 is zeros where the task has none, as in Meta-World.
-Each object carries several markers; each detected one votes for the object's origin (the
-marker's pose applied to the origin's fixed offset in the marker's frame, `sim.objects`).
+Layout (Continual World's cw12): hand (the TCP, or the task's `hand_above_tcp` above it),
+object 1, object 2, goal, each xyz in Meta-World coordinates. Objects and goal come from their
+markers (marker pose + marker-to-object offset), smoothed by an exponential filter; object 2 is
+zeros where the task has none, as in Meta-World. Each object carries several markers; each
+detected one votes for the object's origin (the marker's pose applied to the origin's fixed
+offset in the marker's frame, `sim.objects`).
 
 A thing not seen keeps its last position ("hold") for up to `stop_after` seconds, then the
 builder reports "stop": a policy is never fed a position older than that. Things that move
@@ -20,7 +21,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ecd_robot.perception.aruco import MarkerPose
-from ecd_robot.sim.frames import base_to_mw
+from ecd_robot.sim.frames import base_to_mw, hand_point_mw
 from ecd_robot.sim.scenes import TaskScene
 
 
@@ -86,4 +87,5 @@ class ObservationBuilder:
         obj1 = base_to_mw(objects[0])
         obj2 = base_to_mw(objects[1]) if len(objects) > 1 else np.zeros(3)
         goal = base_to_mw(self.tracks["goal"].position) - np.array(self.scene.goal_marker_offset_mw)
-        return np.concatenate([base_to_mw(tcp_base), obj1, obj2, goal]).astype(np.float32)
+        hand = hand_point_mw(tcp_base, self.scene.hand_above_tcp)
+        return np.concatenate([hand, obj1, obj2, goal]).astype(np.float32)

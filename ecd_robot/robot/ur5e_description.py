@@ -85,14 +85,20 @@ FINGER_MASS = 0.05
 FINGER_TRAVEL = 0.04
 # Like an adaptive gripper's own controller (Robotiq 2F-85: speed 20-150 mm/s, force 20-235 N),
 # the fingers' position target moves at a set speed; "closed" aims GRIP_OVERTRAVEL past full
-# closure, so once the pads touch an object the servo (kp * overtravel > force limit) squeezes it
-# with the full GRIPPER_FORCE instead of a force that depends on the object's width.
-GRIPPER_KP = 4000.0
+# closure, and once an object stalls the fingers the target jumps there (the driver), so the
+# servo (kp * overtravel > force limit) squeezes with the full grip force at once instead of a
+# force that depends on the object's width.
+GRIPPER_KP = 4000.0  # at least; raised with the grip force (`grip_servo_gain`)
 GRIPPER_FORCE = 40.0  # N on the driven finger; the coupled pair holds an object with half each
 GRIP_OVERTRAVEL = 0.02
-# m along tool z from tool0 to the centre of the finger pads, 40 mm above the fingertips: the
-# point Meta-World reports as its hand (its pads reach 45 mm below it), so grasps transfer
+# m along tool z from tool0 to the centre of the finger pads, 40 mm above the fingertips
 TCP_OFFSET = 0.11
+
+
+def grip_servo_gain(force: float) -> float:
+    """The finger servo's kp for a grip force: the overtravel alone saturates it twice over."""
+    return max(GRIPPER_KP, 2.0 * force / GRIP_OVERTRAVEL)
+
 
 # Home: tool pointing straight down over the workspace (Menagerie's home keyframe).
 HOME_Q = (-math.pi / 2, -math.pi / 2, math.pi / 2, -math.pi / 2, -math.pi / 2, 0.0)
@@ -203,8 +209,8 @@ def _quat_wxyz(rotation: np.ndarray) -> tuple[float, float, float, float]:
     return w, x, y, z
 
 
-def _mjcf_geom(geom: Geom, name: str, visual: bool) -> str:
-    cls = "visual" if visual else "collision"
+def _mjcf_geom(geom: Geom, name: str, visual: bool, collision_class: str = "collision") -> str:
+    cls = "visual" if visual else collision_class
     color = f' rgba="{geom.rgba}"' if visual else ""
     where = f'fromto="{_fmt(geom.fromto)}"' if geom.fromto else f'pos="{_fmt(geom.pos)}"'
     named = "" if visual else f' name="{name}"'
@@ -213,10 +219,13 @@ def _mjcf_geom(geom: Geom, name: str, visual: bool) -> str:
     )
 
 
-def _mjcf_body_geoms(geoms, prefix: str, indent: str) -> list[str]:
+def _mjcf_body_geoms(
+    geoms, prefix: str, indent: str, collision_class: str = "collision"
+) -> list[str]:
     lines = []
     for k, geom in enumerate(geoms):
-        lines.append(indent + _mjcf_geom(geom, f"{prefix}_collision_{k}", visual=False))
+        name = f"{prefix}_collision_{k}"
+        lines.append(indent + _mjcf_geom(geom, name, visual=False, collision_class=collision_class))
         lines.append(indent + _mjcf_geom(geom, "", visual=True))
     return lines
 
@@ -240,7 +249,7 @@ def _mjcf_gripper(indent: str) -> list[str]:
             f'{i2}  <joint name="{joint}" class="finger" axis="{sign} 0 0"/>',
             f'{i2}  <inertial pos="{_fmt(box.pos)}" mass="{FINGER_MASS}" '
             f'diaginertia="1e-5 1e-5 1e-5"/>',
-            *_mjcf_body_geoms((box,), f"finger_{side}", i2 + "  "),
+            *_mjcf_body_geoms((box,), f"finger_{side}", i2 + "  ", collision_class="pad"),
             f"{i2}</body>",
         ]
     lines.append(f"{indent}</body>")
@@ -254,8 +263,11 @@ def build_mjcf() -> str:
         '<mujoco model="ur5e">',
         '  <compiler angle="radian" autolimits="true"/>',
         # Elliptic friction cones with impratio 10 make friction stiff: with MuJoCo's default
-        # (pyramidal, 1) a grasped puck crept 1 cm out of a 40 N grip in a 4 cm move.
-        '  <option timestep="0.002" integrator="implicitfast" cone="elliptic" impratio="10"/>',
+        # (pyramidal, 1) a grasped puck crept 1 cm out of a 40 N grip in a 4 cm move. Soft
+        # friction still creeps under a steady load: a hammer held 20 cm from its head turned
+        # 23 degrees in a 200 N grip. The noslip pass removes that creep.
+        '  <option timestep="0.002" integrator="implicitfast" cone="elliptic" impratio="10" '
+        'noslip_iterations="5"/>',
         "  <default>",
         '    <default class="ur5e">',
         '      <joint axis="0 0 1" actuatorgravcomp="true"/>',
@@ -264,6 +276,11 @@ def build_mjcf() -> str:
         # contype 2 / conaffinity 1: the arm touches the scene (contype 1) but never itself.
         '      <default class="collision">',
         '        <geom group="3" contype="2" conaffinity="1" rgba="1 0.5 0 0.3"/>',
+        # Finger pads: stiff contacts (the shortest time constant the 2 ms step allows) that win
+        # the solref mix against any object's. With MuJoCo's default (0.02 s) a 100 N squeeze
+        # sank the pads 13 mm into a hammer's handle. (Friction 2, Meta-World's pads', held the
+        # hammer at a lower force but gripped the puck before the expert's hand was down.)
+        '        <default class="pad"><geom solref="0.004 1" solmix="1000"/></default>',
         "      </default>",
         '      <default class="finger">',
         f'        <joint type="slide" range="0 {FINGER_TRAVEL}" damping="5" armature="0.01"/>',
@@ -308,7 +325,8 @@ def build_mjcf() -> str:
             f'forcerange="{_fmt((-JOINT_TORQUE_LIMIT[i], JOINT_TORQUE_LIMIT[i]))}"/>'
         )
     lines.append(
-        f'    <position name="gripper" joint="{FINGER_JOINTS[0]}" kp="{GRIPPER_KP}" kv="40" '
+        f'    <position name="gripper" joint="{FINGER_JOINTS[0]}" '
+        f'kp="{grip_servo_gain(GRIPPER_FORCE):g}" kv="40" '
         f'ctrlrange="{_fmt((-GRIP_OVERTRAVEL, FINGER_TRAVEL))}" '
         f'forcerange="{_fmt((-GRIPPER_FORCE, GRIPPER_FORCE))}"/>'
     )

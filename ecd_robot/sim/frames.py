@@ -30,6 +30,12 @@ def base_to_mw(p_base: np.ndarray) -> np.ndarray:
     return (np.asarray(p_base, float) - T_BASE_MW_TRANSLATION) @ R_BASE_MW
 
 
+def hand_point_mw(tcp_base: np.ndarray, above_tcp: float = 0.0) -> np.ndarray:
+    """Meta-World's hand position for our TCP (base frame, tool pointing down): the point on our
+    gripper that stands for the Sawyer's hand, `above_tcp` metres above the TCP."""
+    return base_to_mw(tcp_base) + np.array([0.0, 0.0, above_tcp])
+
+
 def vector_mw_to_base(v_mw: np.ndarray) -> np.ndarray:
     """A displacement (no translation), e.g. a policy's position delta."""
     return np.asarray(v_mw, float) @ R_BASE_MW.T

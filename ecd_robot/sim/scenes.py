@@ -108,6 +108,13 @@ class TaskScene:
     goal_marker_surface_z: float = 0.0
     goal_surface_z: float = 0.0  # Meta-World z of what an object at the goal rests on
     camera: CameraRig = TABLE_CAMERA
+    # The gripper's force setting for this task's object (N on the driven finger, half of it on
+    # each side of the object); None: the gripper's default (`GRIPPER_FORCE`). A real gripper
+    # is set per object the same way.
+    grip_force: float | None = None
+    # Where Meta-World's hand point lies on our gripper for this task: this far above the TCP
+    # (the tool points down in every task); the policy sees the hand there. 0: at the TCP.
+    hand_above_tcp: float = 0.0
 
     def marker_sides(self) -> dict[int, float]:
         """Every marker's black-square side (m), goal included: what the detector looks for."""
@@ -182,13 +189,24 @@ TASKS: dict[str, TaskScene] = {
         goal_marker_offset_mw=(0.0, -0.16, -0.3), goal_surface_z=0.25,
     ),
     # The goal is fixed (Meta-World's goal site, on the nail box's front); success is the nail
-    # driven in by more than 9 cm. Its marker lies on the box's top.
+    # driven in by more than 9 cm. Its marker lies on the box's top. Two settings of the grasp
+    # (traced in results/deploy-sim/README.md):
+    # - grip force: the 1.1 kg hammer is held 20 cm from its head (2 N m about the fingers'
+    #   closing axis); the default 20 N squeeze let it turn in the grip, 200 N (a 2F-85 gives
+    #   20-235 N) holds it. Lighter objects keep the default: a 100 N grip pressed the puck into
+    #   the table past the 150 N stop.
+    # - hand point 8 mm above the TCP: Meta-World's expert stops its descent 5 cm above its grasp
+    #   target and relies on the Sawyer closing about 11 mm lower still (its pads reach 45 mm
+    #   below its hand point; its hand overshoots the mocap target by 6 mm). Our arm tracks its
+    #   goal within 1 mm and our pads end 40 mm below the TCP, so our fingers closed at the
+    #   handle's axis and pushed it away. For the puck the same offset kept the expert's hand
+    #   "too high" at the workspace floor, so the other tasks keep the hand at the TCP.
     "hammer-v3": TaskScene(
         "hammer-v3", (hammer(), nail()), (-0.1, 0.4, 0.0), (0.1, 0.5, 0.0), (0.24, 0.74, 0.11),
         (0.24, 0.74, 0.11), success_radius=0.0, min_goal_distance=0.0,
         success_joint="nail_joint", success_joint_min=0.09, statics=_nail_box(),
         goal_marker_offset_mw=(0.0, 0.11, 0.11), goal_marker_surface_z=0.22, goal_plate=0.07,
-        camera=HAMMER_CAMERA,
+        camera=HAMMER_CAMERA, grip_force=400.0, hand_above_tcp=0.008,
     ),
 }  # fmt: skip
 
