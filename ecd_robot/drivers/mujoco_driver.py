@@ -80,8 +80,9 @@ class MujocoUR5eDriver:
         if gripper_speed <= 0:
             raise DriverError(f"gripper_speed must be positive, got {gripper_speed} m/s")
         # The gripper's own controller: the finger target moves at `gripper_speed` toward open
-        # (FINGER_TRAVEL) or past closed (the actuator's lower ctrl limit), where the force limit
-        # takes over as soon as the pads touch something.
+        # (FINGER_TRAVEL) or past closed (the actuator's lower ctrl limit); once an object stalls
+        # the fingers it jumps there, and the force limit, `grip_force`, takes over. The force
+        # is written into `model` (its gripper actuator), so every driver on a model shares it.
         self.gripper_speed = gripper_speed
         grip_force = desc.GRIPPER_FORCE if grip_force is None else float(grip_force)
         if not np.isfinite(grip_force) or grip_force <= 0:
