@@ -87,7 +87,6 @@ class MujocoUR5eDriver:
         grip_force = desc.GRIPPER_FORCE if grip_force is None else float(grip_force)
         if not np.isfinite(grip_force) or grip_force <= 0:
             raise DriverError(f"grip_force must be a positive number of newtons, got {grip_force}")
-        self.grip_force = grip_force
         substeps = settings.period / self.model.opt.timestep
         if abs(substeps - round(substeps)) > 1e-6 or round(substeps) < 1:
             raise DriverError(
@@ -100,6 +99,8 @@ class MujocoUR5eDriver:
         self._dadr = np.array([m.joint(n).dofadr[0] for n in desc.JOINT_NAMES])
         self._act = np.array([m.actuator(n).id for n in desc.ACTUATOR_NAMES])
         self._gripper_act = m.actuator("gripper").id
+        # The driven finger's addresses: the stall check reads them every servo period.
+        self._finger_qadr = m.joint(desc.FINGER_JOINTS[0]).qposadr[0]
         self._finger_dof = m.joint(desc.FINGER_JOINTS[0]).dofadr[0]
         # The grip force is a setting of the gripper, as on a 2F-85: the force limit, and a
         # position gain that the overtravel saturates (a position actuator: bias = -kp q).
@@ -331,7 +332,7 @@ class MujocoUR5eDriver:
 
     def finger_opening(self) -> float:
         """The driven finger's opening (m, 0 = closed): what a gripper reports as its position."""
-        return float(self.data.qpos[self.model.joint(desc.FINGER_JOINTS[0]).qposadr[0]])
+        return float(self.data.qpos[self._finger_qadr])
 
     def stop(self) -> None:
         """Like servoStop: hold the current position with zero velocity."""
