@@ -482,6 +482,149 @@ def eval_cmd(
     console.print(f"written: {out}")
 
 
+# --------------------------------------------------------------------------- sweep
+def _sweep_table(plans: list, rows: dict, states: dict) -> Table:
+    from ecd_robot.envs import resolve_sequence
+
+    table = Table(title="sweep", title_justify="left")
+    for column in ("run", "state", "task", "step", "steps/s", "mean success"):
+        table.add_column(column, justify="left" if column in ("run", "state") else "right")
+    total = done = 0
+    for plan in plans:
+        name = plan.run.name
+        steps = plan.run.config.steps_per_task * len(resolve_sequence(plan.run.config.sequence))
+        row = rows.get(name, {})
+        state = states.get(name, plan.status)
+        step = steps if state == "finished" else row.get("global_step", 0)
+        total += steps
+        done += step
+        success = row.get("mean_success")
+        table.add_row(
+            name,
+            state,
+            row.get("task", "—"),
+            f"{step:,}/{steps:,}",
+            f"{row['steps_per_s']:.0f}" if "steps_per_s" in row else "—",
+            "—" if success is None else f"{success:.2f}",
+        )
+    table.caption = f"all runs: {done:,}/{total:,} env steps ({100 * done / max(total, 1):.1f}%)"
+    return table
+
+
+@app.command()
+@handle_errors
+def sweep(
+    spec_file: Annotated[
+        Optional[str],  # noqa: UP045
+        typer.Argument(help="sweep YAML file, or a preset (cw10-references)"),
+    ] = None,
+    out: Annotated[
+        Optional[Path],  # noqa: UP045
+        typer.Option(help="sweep directory (default: the file's `out`, else runs/sweeps/NAME)"),
+    ] = None,
+    grid: Annotated[
+        Optional[list[str]],  # noqa: UP045
+        typer.Option(help="FIELD=V1,V2,…: one grid axis; repeatable (adds to the file's grid)"),
+    ] = None,
+    set_field: Annotated[
+        Optional[list[str]],  # noqa: UP045
+        typer.Option("--set", help="FIELD=VALUE for every run; repeatable (over the file's base)"),
+    ] = None,
+    name: Annotated[
+        Optional[str], typer.Option(help="sweep name (without a file)")  # noqa: UP045
+    ] = None,
+    address: Annotated[
+        Optional[str],  # noqa: UP045
+        typer.Option(help="an existing Ray cluster (HOST:PORT or ray://HOST:PORT); default local"),
+    ] = None,
+    cpus_per_run: Annotated[
+        Optional[float], typer.Option(help="CPUs Ray reserves per run")  # noqa: UP045
+    ] = None,
+    gpus_per_run: Annotated[
+        Optional[float], typer.Option(help="GPUs Ray reserves per run")  # noqa: UP045
+    ] = None,
+    max_concurrent: Annotated[
+        Optional[int], typer.Option(help="runs training at once (default: as resources allow)")  # noqa: UP045
+    ] = None,
+    num_cpus: Annotated[
+        Optional[int], typer.Option(help="local Ray only: CPUs it may use (default: all)")  # noqa: UP045
+    ] = None,
+    dry_run: Annotated[bool, typer.Option(help="print the plan, start nothing")] = False,
+) -> None:
+    """Run a grid of training runs on Ray; running it again resumes it."""
+    from ecd_robot.experiments.sweep import (
+        check_address,
+        plan_sweep,
+        run_sweep,
+        write_sweep_record,
+    )
+    from ecd_robot.experiments.sweep_spec import (
+        Resources,
+        expand,
+        load_spec,
+        spec_from_flags,
+    )
+
+    if spec_file is None and not grid and not set_field:
+        raise ConfigError("give a sweep file (or preset), or --grid/--set flags")
+    if spec_file is not None:
+        spec = load_spec(Path(spec_file))
+        extra = spec_from_flags(spec.name, spec.base, grid or [], set_field or [])
+        spec.base, spec.grid = extra.base, {**spec.grid, **extra.grid}
+    else:
+        spec = spec_from_flags(name or "sweep", {}, grid or [], set_field or [])
+    if name is not None:
+        spec.name = name
+    spec.resources = Resources(
+        cpus=spec.resources.cpus if cpus_per_run is None else cpus_per_run,
+        gpus=spec.resources.gpus if gpus_per_run is None else gpus_per_run,
+    )
+    spec.resources.validate()
+    if max_concurrent is not None:
+        if max_concurrent < 1:
+            raise ConfigError(f"--max-concurrent must be positive, got {max_concurrent}")
+        spec.max_concurrent = max_concurrent
+    if address is not None:
+        check_address(address)  # before anything is written or started
+    out = (out or Path(spec.out or Path("runs") / "sweeps" / spec.name)).resolve()
+    runs = expand(spec)
+    plans = plan_sweep(spec, runs, out)
+    counts = {s: sum(p.status == s for p in plans) for s in ("finished", "resume", "new")}
+    console.print(
+        f"sweep {spec.name}: {len(plans)} runs in {out} — {counts['new']} new, "
+        f"{counts['resume']} to resume, {counts['finished']} finished"
+    )
+    if dry_run:
+        for plan in plans:
+            console.print(f"  {plan.status:>8}  {plan.run.name}", highlight=False)
+        return
+    write_sweep_record(spec, plans, out)
+    from rich.live import Live
+
+    init = {} if address is not None or num_cpus is None else {"num_cpus": num_cpus}
+    with Live(_sweep_table(plans, {}, {}), console=console, refresh_per_second=1) as live:
+        outcome = run_sweep(
+            spec,
+            plans,
+            address,
+            on_progress=lambda rows, states: live.update(_sweep_table(plans, rows, states)),
+            ray_init_kwargs=init,
+        )
+    console.print()
+    console.print(
+        f"finished {len(outcome.finished)}, already done {len(outcome.skipped)}, "
+        f"interrupted {len(outcome.interrupted)}, failed {len(outcome.failed)}"
+    )
+    for run_name, error in outcome.failed.items():
+        err_console.print(f"[red]failed[/red] {run_name}: {escape(error)}", highlight=False)
+    if outcome.interrupted:
+        err_console.print("[yellow]interrupted; run the same command again to resume[/yellow]")
+        raise typer.Exit(130)
+    if outcome.failed:
+        raise typer.Exit(1)
+    console.print(f"report it with: ecd report {out} --out {out / 'report'}")
+
+
 # --------------------------------------------------------------------------- summary / tasks
 @app.command()
 @handle_errors

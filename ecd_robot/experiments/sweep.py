@@ -1,0 +1,283 @@
+"""Running a sweep: plan (what is finished, what resumes, what is new), then train on Ray.
+
+The sweep directory holds `sweep.json` (the spec and the config of every run) and one run
+directory per grid point under `runs/`. Running the same sweep again is its resumption:
+finished runs are skipped, interrupted ones continue from their last checkpoint (the trainer's
+own resume, so the result equals an uninterrupted run), new grid points are added. A run whose
+saved config differs from the spec's is refused, never overwritten.
+
+On a cluster (`--address`), the sweep directory must be on storage every node sees.
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import socket
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from ecd_robot.config import TrainConfig, dumps, provenance
+from ecd_robot.continual.run_dir import RunDir
+from ecd_robot.errors import ConfigError, EcdError, RunDirectoryError
+from ecd_robot.experiments.sweep_spec import PlannedRun, SweepSpec
+
+FINISHED, RESUME, NEW = "finished", "resume", "new"
+
+
+@dataclass
+class RunPlan:
+    run: PlannedRun
+    path: Path
+    status: str  # finished | resume | new
+
+
+def _differences(saved: dict[str, Any], wanted: dict[str, Any], prefix: str = "") -> list[str]:
+    out = []
+    for key in sorted(set(saved) | set(wanted)):
+        a, b = saved.get(key), wanted.get(key)
+        if isinstance(a, dict) and isinstance(b, dict):
+            out += _differences(a, b, f"{prefix}{key}.")
+        elif a != b:
+            out.append(f"{prefix}{key} {a!r} (saved) vs {b!r} (sweep)")
+    return out
+
+
+def run_status(path: Path, config: TrainConfig) -> str:
+    """finished / resume / new for one run directory; a contradicting config is an error."""
+    run = RunDir(path)
+    if not run.config_path.is_file():
+        if path.exists() and any(path.iterdir()):
+            raise RunDirectoryError(f"{path} exists but is not a run directory; move it away")
+        return NEW
+    saved = run.read_record()["config"]
+    clashes = _differences(saved, config.to_dict())
+    if clashes:
+        raise ConfigError(
+            f"run {path} was started with another config: {'; '.join(clashes)}; "
+            "restore the sweep file or use another --out"
+        )
+    if run.summary_path.is_file():
+        try:
+            if json.loads(run.summary_path.read_text()).get("finished"):
+                return FINISHED
+        except (OSError, json.JSONDecodeError):
+            pass  # a summary cut by a kill: the run resumes and rewrites it
+    return RESUME
+
+
+def plan_sweep(spec: SweepSpec, runs: list[PlannedRun], out: Path) -> list[RunPlan]:
+    """Check the sweep directory against the spec and classify every run."""
+    record_path = out / "sweep.json"
+    if record_path.is_file():
+        try:
+            record = json.loads(record_path.read_text())
+        except (OSError, json.JSONDecodeError) as exc:
+            raise RunDirectoryError(f"{record_path} is unreadable or corrupt: {exc}") from exc
+        if record.get("name") != spec.name:
+            raise ConfigError(
+                f"{out} holds sweep {record.get('name')!r}, not {spec.name!r}; use another --out"
+            )
+    elif out.exists() and any(out.iterdir()):
+        raise RunDirectoryError(f"{out} exists and is not a sweep directory; use another --out")
+    return [
+        RunPlan(run, out / "runs" / run.name, run_status(out / "runs" / run.name, run.config))
+        for run in runs
+    ]
+
+
+def write_sweep_record(spec: SweepSpec, plans: list[RunPlan], out: Path) -> None:
+    """sweep.json: the spec, every run's name, grid values and config, who launched it."""
+    out.mkdir(parents=True, exist_ok=True)
+    record_path = out / "sweep.json"
+    runs = {}
+    if record_path.is_file():
+        runs = json.loads(record_path.read_text()).get("runs", {})  # runs added earlier stay
+    for plan in plans:
+        runs[plan.run.name] = {
+            "path": f"runs/{plan.run.name}",
+            "values": plan.run.values,
+            "config": plan.run.config.to_dict(),
+        }
+    record = {"name": spec.name, "spec": spec.to_dict(), "runs": runs, **provenance()}
+    tmp = record_path.with_suffix(".tmp")
+    tmp.write_text(dumps(record))
+    tmp.replace(record_path)
+
+
+def check_address(address: str, timeout_s: float = 3.0) -> None:
+    """Fail fast, before anything starts, when nothing answers at a Ray address."""
+    target = address.removeprefix("ray://")
+    host, _, port = target.rpartition(":")
+    if not host or not port.isdigit():
+        raise ConfigError(f"Ray address {address!r} must be HOST:PORT or ray://HOST:PORT")
+    try:
+        with socket.create_connection((host, int(port)), timeout=timeout_s):
+            pass
+    except OSError as exc:
+        raise ConfigError(
+            f"no Ray cluster answers at {address} ({exc}); start one with `ray start --head` "
+            "or leave out --address for a local Ray instance. Nothing was started."
+        ) from None
+
+
+# ----------------------------------------------------------------------------- Ray side
+def train_run(path: str, config: dict[str, Any], report: Callable[[dict], None]) -> dict:
+    """Train (or resume) one run directory to its end; returns {state, summary|error}."""
+    import os
+
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    from ecd_robot.continual.trainer import Trainer, TrainingInterrupted
+
+    config_obj = TrainConfig.from_dict(config)
+    run = RunDir(Path(path))
+    last = [0.0]
+
+    def progress(p: Any) -> None:
+        now = time.monotonic()
+        if p.event == "episode" and now - last[0] < 2.0:
+            return  # throttled: the driver redraws about once a second anyway
+        last[0] = now
+        success = p.last_success
+        report(
+            {
+                "global_step": p.global_step,
+                "total_steps": p.steps_per_task * p.num_tasks,
+                "task": f"{min(p.task_index + 1, p.num_tasks)}/{p.num_tasks}",
+                "steps_per_s": round(p.steps_per_s, 1),
+                "mean_success": None if success is None else sum(success) / len(success),
+            }
+        )
+
+    try:
+        if run.config_path.is_file():
+            trainer = Trainer.resume(run, progress=progress)
+            if trainer.state.finished:
+                return {"state": FINISHED, "summary": json.loads(run.summary_path.read_text())}
+        else:
+            from ecd_robot.envs import resolve_sequence
+
+            run = RunDir.create(run.path, config_obj, resolve_sequence(config_obj.sequence))
+            trainer = Trainer(config_obj, run, progress=progress)
+        summary = trainer.run()
+        return {"state": FINISHED, "summary": summary}
+    except TrainingInterrupted as exc:
+        return {"state": "interrupted", "error": str(exc)}
+    except EcdError as exc:
+        return {"state": "failed", "error": str(exc)}
+
+
+class _ProgressBoard:
+    """A Ray actor the runs report to (works without a shared filesystem for progress)."""
+
+    def __init__(self) -> None:
+        self.rows: dict[str, dict[str, Any]] = {}
+
+    def update(self, name: str, row: dict[str, Any]) -> None:
+        self.rows[name] = row
+
+    def snapshot(self) -> dict[str, dict[str, Any]]:
+        return dict(self.rows)
+
+
+def _remote_train(board: Any, name: str, path: str, config: dict[str, Any]) -> dict:
+    return train_run(path, config, lambda row: board.update.remote(name, row))
+
+
+@dataclass
+class SweepOutcome:
+    finished: list[str]
+    skipped: list[str]
+    failed: dict[str, str]
+    interrupted: list[str]
+
+
+def run_sweep(
+    spec: SweepSpec,
+    plans: list[RunPlan],
+    address: str | None,
+    on_progress: Callable[[dict[str, dict[str, Any]], dict[str, str]], None] | None = None,
+    ray_init_kwargs: dict[str, Any] | None = None,
+) -> SweepOutcome:
+    """Train every unfinished run as a Ray task; Ctrl-C checkpoints the runs and stops."""
+    import ray
+
+    if address is not None:
+        check_address(address)
+    todo = [p for p in plans if p.status != FINISHED]
+    outcome = SweepOutcome([], [p.run.name for p in plans if p.status == FINISHED], {}, [])
+    if not todo:
+        return outcome
+    kwargs = {"include_dashboard": False, "log_to_driver": False, **(ray_init_kwargs or {})}
+    if address is not None:
+        kwargs["address"] = address
+    ray.init(**kwargs)
+    previous = _stop_on_signals()
+    try:
+        board = ray.remote(num_cpus=0)(_ProgressBoard).remote()
+        task = ray.remote(_remote_train).options(
+            num_cpus=spec.resources.cpus, num_gpus=spec.resources.gpus, max_retries=0
+        )
+        limit = spec.max_concurrent or len(todo)
+        waiting = list(todo)
+        running: dict[Any, RunPlan] = {}
+        states = {p.run.name: ("queued" if p.status == NEW else "to resume") for p in todo}
+        stopping = False
+        while waiting or running:
+            while waiting and len(running) < limit and not stopping:
+                plan = waiting.pop(0)
+                ref = task.remote(board, plan.run.name, str(plan.path), plan.run.config.to_dict())
+                running[ref] = plan
+                states[plan.run.name] = "running"
+            try:
+                done, _ = ray.wait(list(running), num_returns=1, timeout=1.0)
+                for ref in done:
+                    plan = running.pop(ref)
+                    name = plan.run.name
+                    try:
+                        result = ray.get(ref)
+                    except ray.exceptions.RayError as exc:  # a crash inside the run
+                        result = {"state": "failed", "error": str(exc).strip().splitlines()[-1]}
+                    states[name] = result["state"]
+                    if result["state"] == FINISHED:
+                        outcome.finished.append(name)
+                    elif result["state"] == "interrupted":
+                        outcome.interrupted.append(name)
+                    else:
+                        outcome.failed[name] = result["error"]
+                if on_progress is not None:
+                    on_progress(ray.get(board.snapshot.remote()), dict(states))
+            except KeyboardInterrupt:
+                if stopping:
+                    for ref in running:  # second Ctrl-C: stop now, last checkpoints stand
+                        ray.cancel(ref, force=True)
+                    outcome.interrupted += [p.run.name for p in running.values()]
+                    break
+                stopping = True
+                outcome.interrupted += [p.run.name for p in waiting]
+                waiting.clear()
+                for ref in running:  # SIGINT in each run: it finishes its episode, checkpoints
+                    ray.cancel(ref)
+        return outcome
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+        ray.shutdown()
+
+
+def _stop_on_signals() -> dict[int, Any]:
+    """Ctrl-C and SIGTERM both stop the sweep gracefully (KeyboardInterrupt in the loop)."""
+
+    def interrupt(_signum: int, _frame: Any) -> None:
+        raise KeyboardInterrupt
+
+    previous: dict[int, Any] = {}
+    try:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            previous[sig] = signal.signal(sig, interrupt)
+    except ValueError:
+        pass  # not the main thread: the caller handles stopping
+    return previous
