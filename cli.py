@@ -511,6 +511,25 @@ def _sweep_table(plans: list, rows: dict, states: dict) -> Table:
     return table
 
 
+class _SweepLog:
+    """Sweep progress for a log file (no live display): state changes and a periodic table."""
+
+    def __init__(self, plans: list, every_s: float = 60.0) -> None:
+        self.plans, self.every_s = plans, every_s
+        self.states: dict[str, str] = {}
+        self.last = time.monotonic()
+
+    def __call__(self, rows: dict, states: dict) -> None:
+        stamp = time.strftime("%H:%M:%S")
+        for name, state in states.items():
+            if self.states.get(name) != state:
+                console.print(f"{stamp} {name}: {state}", highlight=False)
+        self.states = dict(states)
+        if time.monotonic() - self.last >= self.every_s:
+            self.last = time.monotonic()
+            console.print(_sweep_table(self.plans, rows, states))
+
+
 @app.command()
 @handle_errors
 def sweep(
@@ -599,17 +618,20 @@ def sweep(
             console.print(f"  {plan.status:>8}  {plan.run.name}", highlight=False)
         return
     write_sweep_record(spec, plans, out)
-    from rich.live import Live
-
     init = {} if address is not None or num_cpus is None else {"num_cpus": num_cpus}
-    with Live(_sweep_table(plans, {}, {}), console=console, refresh_per_second=1) as live:
-        outcome = run_sweep(
-            spec,
-            plans,
-            address,
-            on_progress=lambda rows, states: live.update(_sweep_table(plans, rows, states)),
-            ray_init_kwargs=init,
-        )
+    if console.is_terminal:
+        from rich.live import Live
+
+        with Live(_sweep_table(plans, {}, {}), console=console, refresh_per_second=1) as live:
+            outcome = run_sweep(
+                spec,
+                plans,
+                address,
+                on_progress=lambda rows, states: live.update(_sweep_table(plans, rows, states)),
+                ray_init_kwargs=init,
+            )
+    else:  # a log file: one line per state change, the whole table every minute
+        outcome = run_sweep(spec, plans, address, _SweepLog(plans), ray_init_kwargs=init)
     console.print()
     console.print(
         f"finished {len(outcome.finished)}, already done {len(outcome.skipped)}, "
@@ -623,6 +645,26 @@ def sweep(
     if outcome.failed:
         raise typer.Exit(1)
     console.print(f"report it with: ecd report {out} --out {out / 'report'}")
+
+
+# --------------------------------------------------------------------------- report
+@app.command()
+@handle_errors
+def report(
+    paths: Annotated[
+        list[Path], typer.Argument(help="run directories, sweep directories, or folders of runs")
+    ],
+    out: Annotated[Path, typer.Option(help="directory for report.md, CSV tables and PNGs")],
+    title: Annotated[
+        Optional[str], typer.Option(help="the report's heading")  # noqa: UP045
+    ] = None,
+) -> None:
+    """Tables (Markdown + CSV, 90% bootstrap intervals) and figures from run directories."""
+    from ecd_robot.experiments.report import build_report
+
+    result = build_report(paths, out, title)
+    for path in result.files:
+        console.print(f"written: {path}", highlight=False)
 
 
 # --------------------------------------------------------------------------- summary / tasks

@@ -1,0 +1,246 @@
+"""Gathering run directories for a report and grouping them into variants (configs up to seed).
+
+Inputs are run directories, sweep directories (their `runs/`) or any directory holding run
+directories. Each run's metrics are recomputed from its `metrics.jsonl` with the library's
+Continual World formulas; nothing is taken from a summary but the per-task buffer sizes, which
+only the method knows.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from ecd_robot.continual import metrics
+from ecd_robot.continual.run_dir import RunDir
+from ecd_robot.errors import ConfigError, RunDirectoryError
+
+# Fields that change how a run is executed or saved, not what it learns: never a variant.
+EXECUTION_FIELDS = frozenset(
+    {"seed", "eval_workers", "checkpoint_every", "record_eval", "device", "torch_threads",
+     "sac.update_backend"}
+)  # fmt: skip
+
+
+@dataclass
+class RunResult:
+    """One run directory, with its metrics recomputed from the evaluation rows."""
+
+    path: Path
+    config: dict[str, Any]  # flattened: top-level names and section.name
+    tasks: tuple[str, ...]
+    rows: list[dict[str, Any]]
+    commit: str
+    metaworld_version: str
+    finished: bool
+    buffer_sizes: list[int | None]
+    average_success: float = math.nan
+    forgetting: float = math.nan
+    forward_transfer: float = math.nan
+    per_task_success: list[float] = field(default_factory=list)
+
+    @property
+    def seed(self) -> int:
+        return int(self.config["seed"])
+
+    @property
+    def method(self) -> str:
+        return str(self.config["method"])
+
+    @property
+    def mean_buffer_size(self) -> float:
+        kept = [n for n in self.buffer_sizes if n is not None]
+        return float(sum(kept) / len(kept)) if kept else 0.0
+
+
+def flatten(config: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for key, value in config.items():
+        if isinstance(value, dict):
+            out.update(flatten(value, f"{prefix}{key}."))
+        else:
+            out[f"{prefix}{key}"] = value
+    return out
+
+
+def _run_dirs_under(path: Path) -> list[Path]:
+    if (path / "config.json").is_file():
+        return [path]
+    if not path.is_dir():
+        raise RunDirectoryError(f"{path} does not exist or is not a directory")
+    found = sorted(p.parent for p in path.rglob("config.json") if p.parent != path)
+    # Only real run directories (with the trainer's record), never nested copies in checkpoints.
+    return [p for p in found if "checkpoints" not in p.relative_to(path).parts]
+
+
+def load_run(path: Path) -> RunResult:
+    """Read one run directory; a run that has not evaluated yet is an error naming it."""
+    run = RunDir.open(path)
+    record = run.read_record()
+    rows = run.read_metrics()
+    if not rows:
+        raise RunDirectoryError(
+            f"{path} has no evaluations yet (metrics.jsonl is missing or empty); "
+            "let it evaluate once or leave it out of the report"
+        )
+    summary: dict[str, Any] = {}
+    if run.summary_path.is_file():
+        try:
+            summary = json.loads(run.summary_path.read_text())
+        except json.JSONDecodeError:
+            summary = {}  # cut by a kill; the buffer sizes then come from the last row
+    tasks = tuple(record["tasks"])
+    sizes = rows[-1].get("kept_per_task") or summary.get("buffer_size_per_task") or []
+    return RunResult(
+        path=path,
+        config=flatten(record["config"]),
+        tasks=tasks,
+        rows=rows,
+        commit=str(record.get("git_commit", "unknown"))[:7]
+        + ("+dirty" if record.get("git_dirty") else ""),
+        metaworld_version=str(record.get("versions", {}).get("metaworld", "unknown")),
+        finished=bool(summary.get("finished")),
+        buffer_sizes=list(sizes) + [None] * (len(tasks) - len(sizes)),
+    )
+
+
+def collect_runs(paths: Sequence[Path]) -> list[RunResult]:
+    """Every run directory in or under `paths`, each listed once."""
+    if not paths:
+        raise ConfigError("give at least one run or sweep directory")
+    seen: dict[Path, RunResult] = {}
+    for path in paths:
+        dirs = _run_dirs_under(Path(path))
+        if not dirs:
+            raise RunDirectoryError(f"{path} holds no run directories (no config.json found)")
+        for d in dirs:
+            key = d.resolve()
+            if key not in seen:
+                seen[key] = load_run(d)
+    return list(seen.values())
+
+
+def split_references(runs: list[RunResult]) -> tuple[list[RunResult], list[RunResult]]:
+    """(continual runs, single-task reference runs `single:TASK`)."""
+    single = [r for r in runs if r.config["sequence"].startswith("single:")]
+    continual = [r for r in runs if not r.config["sequence"].startswith("single:")]
+    return continual, single
+
+
+def check_one_sequence(runs: list[RunResult]) -> tuple[str, ...]:
+    """The task list every run shares; runs of different sequences are refused, with who is who."""
+    by_tasks: dict[tuple[str, ...], list[RunResult]] = {}
+    for run in runs:
+        by_tasks.setdefault(run.tasks, []).append(run)
+    if len(by_tasks) == 1:
+        return next(iter(by_tasks))
+    parts = [
+        f"{','.join(tasks) if len(tasks) <= 3 else runs[0].config['sequence']} "
+        f"({len(runs)} runs, e.g. {runs[0].path})"
+        for tasks, runs in by_tasks.items()
+    ]
+    raise ConfigError(
+        "runs of different task sequences cannot share a report: "
+        + "; ".join(parts)
+        + ". Report each sequence separately"
+    )
+
+
+def score(runs: list[RunResult], references: list[RunResult]) -> None:
+    """Fill each run's Continual World metrics (forward transfer where references exist)."""
+    aucs_by_task: dict[str, list[float]] = {}
+    for ref in references:
+        steps = int(ref.config["steps_per_task"])
+        aucs_by_task.setdefault(ref.tasks[0], []).append(metrics.reference_auc(ref.rows, steps))
+    for run in runs:
+        run.average_success, run.per_task_success = metrics.average_performance(run.rows)
+        run.forgetting, _ = metrics.forgetting(run.rows, len(run.tasks))
+        if aucs_by_task:
+            ref_aucs = [
+                (sum(aucs_by_task[t]) / len(aucs_by_task[t])) if t in aucs_by_task else None
+                for t in run.tasks
+            ]
+            run.forward_transfer, _ = metrics.forward_transfer(run.rows, ref_aucs)
+
+
+@dataclass
+class Variant:
+    """Runs that share a config up to the seed (and execution-only fields)."""
+
+    key: tuple[tuple[str, Any], ...]
+    runs: list[RunResult]
+    label: str = ""
+
+    @property
+    def method(self) -> str:
+        return self.runs[0].method
+
+    @property
+    def config(self) -> dict[str, Any]:
+        return self.runs[0].config
+
+    @property
+    def seeds(self) -> list[int]:
+        return sorted(r.seed for r in self.runs)
+
+
+def group_variants(runs: list[RunResult]) -> list[Variant]:
+    """Group runs by config up to seed; label each by method plus the fields that tell it apart."""
+    groups: dict[tuple, list[RunResult]] = {}
+    for run in runs:
+        key = tuple(
+            sorted(
+                (k, repr(v))
+                for k, v in run.config.items()
+                if k not in EXECUTION_FIELDS and _matters(run.method, k)
+            )
+        )
+        groups.setdefault(key, []).append(run)
+    variants = [Variant(key, sorted(rs, key=lambda r: r.seed)) for key, rs in groups.items()]
+    differing = sorted(
+        {
+            k
+            for k in {k for v in variants for k, _ in v.key}
+            if k != "method" and len({dict(v.key).get(k) for v in variants}) > 1
+        }
+    )
+    for variant in variants:
+        shown = [
+            f"{k.rsplit('.', 1)[-1]}={variant.config.get(k)}"
+            for k in differing
+            if _matters(variant.method, k)
+        ]
+        variant.label = variant.method + (f" ({', '.join(shown)})" if shown else "")
+    return variants
+
+
+# Fields that only some methods read: shown in a label only where they change something.
+_METHOD_FIELDS = {
+    "replay.memory_size": {"pd", "pd_krr", "ecd", "coreset", "icarl"},
+    "replay.frechet_weight": {"ecd"},
+    "replay.distill_iterations": {"pd_krr", "ecd"},
+    "replay.distill_init": {"pd_krr", "ecd"},
+    "replay.agem_memory_size": {"agem"},
+    "perfect_memory_batch_size": {"perfect_memory"},
+}
+
+
+def _matters(method: str, key: str) -> bool:
+    return key not in _METHOD_FIELDS or method in _METHOD_FIELDS[key]
+
+
+# The paper's main setting: 1000 transitions per task, Fréchet weight 1.
+MAIN_SETTING = {"replay.memory_size": 1000, "replay.frechet_weight": 1.0}
+
+
+def main_variant(variants: list[Variant], method: str) -> Variant | None:
+    """The method's variant at the paper's main setting (1000 per task, Fréchet weight 1)."""
+    mine = [v for v in variants if v.method == method]
+    if len(mine) <= 1:
+        return mine[0] if mine else None
+    at_main = [v for v in mine if all(v.config.get(k, x) == x for k, x in MAIN_SETTING.items())]
+    return at_main[0] if len(at_main) == 1 else None

@@ -1,0 +1,185 @@
+"""The report's figures (PNG): Fig. 5 per-task success, average success, Fig. 6 and Fig. 7.
+
+Curves are the mean over a variant's seeds at each evaluation step (runs of one variant share
+their evaluation steps; an unfinished run shortens its variant's curve), shaded between the
+lowest and highest seed.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from ecd_robot.experiments.collect import Variant, main_variant
+
+FIG6_FIELD = "replay.memory_size"
+FIG7_FIELD = "replay.frechet_weight"
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")  # headless: never needs a display
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def curves(variant: Variant) -> tuple[np.ndarray, np.ndarray]:
+    """(steps, success[seed, evaluation, task]) over the evaluations all seeds reached."""
+    n = min(len(r.rows) for r in variant.runs)
+    steps = np.array([row["step"] for row in variant.runs[0].rows[:n]])
+    success = np.array([[row["success"] for row in r.rows[:n]] for r in variant.runs])
+    return steps, success
+
+
+def _band(ax, steps: np.ndarray, values: np.ndarray, label: str, color) -> None:
+    """Mean over seeds (axis 0) with the seeds' range shaded."""
+    ax.plot(steps, values.mean(axis=0), color=color, lw=1.4, label=label)
+    if values.shape[0] > 1:
+        ax.fill_between(steps, values.min(axis=0), values.max(axis=0), color=color, alpha=0.15)
+
+
+def _colors(n: int):
+    cmap = _plt().get_cmap("tab10")
+    return [cmap(i % 10) for i in range(n)]
+
+
+def _save(fig, path: Path) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    _plt().close(fig)
+    return path
+
+
+def plot_per_task(variants: list[Variant], tasks: Sequence[str], path: Path) -> Path:
+    """Fig. 5: one panel per task, one curve per variant, the task's window shaded."""
+    plt = _plt()
+    steps_per_task = int(variants[0].config["steps_per_task"])
+    fig, axes = plt.subplots(len(tasks), 1, figsize=(9, 1.25 * len(tasks) + 1.2), sharex=True)
+    axes = np.atleast_1d(axes)
+    for variant, color in zip(variants, _colors(len(variants)), strict=True):
+        steps, success = curves(variant)
+        for i, ax in enumerate(axes):
+            _band(ax, steps, success[:, :, i], variant.label, color)
+    for i, (ax, name) in enumerate(zip(axes, tasks, strict=True)):
+        ax.axvspan(i * steps_per_task, (i + 1) * steps_per_task, color="grey", alpha=0.1)
+        ax.set_ylim(-0.05, 1.05)
+        ax.set_ylabel(name, rotation=0, ha="right", va="center", fontsize=8)
+        ax.grid(alpha=0.3)
+    axes[-1].set_xlabel("environment steps")
+    axes[0].legend(fontsize=7, ncol=min(len(variants), 4), loc="lower left",
+                   bbox_to_anchor=(0, 1.02))  # fmt: skip
+    fig.suptitle("success of each task during continual learning (stochastic policy)", fontsize=10)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def plot_average(variants: list[Variant], path: Path, title: str) -> Path:
+    """Average success over all tasks vs training step, one curve per variant."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(8, 4))
+    for variant, color in zip(variants, _colors(len(variants)), strict=True):
+        steps, success = curves(variant)
+        _band(ax, steps, success.mean(axis=2), variant.label, color)
+    ax.set_ylim(-0.02, 1.02)
+    ax.set_xlabel("environment steps")
+    ax.set_ylabel("average success")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    ax.set_title(title, fontsize=10)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def plot_field_sweep(variants: list[Variant], field: str, path: Path, title: str) -> Path:
+    """Fig. 6/7: average-success curves per value of `field`, and the final value against it."""
+    plt = _plt()
+    ordered = sorted(variants, key=lambda v: float(v.config[field]))
+    fig, (left, right) = plt.subplots(1, 2, figsize=(11, 4), width_ratios=[2, 1])
+    values, finals, lows, highs = [], [], [], []
+    for variant, color in zip(ordered, _colors(len(ordered)), strict=True):
+        steps, success = curves(variant)
+        value = variant.config[field]
+        _band(left, steps, success.mean(axis=2), f"{field.rsplit('.', 1)[-1]}={value}", color)
+        per_seed = [r.average_success for r in variant.runs]
+        values.append(float(value))
+        finals.append(float(np.mean(per_seed)))
+        lows.append(min(per_seed))
+        highs.append(max(per_seed))
+    left.set_xlabel("environment steps")
+    left.set_ylabel("average success")
+    left.set_ylim(-0.02, 1.02)
+    left.grid(alpha=0.3)
+    left.legend(fontsize=8)
+    right.errorbar(values, finals, yerr=[np.subtract(finals, lows), np.subtract(highs, finals)],
+                   marker="o", capsize=3)  # fmt: skip
+    if min(values) > 0 and max(values) / min(values) >= 10:
+        right.set_xscale("log")
+    right.set_xlabel(field.rsplit(".", 1)[-1])
+    right.set_ylabel("final average success")
+    right.set_ylim(-0.02, 1.02)
+    right.grid(alpha=0.3)
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def _field_family(variants: list[Variant], field: str) -> list[Variant]:
+    """The largest set of variants of one method that differ only in `field`."""
+    best: list[Variant] = []
+    for method in sorted({v.method for v in variants}):
+        mine = [v for v in variants if v.method == method]
+        groups: dict[tuple, list[Variant]] = {}
+        for v in mine:
+            rest = tuple((k, x) for k, x in v.key if k != field)
+            groups.setdefault(rest, []).append(v)
+        for group in groups.values():
+            if len({v.config.get(field) for v in group}) >= 2 and len(group) > len(best):
+                best = group
+    return best
+
+
+def main_variants(variants: list[Variant]) -> list[Variant]:
+    """One variant per method for the comparison figures (the paper's main setting)."""
+    chosen = [main_variant(variants, m) for m in dict.fromkeys(v.method for v in variants)]
+    return [v for v in chosen if v is not None]
+
+
+def write_figures(
+    variants: list[Variant], tasks: Sequence[str], out: Path
+) -> list[tuple[str, Path]]:
+    """Every figure the runs support, as (caption, path)."""
+    shown = main_variants(variants)
+    written = [
+        ("Fig. 5: success of each task during continual learning",
+         plot_per_task(shown, tasks, out / "fig5-per-task-success.png")),
+        ("Average success over all tasks during continual learning",
+         plot_average(shown, out / "average-success.png", "average success (stochastic policy)")),
+    ]  # fmt: skip
+    for field, stem, caption in (
+        (FIG6_FIELD, "fig6-buffer-size", "Fig. 6: per-task buffer size"),
+        (FIG7_FIELD, "fig7-frechet-weight", "Fig. 7: Fréchet (FID) loss weight"),
+    ):
+        family = _field_family(variants, field)
+        if family:
+            title = f"{caption} ({family[0].method})"
+            written.append((title, plot_field_sweep(family, field, out / f"{stem}.png", title)))
+    return written
+
+
+def missing_figure_notes(variants: list[Variant]) -> list[str]:
+    notes = []
+    if not _field_family(variants, FIG6_FIELD):
+        notes.append(
+            "Fig. 6 (buffer size) needs runs of one method that differ only in memory_size, "
+            "e.g. `ecd sweep … --grid memory_size=100,500,1000`."
+        )
+    if not _field_family(variants, FIG7_FIELD):
+        notes.append(
+            "Fig. 7 (Fréchet weight) needs ecd runs that differ only in frechet_weight, "
+            "e.g. `ecd sweep … --grid frechet_weight=0.1,1,10,100,1000`."
+        )
+    return notes

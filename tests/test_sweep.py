@@ -1,0 +1,234 @@
+"""Sweeps: expansion of the grid, resume planning, a tiny sweep on a real local Ray instance."""
+
+import json
+import socket
+from pathlib import Path
+
+import pytest
+from conftest import tiny_config
+from typer.testing import CliRunner
+
+from cli import app
+from ecd_robot.config import TrainConfig, apply_overrides
+from ecd_robot.continual.run_dir import RunDir
+from ecd_robot.continual.trainer import Trainer, TrainingInterrupted
+from ecd_robot.envs import CW10, resolve_sequence
+from ecd_robot.errors import ConfigError, RunDirectoryError
+from ecd_robot.experiments.sweep import (
+    FINISHED,
+    NEW,
+    RESUME,
+    check_address,
+    plan_sweep,
+    run_sweep,
+    write_sweep_record,
+)
+from ecd_robot.experiments.sweep_spec import expand, load_spec, parse_spec, spec_from_flags
+
+BASE = {"sequence": "window-close-v3", "steps_per_task": 2000, "sac": {"start_steps": 100}}
+
+
+def spec(**fields):
+    return parse_spec({"base": BASE, **fields}, "test")
+
+
+def test_grid_is_the_cartesian_product_in_file_order():
+    runs = expand(spec(grid={"method": ["finetune", "pd"], "seed": [0, 1, 2]}))
+    assert [r.name for r in runs] == [
+        "method=finetune,seed=0", "method=finetune,seed=1", "method=finetune,seed=2",
+        "method=pd,seed=0", "method=pd,seed=1", "method=pd,seed=2",
+    ]  # fmt: skip
+    assert runs[4].values == {"method": "pd", "seed": 1}
+    assert (runs[4].config.method, runs[4].config.seed) == ("pd", 1)
+    # The base reaches every run, nested sections included.
+    assert {r.config.steps_per_task for r in runs} == {2000}
+    assert {r.config.sac.start_steps for r in runs} == {100}
+
+
+def test_grid_keys_are_leaf_or_dotted_names():
+    runs = expand(spec(grid={"memory_size": [100, 500], "replay.frechet_weight": [0.1, 10.0]}))
+    assert [(r.config.replay.memory_size, r.config.replay.frechet_weight) for r in runs] == [
+        (100, 0.1), (100, 10.0), (500, 0.1), (500, 10.0),
+    ]  # fmt: skip
+    assert runs[0].name == "memory_size=100,frechet_weight=0.1"
+    # Characters a directory name should not carry become '-'.
+    seq = expand(spec(grid={"sequence": ["single:push-v3"]}))
+    assert seq[0].name == "sequence=single-push-v3"
+    assert seq[0].config.sequence == "single:push-v3"
+
+
+@pytest.mark.parametrize(
+    ("data", "fragment"),
+    [
+        ({"grdi": {"seed": [0]}}, "unknown sweep field(s): grdi"),
+        ({"grid": {"sed": [0]}}, "unknown config field 'sed'"),
+        ({"grid": {"sac.memory_size": [1]}}, "unknown config field 'sac.memory_size'"),
+        ({"grid": {"seed": []}}, "non-empty list"),
+        ({"grid": {"seed": 3}}, "non-empty list"),
+        ({"grid": {"seed": [0, 0]}}, "lists a value twice"),
+        ({"resources": {"cpu": 1}}, "unknown resources field(s): cpu"),
+        ({"resources": {"cpus": 0}}, "resources.cpus must be positive"),
+        ({"max_concurrent": 0}, "max_concurrent"),
+        ({"grid": {"method": ["finetune", "nope"]}}, "sweep run method=nope: unknown method"),
+        ({"grid": {"steps_per_task": [100, -1]}}, "steps_per_task must be positive"),
+        ({"grid": {"seed": [1, "1"]}}, "get the same name 'seed=1'"),
+    ],
+)
+def test_bad_sweep_specs_are_refused_before_anything_runs(data, fragment):
+    with pytest.raises(ConfigError) as info:
+        expand(spec(**data))
+    assert fragment in str(info.value)
+
+
+def test_unknown_base_fields_are_named():
+    with pytest.raises(ConfigError, match="sweep base: unknown config field.*stepz"):
+        expand(parse_spec({"base": {"stepz": 1}}, "x"))
+
+
+def test_flags_make_a_spec_with_typed_values():
+    s = spec_from_flags("f", {}, ["method=finetune,pd", "seed=0,1"], ["steps_per_task=3000"])
+    runs = expand(s)
+    assert len(runs) == 4 and runs[0].config.steps_per_task == 3000
+    assert runs[3].config.seed == 1  # parsed as YAML: an int, not "1"
+    with pytest.raises(ConfigError, match="FIELD=VALUE"):
+        spec_from_flags("f", {}, ["seed"], [])
+
+
+def test_reference_preset_covers_cw10():
+    runs = expand(load_spec(Path("cw10-references")))
+    assert len(runs) == 30
+    assert {resolve_sequence(r.config.sequence)[0] for r in runs} == set(CW10)
+    assert all(r.config.sequence.startswith("single:") for r in runs)
+
+
+@pytest.mark.parametrize("path", sorted(Path(__file__).parent.parent.glob("configs/sweeps/*.yaml")))
+def test_shipped_sweeps_expand(path):
+    assert expand(load_spec(path))
+
+
+# ------------------------------------------------------------------------------ planning
+def tiny_spec(seeds=(0, 1), **base):
+    config = tiny_config(sequence="window-close-v3", steps_per_task=300, eval_every=150)
+    config = apply_overrides(config, base)
+    data = config.to_dict()
+    data.pop("seed")
+    return parse_spec({"name": "tiny", "base": data, "grid": {"seed": list(seeds)}}, "tiny")
+
+
+def test_plan_classifies_new_resume_finished_and_refuses_changed_configs(tmp_path):
+    s = tiny_spec(seeds=(0, 1, 2))
+    runs = expand(s)
+    out = tmp_path / "sweep"
+    assert [p.status for p in plan_sweep(s, runs, out)] == [NEW, NEW, NEW]
+    write_sweep_record(s, plan_sweep(s, runs, out), out)
+    # seed=1 started (config written, no summary); seed=2 finished.
+    RunDir.create(out / "runs" / "seed=1", runs[1].config, ("window-close-v3",))
+    finished = RunDir.create(out / "runs" / "seed=2", runs[2].config, ("window-close-v3",))
+    finished.write_summary({"finished": True})
+    assert [p.status for p in plan_sweep(s, runs, out)] == [NEW, RESUME, FINISHED]
+    # The same names with another config: refused, naming the field and both values.
+    changed = tiny_spec(seeds=(0, 1, 2), steps_per_task=400)
+    with pytest.raises(ConfigError, match=r"steps_per_task 300 \(saved\) vs 400 \(sweep\)"):
+        plan_sweep(changed, expand(changed), out)
+    # Another sweep's directory, or a directory that is not a sweep: refused.
+    other = parse_spec({**s.to_dict(), "name": "other", "resources": {}}, "other")
+    with pytest.raises(ConfigError, match="holds sweep 'tiny'"):
+        plan_sweep(other, runs, out)
+    (tmp_path / "junk").mkdir()
+    (tmp_path / "junk" / "file").write_text("x")
+    with pytest.raises(RunDirectoryError, match="not a sweep directory"):
+        plan_sweep(s, runs, tmp_path / "junk")
+
+
+def _free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+def test_unreachable_ray_address_is_a_clear_error():
+    with pytest.raises(ConfigError, match="no Ray cluster answers at 127.0.0.1:"):
+        check_address(f"127.0.0.1:{_free_port()}", timeout_s=1.0)
+    with pytest.raises(ConfigError, match="HOST:PORT"):
+        check_address("nowhere")
+
+
+def test_cli_refuses_a_dead_address_and_writes_nothing(tmp_path):
+    out = tmp_path / "sweep"
+    result = CliRunner().invoke(
+        app, ["sweep", "--grid", "seed=0", "--address", f"127.0.0.1:{_free_port()}",
+              "--out", str(out)],
+    )  # fmt: skip
+    assert result.exit_code == 1 and "no Ray cluster answers" in result.output
+    assert "Traceback" not in result.output and not out.exists()
+
+
+def test_cli_dry_run_prints_the_plan(tmp_path):
+    result = CliRunner().invoke(
+        app, ["sweep", "--grid", "method=finetune,pd", "--set", "steps_per_task=2000",
+              "--out", str(tmp_path / "s"), "--dry-run"],
+    )  # fmt: skip
+    assert result.exit_code == 0, result.output
+    assert "2 runs" in result.output and "method=pd" in result.output
+    assert not (tmp_path / "s").exists()
+
+
+# ------------------------------------------------------------------------------ on Ray
+def test_tiny_sweep_on_local_ray_trains_resumes_and_skips(tmp_path):
+    s = tiny_spec(seeds=(0, 1))
+    runs = expand(s)
+    out = tmp_path / "sweep"
+    write_sweep_record(s, plan_sweep(s, runs, out), out)
+    # seed=1 was interrupted mid-run (a sweep stopped earlier): this sweep must resume it.
+    interrupted = RunDir.create(out / "runs" / "seed=1", runs[1].config, ("window-close-v3",))
+    with pytest.raises(TrainingInterrupted):
+        Trainer(runs[1].config, interrupted).run(stop_after_step=150)
+    first_rows = interrupted.read_metrics()
+    assert [r["step"] for r in first_rows] == [150]
+
+    plans = plan_sweep(s, runs, out)
+    assert [p.status for p in plans] == [NEW, RESUME]
+    write_sweep_record(s, plans, out)
+    seen: list[dict] = []
+    outcome = run_sweep(
+        s, plans, None, on_progress=lambda rows, states: seen.append(states),
+        ray_init_kwargs={"num_cpus": 2},
+    )  # fmt: skip
+    assert sorted(outcome.finished) == ["seed=0", "seed=1"] and not outcome.failed
+    assert any("running" in states.values() for states in seen)
+    for run in runs:
+        run_dir = RunDir(out / "runs" / run.name)
+        rows = run_dir.read_metrics()
+        assert [r["step"] for r in rows] == [150, 300]
+        assert json.loads(run_dir.summary_path.read_text())["finished"]
+    assert RunDir(out / "runs" / "seed=1").read_metrics()[0] == first_rows[0]
+    record = json.loads((out / "sweep.json").read_text())
+    assert set(record["runs"]) == {"seed=0", "seed=1"} and record["git_commit"]
+
+    # Run again: everything is finished, Ray is not even started.
+    again = plan_sweep(s, runs, out)
+    assert [p.status for p in again] == [FINISHED, FINISHED]
+    outcome = run_sweep(s, again, None)
+    assert sorted(outcome.skipped) == ["seed=0", "seed=1"] and not outcome.finished
+
+
+def test_failed_run_is_reported_not_fatal(tmp_path):
+    s = tiny_spec(seeds=(0,))
+    runs = expand(s)
+    out = tmp_path / "sweep"
+    write_sweep_record(s, plan_sweep(s, runs, out), out)
+    # A corrupt checkpoint: the run fails with the trainer's message; the sweep reports it.
+    run_dir = RunDir.create(out / "runs" / "seed=0", runs[0].config, ("window-close-v3",))
+    (run_dir.latest).mkdir(parents=True)
+    (run_dir.latest / "trainer.json").write_text("{not json")
+    plans = plan_sweep(s, runs, out)
+    outcome = run_sweep(s, plans, None, ray_init_kwargs={"num_cpus": 1})
+    assert list(outcome.failed) == ["seed=0"]
+    assert "checkpoints/latest" in outcome.failed["seed=0"]
+
+
+def test_sweep_config_equals_a_train_config():
+    """A run's config is exactly what `ecd train` would build from the same fields."""
+    run = expand(spec(grid={"method": ["ecd"], "seed": [4]}))[0]
+    direct = apply_overrides(TrainConfig(), {**BASE, "method": "ecd", "seed": 4})
+    assert run.config == direct
