@@ -81,7 +81,7 @@ def test_bad_sweep_specs_are_refused_before_anything_runs(data, fragment):
 
 
 def test_unknown_base_fields_are_named():
-    with pytest.raises(ConfigError, match="sweep base: unknown config field.*stepz"):
+    with pytest.raises(ConfigError, match=r"sweep base: unknown config field.*stepz"):
         expand(parse_spec({"base": {"stepz": 1}}, "x"))
 
 
@@ -147,7 +147,7 @@ def _free_port() -> int:
 
 
 def test_unreachable_ray_address_is_a_clear_error():
-    with pytest.raises(ConfigError, match="no Ray cluster answers at 127.0.0.1:"):
+    with pytest.raises(ConfigError, match=r"no Ray cluster answers at 127\.0\.0\.1:"):
         check_address(f"127.0.0.1:{_free_port()}", timeout_s=1.0)
     with pytest.raises(ConfigError, match="HOST:PORT"):
         check_address("nowhere")
