@@ -201,13 +201,12 @@ def group_variants(runs: list[RunResult]) -> list[Variant]:
         )
         groups.setdefault(key, []).append(run)
     variants = [Variant(key, sorted(rs, key=lambda r: r.seed)) for key, rs in groups.items()]
-    differing = sorted(
-        {
-            k
-            for k in {k for v in variants for k, _ in v.key}
-            if k != "method" and len({dict(v.key).get(k) for v in variants}) > 1
-        }
-    )
+    values: dict[str, set[str]] = {}
+    for v in variants:
+        for k, value in v.key:
+            values.setdefault(k, set()).add(value)
+    # A field tells variants apart when the variants that read it disagree on its value.
+    differing = sorted(k for k, seen in values.items() if k != "method" and len(seen) > 1)
     for variant in variants:
         shown = [
             f"{k.rsplit('.', 1)[-1]}={variant.config.get(k)}"

@@ -1,0 +1,210 @@
+"""`ecd report` from synthetic run directories, checked against hand-computed metrics."""
+
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from cli import app
+from ecd_robot.config import TrainConfig, apply_overrides
+from ecd_robot.errors import ConfigError, RunDirectoryError
+from ecd_robot.experiments.report import build_report
+from ecd_robot.experiments.stats import bootstrap_ci
+
+TASKS = ["window-close-v3", "faucet-close-v3"]
+
+# Five evaluations per task window; success of (task 0, task 1) at each.
+# Seed 0: task 0 learned then forgotten, task 1 learned.
+SEED0 = [(0, 0), (0.5, 0), (1, 0), (1, 0), (1, 0), (0.5, 0), (0, 0), (0, 1), (0, 1), (0, 1)]
+# Seed 1: task 0 learned and kept, task 1 half learned.
+SEED1 = [(0, 0), (1, 0), (1, 0), (1, 0), (1, 0), (1, 0), (1, 0), (1, 0), (1, 0.5), (1, 0.5)]
+# Hand-computed (Continual World's definitions):
+#   seed 0: average = mean(mean(.5,0,0,0,0), mean(0,0,1,1,1)) = (0.1 + 0.6) / 2 = 0.35
+#           forgetting = mean(mean(0,.5,1,1,1) - 0.1, 0.6 - 0.6) = (0.6 + 0) / 2 = 0.30
+#   seed 1: average = (1.0 + 0.2) / 2 = 0.6; forgetting = ((0.8 - 1.0) + (0.2 - 0.2)) / 2 = -0.1
+
+
+def write_run(path: Path, method: str, seed: int, success, kept=None, sequence=None, **fields):
+    sequence = sequence or ",".join(TASKS)
+    tasks = sequence.removeprefix("single:").split(",")
+    config = apply_overrides(
+        TrainConfig(), {"sequence": sequence, "method": method, "seed": seed,
+                        "steps_per_task": 500, "eval_every": 100, **fields}
+    )  # fmt: skip
+    path.mkdir(parents=True)
+    record = {"config": config.to_dict(), "tasks": tasks, "git_commit": "abcdef0123",
+              "git_dirty": False, "versions": {"metaworld": "3.1.1"}}  # fmt: skip
+    (path / "config.json").write_text(json.dumps(record))
+    per_window = len(success) // len(tasks)
+    with (path / "metrics.jsonl").open("w") as f:
+        for k, values in enumerate(success):
+            row = {"step": 100 * (k + 1), "train_task": k // per_window,
+                   "success": list(values), "kept_per_task": kept}  # fmt: skip
+            f.write(json.dumps(row) + "\n")
+    (path / "summary.json").write_text(json.dumps({"finished": True}))
+    return path
+
+
+@pytest.fixture
+def sweep(tmp_path):
+    root = tmp_path / "sweep" / "runs"
+    for seed, success in ((0, SEED0), (1, SEED1)):
+        write_run(root / f"finetune-{seed}", "finetune", seed, success, kept=[None, None])
+        write_run(root / f"pd-{seed}", "pd", seed, success[::-1], kept=[1000, None])
+        write_run(root / f"ecd-{seed}", "ecd", seed, success, kept=[1000, 1000])
+        write_run(root / f"full-{seed}", "full", seed, success, kept=[500, 500])
+    return tmp_path / "sweep"
+
+
+def read_csv(path: Path) -> dict[str, dict[str, str]]:
+    with path.open() as f:
+        return {row["method"]: row for row in csv.DictReader(f)}
+
+
+def test_bootstrap_interval_of_two_seeds_spans_them():
+    # Resampling 2 seeds: the mean is x0 or x1 with probability 1/4 each (> 5%): [min, max].
+    e = bootstrap_ci([0.35, 0.6])
+    assert (e.mean, e.low, e.high, e.n) == (pytest.approx(0.475), 0.35, 0.6, 2)
+
+
+def test_bootstrap_interval_hand_computed_for_three_seeds():
+    # [0, 0, 1]: the resampled mean is k/3, k ~ Binomial(3, 1/3). P(k=0) = 8/27 > 5%, so the
+    # 5th percentile is 0; P(k=3) = 1/27 < 5% < P(k>=2) = 7/27, so the 95th is 2/3.
+    e = bootstrap_ci([0.0, 0.0, 1.0])
+    assert e.low == 0.0 and e.high == pytest.approx(2 / 3) and e.mean == pytest.approx(1 / 3)
+    # The same seed gives the same interval; a constant sample has none; NaNs are left out.
+    assert bootstrap_ci([0.2, 0.9, 0.4, 0.7]) == bootstrap_ci([0.2, 0.9, 0.4, 0.7])
+    const = bootstrap_ci([0.5, 0.5, 0.5])
+    assert (const.low, const.high) == (0.5, 0.5)
+    assert bootstrap_ci([0.4, float("nan")]).n == 1
+    assert np.isnan(bootstrap_ci([]).mean)
+
+
+def test_bootstrap_interval_matches_the_normal_approximation_for_many_seeds():
+    values = np.random.default_rng(1).normal(0.5, 0.1, size=400)
+    e = bootstrap_ci(values)
+    half = 1.645 * values.std(ddof=0) / np.sqrt(values.size)
+    assert e.low == pytest.approx(values.mean() - half, abs=0.002)
+    assert e.high == pytest.approx(values.mean() + half, abs=0.002)
+
+
+def test_tables_match_hand_computed_metrics(sweep, tmp_path):
+    report = build_report([sweep], tmp_path / "report")
+    rows = read_csv(tmp_path / "report" / "comparison.csv")
+    ft = rows["finetune"]
+    assert float(ft["average_success"]) == pytest.approx((0.35 + 0.6) / 2)
+    assert float(ft["average_success_ci_low"]) == pytest.approx(0.35)
+    assert float(ft["average_success_ci_high"]) == pytest.approx(0.6)
+    assert float(ft["forgetting"]) == pytest.approx((0.3 - 0.1) / 2)
+    assert float(ft["forgetting_ci_low"]) == pytest.approx(-0.1)
+    assert float(ft["forgetting_ci_high"]) == pytest.approx(0.3)
+    assert ft["seeds"] == "0 1" and ft["forward_transfer"] == ""
+    # Per-task buffer size: the mean over finished tasks of what the method kept.
+    assert float(rows["ecd"]["buffer_size_per_task"]) == 1000
+    assert float(rows["full"]["buffer_size_per_task"]) == 500
+    assert float(ft["buffer_size_per_task"]) == 0
+    # The paper's tables pick their methods and rename them.
+    assert set(read_csv(tmp_path / "report" / "table-ii.csv")) == {"Random", "Ours", "Full"}
+    table_iii = read_csv(tmp_path / "report" / "table-iii.csv")
+    assert list(table_iii) == ["PD", "PD+KRR+FID"]  # pd_krr was not run
+    assert list(read_csv(tmp_path / "report" / "table-i.csv")) == ["Finetune", "Ours (ECD)", "Full"]
+    text = (tmp_path / "report" / "report.md").read_text()
+    assert "Reduced scale" in text and "500 steps per task" in text
+    assert "| finetune | 0.47 [0.35, 0.60] | 0 | 0.10 [-0.10, 0.30] | 0,1 |" in text
+    assert "abcdef0" in text and "3.1.1" in text
+    assert report.files[0].name == "report.md"
+
+
+def test_figures_are_written_and_not_blank(sweep, tmp_path):
+    import matplotlib.image as mpimg
+
+    report = build_report([sweep], tmp_path / "report")
+    pngs = [p for p in report.files if p.suffix == ".png"]
+    assert {p.name for p in pngs} == {"fig5-per-task-success.png", "average-success.png"}
+    for png in pngs:
+        image = mpimg.imread(png)
+        assert image.shape[0] > 200 and image.std() > 0.05  # drawn, not an empty canvas
+    text = (tmp_path / "report" / "report.md").read_text()
+    assert "Fig. 6 (buffer size) needs runs" in text
+
+
+def test_buffer_size_and_frechet_weight_figures(tmp_path):
+    root = tmp_path / "runs"
+    for size in (100, 500, 1000):
+        write_run(root / f"m{size}", "ecd", 0, SEED0, kept=[size, size],
+                  replay={"memory_size": size})  # fmt: skip
+    for weight in (0.1, 10.0):
+        write_run(root / f"f{weight}", "ecd", 0, SEED1, kept=[1000, 1000],
+                  replay={"frechet_weight": weight})  # fmt: skip
+    report = build_report([root], tmp_path / "report")
+    names = {p.name for p in report.files}
+    assert {"fig6-buffer-size.png", "fig7-frechet-weight.png"} <= names
+    for name in ("fig6-buffer-size.png", "fig7-frechet-weight.png"):
+        assert (tmp_path / "report" / name).stat().st_size > 10_000
+    rows = read_csv(tmp_path / "report" / "comparison.csv")
+    assert {
+        "ecd (frechet_weight=1.0, memory_size=100)",
+        "ecd (frechet_weight=10.0, memory_size=1000)",
+    } <= {r["variant"] for r in rows.values()}
+
+
+def test_forward_transfer_against_reference_runs(tmp_path):
+    root = tmp_path / "runs"
+    write_run(root / "ft", "finetune", 0, SEED0)
+    # References: window-close AUC 0.5 over its 5 evaluations; faucet-close 0.0.
+    write_run(root / "ref-a", "finetune", 0, [(0,), (0,), (1,), (1,), (0.5,)],
+              sequence="single:window-close-v3")  # fmt: skip
+    write_run(root / "ref-b", "finetune", 0, [(0,)] * 5, sequence="single:faucet-close-v3")
+    build_report([root], tmp_path / "report")
+    row = read_csv(tmp_path / "report" / "comparison.csv")["finetune"]
+    # AUC in the task's own window: task 0 = mean(0,.5,1,1,1) = 0.7, task 1 = 0.6.
+    # FT = mean((0.7 - 0.5) / 0.5, (0.6 - 0) / 1) = mean(0.4, 0.6) = 0.5
+    assert float(row["forward_transfer"]) == pytest.approx(0.5)
+    assert "forward transfer" in (tmp_path / "report" / "report.md").read_text()
+
+
+def test_reference_runs_alone_give_a_reference_report(tmp_path):
+    for seed, curve in ((0, [(0,), (1,)]), (1, [(1,), (1,)])):
+        write_run(tmp_path / "refs" / f"s{seed}", "finetune", seed, curve,
+                  sequence="single:push-v3")  # fmt: skip
+    report = build_report([tmp_path / "refs"], tmp_path / "report")
+    with (tmp_path / "report" / "references.csv").open() as f:
+        (row,) = list(csv.DictReader(f))
+    assert row["task"] == "push-v3" and float(row["auc"]) == pytest.approx(0.75)
+    assert report.files[0].name == "report.md"
+
+
+def test_mixed_sequences_are_refused_naming_them(tmp_path):
+    write_run(tmp_path / "a", "finetune", 0, SEED0)
+    write_run(
+        tmp_path / "b", "finetune", 0, [(0, 0, 0)] * 3, sequence="push-v3,hammer-v3,stick-pull-v3"
+    )
+    with pytest.raises(ConfigError) as info:
+        build_report([tmp_path / "a", tmp_path / "b"], tmp_path / "report")
+    message = str(info.value)
+    assert "different task sequences" in message and "push-v3,hammer-v3" in message
+    assert "window-close-v3,faucet-close-v3" in message and not (tmp_path / "report").exists()
+
+
+def test_runs_without_metrics_and_empty_folders_are_named(tmp_path):
+    run = write_run(tmp_path / "a", "finetune", 0, SEED0)
+    (run / "metrics.jsonl").write_text("")
+    with pytest.raises(RunDirectoryError, match="no evaluations yet"):
+        build_report([run], tmp_path / "report")
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(RunDirectoryError, match="holds no run directories"):
+        build_report([tmp_path / "empty"], tmp_path / "report")
+    with pytest.raises(RunDirectoryError, match="does not exist"):
+        build_report([tmp_path / "missing"], tmp_path / "report")
+
+
+def test_cli_report(sweep, tmp_path):
+    result = CliRunner().invoke(app, ["report", str(sweep), "--out", str(tmp_path / "r")])
+    assert result.exit_code == 0, result.output
+    assert "report.md" in result.output and (tmp_path / "r" / "table-i.csv").is_file()
+    result = CliRunner().invoke(app, ["report", str(tmp_path / "nope"), "--out", str(tmp_path)])
+    assert result.exit_code == 1 and "does not exist" in result.output
+    assert "Traceback" not in result.output
