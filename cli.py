@@ -652,18 +652,29 @@ def sweep(
 @handle_errors
 def report(
     paths: Annotated[
-        list[Path], typer.Argument(help="run directories, sweep directories, or folders of runs")
+        list[Path],
+        typer.Argument(help="run or sweep directories, folders of runs, or benchmark .jsonl rows"),
     ],
     out: Annotated[Path, typer.Option(help="directory for report.md, CSV tables and PNGs")],
     title: Annotated[
         Optional[str], typer.Option(help="the report's heading")  # noqa: UP045
     ] = None,
 ) -> None:
-    """Tables (Markdown + CSV, 90% bootstrap intervals) and figures from run directories."""
+    """Tables (Markdown + CSV, 90% bootstrap intervals) and figures from run directories.
+
+    Rows files (.jsonl) of bench/distill_fidelity.py or bench/continual_bc.py are rendered too.
+    """
+    from ecd_robot.experiments.bench_report import build_bench_report
     from ecd_robot.experiments.report import build_report
 
-    result = build_report(paths, out, title)
-    for path in result.files:
+    rows_files = [p for p in paths if p.suffix == ".jsonl"]
+    if rows_files and len(rows_files) != len(paths):
+        raise ConfigError("give either run/sweep directories or benchmark .jsonl rows, not both")
+    if rows_files:
+        files = build_bench_report(rows_files, out)
+    else:
+        files = build_report(paths, out, title).files
+    for path in files:
         console.print(f"written: {path}", highlight=False)
 
 

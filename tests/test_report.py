@@ -208,3 +208,66 @@ def test_cli_report(sweep, tmp_path):
     result = CliRunner().invoke(app, ["report", str(tmp_path / "nope"), "--out", str(tmp_path)])
     assert result.exit_code == 1 and "does not exist" in result.output
     assert "Traceback" not in result.output
+
+
+# ------------------------------------------------------------------------------ bench rows
+def write_rows(path: Path, rows: list[dict]) -> Path:
+    path.write_text("".join(json.dumps(r) + "\n" for r in rows))
+    return path
+
+
+def test_distill_fidelity_rows_report(tmp_path):
+    rows = []
+    for seed, (a, b) in enumerate(((1.0, 0.0), (0.5, 0.5))):
+        rows += [
+            {"task": "push-v3", "method": "krr", "size": 100, "seed": seed, "success": a,
+             "action_mse": 0.2},
+            {"task": "hammer-v3", "method": "krr", "size": 100, "seed": seed, "success": b,
+             "action_mse": 0.4},
+            {"task": "push-v3", "method": "full", "size": 40000, "seed": seed, "success": 1.0,
+             "action_mse": 0.1},
+        ]  # fmt: skip
+    path = write_rows(tmp_path / "rows.jsonl", rows)
+    result = CliRunner().invoke(app, ["report", str(path), "--out", str(tmp_path / "r")])
+    assert result.exit_code == 0, result.output
+    with (tmp_path / "r" / "distill-fidelity.csv").open() as f:
+        table = {(r["memory"], r["size"], r["task"]): r for r in csv.DictReader(f)}
+    push = table[("krr", "100", "push-v3")]
+    assert float(push["success"]) == 0.75 and float(push["success_ci_low"]) == 0.5
+    # The mean over tasks is taken per seed first: seed 0 -> 0.5, seed 1 -> 0.5.
+    mean = table[("krr", "100", "mean")]
+    assert float(mean["success"]) == 0.5 and float(mean["success_ci_high"]) == 0.5
+    assert float(mean["action_mse"]) == pytest.approx(0.3)
+    assert table[("full", "all", "push-v3")]["success"] == "1"
+    assert (tmp_path / "r" / "distill-fidelity.png").stat().st_size > 10_000
+
+
+def test_continual_bc_rows_report_one_seed_per_file(tmp_path):
+    def seed_file(name, final_a):
+        return write_rows(tmp_path / name, [
+            {"method": "ecd", "finished_task": 0, "task": "a", "success": [1.0, 0.0]},
+            {"method": "ecd", "finished_task": 1, "task": "b", "success": [final_a, 1.0]},
+        ])  # fmt: skip
+
+    files = [seed_file("s0.jsonl", 0.5), seed_file("s1.jsonl", 1.0)]
+    result = CliRunner().invoke(app, ["report", *map(str, files), "--out", str(tmp_path / "r")])
+    assert result.exit_code == 0, result.output
+    with (tmp_path / "r" / "continual-bc.csv").open() as f:
+        (row,) = list(csv.DictReader(f))
+    # Seed 0: average (0.5 + 1) / 2 = 0.75, forgetting ((1 - 0.5) + 0) / 2 = 0.25; seed 1: 1, 0.
+    assert float(row["average_success"]) == pytest.approx(0.875)
+    assert float(row["forgetting"]) == pytest.approx(0.125)
+    assert (float(row["forgetting_ci_low"]), float(row["forgetting_ci_high"])) == (0.0, 0.25)
+
+
+def test_bench_rows_bad_input(tmp_path):
+    unknown = write_rows(tmp_path / "u.jsonl", [{"x": 1}])
+    result = CliRunner().invoke(app, ["report", str(unknown), "--out", str(tmp_path / "r")])
+    assert result.exit_code == 1 and "unknown benchmark" in result.output
+    (tmp_path / "bad.jsonl").write_text("{broken\n")
+    result = CliRunner().invoke(
+        app, ["report", str(tmp_path / "bad.jsonl"), "--out", str(tmp_path)]
+    )
+    assert result.exit_code == 1 and "line 1 is not JSON" in result.output
+    mixed = CliRunner().invoke(app, ["report", str(unknown), str(tmp_path), "--out", str(tmp_path)])
+    assert mixed.exit_code == 1 and "not both" in mixed.output
