@@ -573,6 +573,7 @@ def sweep(
     """Run a grid of training runs on Ray; running it again resumes it."""
     from ecd_robot.experiments.sweep import (
         check_address,
+        check_devices,
         plan_sweep,
         run_sweep,
         write_sweep_record,
@@ -607,6 +608,7 @@ def sweep(
         check_address(address)  # before anything is written or started
     out = (out or Path(spec.out or Path("runs") / "sweeps" / spec.name)).resolve()
     runs = expand(spec)
+    check_devices(spec, runs)
     plans = plan_sweep(spec, runs, out)
     counts = {s: sum(p.status == s for p in plans) for s in ("finished", "resume", "new")}
     console.print(

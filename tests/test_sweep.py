@@ -232,3 +232,22 @@ def test_sweep_config_equals_a_train_config():
     run = expand(spec(grid={"method": ["ecd"], "seed": [4]}))[0]
     direct = apply_overrides(TrainConfig(), {**BASE, "method": "ecd", "seed": 4})
     assert run.config == direct
+
+
+def test_gpu_requests_must_match_the_runs_device():
+    from ecd_robot.experiments.sweep import check_devices
+
+    cpu_runs = expand(spec(grid={"seed": [0]}))
+    with pytest.raises(ConfigError, match="train on the CPU"):
+        check_devices(parse_spec({"base": BASE, "resources": {"gpus": 1}}, "g"), cpu_runs)
+    cuda = parse_spec({"base": {**BASE, "device": "cuda"}, "grid": {"seed": [0]}}, "c")
+    with pytest.raises(ConfigError, match="--gpus-per-run"):
+        check_devices(cuda, expand(cuda))
+    check_devices(spec(), cpu_runs)  # CPUs only: fine
+
+
+def test_a_run_no_node_can_host_is_refused(tmp_path):
+    s = parse_spec({**tiny_spec(seeds=(0,)).to_dict(), "resources": {"cpus": 64}}, "tiny")
+    plans = plan_sweep(s, expand(s), tmp_path / "sweep")
+    with pytest.raises(ConfigError, match="no Ray node offers 64 CPU"):
+        run_sweep(s, plans, None, ray_init_kwargs={"num_cpus": 2})

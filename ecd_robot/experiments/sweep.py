@@ -124,6 +124,39 @@ def check_address(address: str, timeout_s: float = 3.0) -> None:
         ) from None
 
 
+def check_devices(spec: SweepSpec, runs: list[PlannedRun]) -> None:
+    """GPUs reserved for runs that train on the CPU, or the reverse, fail before anything runs."""
+    devices = {run.config.device for run in runs}
+    if spec.resources.gpus > 0 and devices == {"cpu"}:
+        raise ConfigError(
+            f"the sweep reserves {spec.resources.gpus:g} GPU(s) per run but its runs train on the "
+            "CPU; add --set device=cuda, or drop the GPU request"
+        )
+    if "cuda" in devices and spec.resources.gpus <= 0:
+        raise ConfigError(
+            "runs with device cuda need a GPU reserved per run (Ray hides GPUs from tasks that "
+            "did not ask for one): add --gpus-per-run 1 (or a fraction), or resources: {gpus: 1}"
+        )
+
+
+def _check_cluster_fits(spec: SweepSpec) -> None:
+    """A run that no node can host would wait forever: say so instead."""
+    import ray
+
+    nodes = [n.get("Resources", {}) for n in ray.nodes() if n.get("Alive")]
+    fits = any(
+        r.get("CPU", 0) >= spec.resources.cpus and r.get("GPU", 0) >= spec.resources.gpus
+        for r in nodes
+    )
+    if not fits:
+        largest = max(nodes, key=lambda r: (r.get("GPU", 0), r.get("CPU", 0)), default={})
+        raise ConfigError(
+            f"no Ray node offers {spec.resources.cpus:g} CPU(s) and {spec.resources.gpus:g} "
+            f"GPU(s) for a run (the largest has {largest.get('CPU', 0):g} CPUs, "
+            f"{largest.get('GPU', 0):g} GPUs); lower --cpus-per-run / --gpus-per-run"
+        )
+
+
 # ----------------------------------------------------------------------------- Ray side
 def train_run(path: str, config: dict[str, Any], report: Callable[[dict], None]) -> dict:
     """Train (or resume) one run directory to its end; returns {state, summary|error}."""
@@ -207,6 +240,7 @@ def run_sweep(
 
     if address is not None:
         check_address(address)
+    check_devices(spec, [p.run for p in plans])
     todo = [p for p in plans if p.status != FINISHED]
     outcome = SweepOutcome([], [p.run.name for p in plans if p.status == FINISHED], {}, [])
     if not todo:
@@ -217,6 +251,7 @@ def run_sweep(
     ray.init(**kwargs)
     previous = _stop_on_signals()
     try:
+        _check_cluster_fits(spec)
         board = ray.remote(num_cpus=0)(_ProgressBoard).remote()
         task = ray.remote(_remote_train).options(
             num_cpus=spec.resources.cpus, num_gpus=spec.resources.gpus, max_retries=0
