@@ -152,8 +152,8 @@ def scale_note(variants: list[Variant], references: list[RunResult]) -> list[str
         )
         lines.append("")
     lines.append("| variant | tasks | steps per task | seeds | evaluations | eval episodes "
-                 "| Meta-World | commit | state |")  # fmt: skip
-    lines.append("|---|---|---|---|---|---|---|---|---|")
+                 "| Meta-World | commit | state | wall time per run |")  # fmt: skip
+    lines.append("|---|---|---|---|---|---|---|---|---|---|")
     for v in sorted(variants, key=_order):
         c = v.config
         commits = sorted({r.commit for r in v.runs})
@@ -168,7 +168,7 @@ def scale_note(variants: list[Variant], references: list[RunResult]) -> list[str
             f"every {int(c['eval_every']):,} steps ({len(v.runs[0].rows)} per run) | "
             f"{c['eval_episodes']} + {c['eval_deterministic_episodes']} deterministic | "
             f"{', '.join(sorted({r.metaworld_version for r in v.runs}))} | "
-            f"{', '.join(commits)} | {state} |"
+            f"{', '.join(commits)} | {state} | {_wall_text(v.runs)} |"
         )
     if references:
         steps = sorted({int(r.config["steps_per_task"]) for r in references})
@@ -179,6 +179,13 @@ def scale_note(variants: list[Variant], references: list[RunResult]) -> list[str
             f"{len(tasks)} task(s), {', '.join(f'{s:,}' for s in steps)} steps each."
         )
     return lines
+
+
+def _wall_text(runs: list[RunResult]) -> str:
+    """Mean training wall time (evaluations included) at each run's last evaluation."""
+    times = [r.rows[-1].get("wall_time_s") for r in runs]
+    known = [t for t in times if t is not None]
+    return f"{sum(known) / len(known) / 60:.0f} min" if known else "—"
 
 
 @dataclass
