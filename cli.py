@@ -271,7 +271,7 @@ def train(
         run = RunDir.open(resume)
         saved = run.read_config()
         _check_resume_flags(saved, flags)
-        refs = reference_aucs(reference, resolve_sequence(saved.sequence))
+        refs = reference_aucs(reference, resolve_sequence(saved.sequence), saved.steps_per_task)
         trainer = Trainer.resume(run, progress=view, reference_aucs=refs)
         if trainer.state.finished:
             console.print(f"{resume} has already finished; its summary:")
@@ -283,7 +283,7 @@ def train(
         tasks = resolve_sequence(config.sequence)
         if out is None:
             out = Path("runs") / f"{config.method}-s{config.seed}-{time.strftime('%Y%m%d-%H%M%S')}"
-        refs = reference_aucs(reference, tasks)
+        refs = reference_aucs(reference, tasks, config.steps_per_task)
         run = RunDir.create(out, config, tasks)
         console.print(f"run directory: {run.path}")
         trainer = Trainer(config, run, progress=view, reference_aucs=refs)
@@ -661,6 +661,9 @@ def report(
     title: Annotated[
         Optional[str], typer.Option(help="the report's heading")  # noqa: UP045
     ] = None,
+    include_unfinished: Annotated[
+        bool, typer.Option(help="also report runs found in folders that have not finished")
+    ] = False,
 ) -> None:
     """Tables (Markdown + CSV, 90% bootstrap intervals) and figures from run directories.
 
@@ -675,7 +678,7 @@ def report(
     if rows_files:
         files = build_bench_report(rows_files, out)
     else:
-        files = build_report(paths, out, title).files
+        files = build_report(paths, out, title, include_unfinished).files
     for path in files:
         console.print(f"written: {path}", highlight=False)
 
@@ -691,7 +694,7 @@ def summary(
     ] = None,
 ) -> None:
     """Recompute and print a run's Continual World metrics (forward transfer with references)."""
-    from ecd_robot.continual.metrics import reference_aucs, summarize
+    from ecd_robot.continual.metrics import reference_aucs, smoothing_window, summarize
     from ecd_robot.continual.run_dir import RunDir
 
     run = RunDir.open(run_path)
@@ -704,8 +707,11 @@ def summary(
     saved = json.loads(run.summary_path.read_text()) if run.summary_path.is_file() else {}
     kept = saved.get("buffer_size_per_task") or []
     sizes = {i: n for i, n in enumerate(kept) if n is not None}
-    result = summarize(rows, tasks, sizes, reference_aucs(reference, tasks))
-    result["method"] = record["config"]["method"]
+    config = record["config"]
+    refs = reference_aucs(reference, tasks, config["steps_per_task"])
+    last_k = smoothing_window(config["steps_per_task"], config["eval_every"])
+    result = summarize(rows, tasks, sizes, refs, last_k)
+    result["method"] = config["method"]
     _print_summary(result)
 
 

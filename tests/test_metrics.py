@@ -71,3 +71,19 @@ def test_summary_includes_buffer_sizes():
     assert summary["buffer_size_per_task"] == [1000, None]  # repeated names stay apart
     assert summary["average_performance"] == pytest.approx(0.44)
     assert "forward_transfer" not in summary
+
+
+@pytest.mark.parametrize(
+    ("steps_per_task", "eval_every", "k"),
+    [
+        (1_000_000, 20_000, 5),  # Continual World: 50 evaluations per task, the last 5
+        (1_000_000, 10_000, 5),  # denser than CW: still 5, as CW's code
+        (200_000, 10_000, 2),  # 20 per task: the last tenth
+        (5_000, 1_250, 1),  # 4 per task: the last one
+        (1_000, 5_000, 1),  # evaluated less than once per task
+    ],
+)
+def test_smoothing_window(steps_per_task, eval_every, k):
+    from ecd_robot.continual.metrics import smoothing_window
+
+    assert smoothing_window(steps_per_task, eval_every) == k

@@ -27,22 +27,32 @@ SEED1 = [(0, 0), (1, 0), (1, 0), (1, 0), (1, 0), (1, 0), (1, 0), (1, 0), (1, 0.5
 #   seed 1: average = (1.0 + 0.2) / 2 = 0.6; forgetting = ((0.8 - 1.0) + (0.2 - 0.2)) / 2 = -0.1
 
 
-def write_run(path: Path, method: str, seed: int, success, kept=None, sequence=None, **fields):
+def write_run(path: Path, method, seed, success, kept=None, sequence=None, pad=45, **fields):
+    """A finished run dir whose task windows hold `pad` zero evaluations, then `success`.
+
+    With pad=45 a window holds 50 evaluations, Continual World's density, so K = 5.
+    """
     sequence = sequence or ",".join(TASKS)
     tasks = sequence.removeprefix("single:").split(",")
+    per_window = len(success) // len(tasks)
     config = apply_overrides(
         TrainConfig(), {"sequence": sequence, "method": method, "seed": seed,
-                        "steps_per_task": 500, "eval_every": 100, **fields}
+                        "steps_per_task": 100 * (pad + per_window), "eval_every": 100, **fields}
     )  # fmt: skip
     path.mkdir(parents=True)
     record = {"config": config.to_dict(), "tasks": tasks, "git_commit": "abcdef0123",
               "git_dirty": False, "versions": {"metaworld": "3.1.1"}}  # fmt: skip
     (path / "config.json").write_text(json.dumps(record))
-    per_window = len(success) // len(tasks)
+    windows = [success[i * per_window : (i + 1) * per_window] for i in range(len(tasks))]
+    evaluations = [
+        (task, values)
+        for task, window in enumerate(windows)
+        for values in [(0.0,) * len(tasks)] * pad + list(window)
+    ]
     with (path / "metrics.jsonl").open("w") as f:
-        for k, values in enumerate(success):
-            row = {"step": 100 * (k + 1), "train_task": k // per_window,
-                   "success": list(values), "kept_per_task": kept}  # fmt: skip
+        for k, (task, values) in enumerate(evaluations):
+            row = {"step": 100 * (k + 1), "train_task": task, "success": list(values),
+                   "kept_per_task": kept, "wall_time_s": 60.0 * (k + 1)}  # fmt: skip
             f.write(json.dumps(row) + "\n")
     (path / "summary.json").write_text(json.dumps({"finished": True}))
     return path
@@ -112,7 +122,7 @@ def test_tables_match_hand_computed_metrics(sweep, tmp_path):
     assert list(table_iii) == ["PD", "PD+KRR+FID"]  # pd_krr was not run
     assert list(read_csv(tmp_path / "report" / "table-i.csv")) == ["Finetune", "Ours (ECD)", "Full"]
     text = (tmp_path / "report" / "report.md").read_text()
-    assert "Reduced scale" in text and "500 steps per task" in text
+    assert "Reduced scale" in text and "5,000 steps per task" in text and "K = 5 here" in text
     assert "| finetune | 0.47 [0.35, 0.60] | 0 | 0.10 [-0.10, 0.30] | 0,1 |" in text
     assert "abcdef0" in text and "3.1.1" in text
     assert report.files[0].name == "report.md"
@@ -153,11 +163,11 @@ def test_buffer_size_and_frechet_weight_figures(tmp_path):
 
 def test_forward_transfer_against_reference_runs(tmp_path):
     root = tmp_path / "runs"
-    write_run(root / "ft", "finetune", 0, SEED0)
+    write_run(root / "ft", "finetune", 0, SEED0, pad=0)
     # References: window-close AUC 0.5 over its 5 evaluations; faucet-close 0.0.
-    write_run(root / "ref-a", "finetune", 0, [(0,), (0,), (1,), (1,), (0.5,)],
+    write_run(root / "ref-a", "finetune", 0, [(0,), (0,), (1,), (1,), (0.5,)], pad=0,
               sequence="single:window-close-v3")  # fmt: skip
-    write_run(root / "ref-b", "finetune", 0, [(0,)] * 5, sequence="single:faucet-close-v3")
+    write_run(root / "ref-b", "finetune", 0, [(0,)] * 5, pad=0, sequence="single:faucet-close-v3")
     build_report([root], tmp_path / "report")
     row = read_csv(tmp_path / "report" / "comparison.csv")["finetune"]
     # AUC in the task's own window: task 0 = mean(0,.5,1,1,1) = 0.7, task 1 = 0.6.
@@ -168,7 +178,7 @@ def test_forward_transfer_against_reference_runs(tmp_path):
 
 def test_reference_runs_alone_give_a_reference_report(tmp_path):
     for seed, curve in ((0, [(0,), (1,)]), (1, [(1,), (1,)])):
-        write_run(tmp_path / "refs" / f"s{seed}", "finetune", seed, curve,
+        write_run(tmp_path / "refs" / f"s{seed}", "finetune", seed, curve, pad=0,
                   sequence="single:push-v3")  # fmt: skip
     report = build_report([tmp_path / "refs"], tmp_path / "report")
     with (tmp_path / "report" / "references.csv").open() as f:
@@ -271,3 +281,70 @@ def test_bench_rows_bad_input(tmp_path):
     assert result.exit_code == 1 and "line 1 is not JSON" in result.output
     mixed = CliRunner().invoke(app, ["report", str(unknown), str(tmp_path), "--out", str(tmp_path)])
     assert mixed.exit_code == 1 and "not both" in mixed.output
+
+
+# ------------------------------------------------------------------------------ review fixes
+def test_sparse_evaluations_smooth_over_the_last_tenth_of_a_window(tmp_path):
+    # 5 evaluations per window (pad=0): K = 1, the last evaluation of the window / of the run.
+    write_run(tmp_path / "runs" / "a", "finetune", 0, SEED0, pad=0)
+    build_report([tmp_path / "runs"], tmp_path / "report")
+    row = read_csv(tmp_path / "report" / "comparison.csv")["finetune"]
+    # Final row (0, 1): average 0.5. Forgetting: task 0 1 - 0, task 1 1 - 1: mean 0.5.
+    assert float(row["average_success"]) == 0.5 and float(row["forgetting"]) == 0.5
+    assert row["average_success_ci_low"] == ""  # one seed: no interval
+    assert "K = 1 here" in (tmp_path / "report" / "report.md").read_text()
+
+
+def test_references_shorter_than_the_window_are_refused(tmp_path):
+    write_run(tmp_path / "runs" / "ft", "finetune", 0, SEED0)  # 5,000-step windows
+    write_run(tmp_path / "runs" / "ref", "finetune", 0, [(1,)] * 5, pad=0,
+              sequence="single:window-close-v3")  # fmt: skip
+    with pytest.raises(ConfigError, match="trained 500 steps, fewer than the 5,000"):
+        build_report([tmp_path / "runs"], tmp_path / "report")
+
+
+def test_unfinished_runs_in_a_folder_are_left_out_and_listed(tmp_path):
+    root = tmp_path / "sweep"
+    write_run(root / "done", "finetune", 0, SEED0)
+    half = write_run(root / "half", "finetune", 1, SEED1)
+    (half / "summary.json").write_text(json.dumps({"finished": False}))
+    started = root / "started"
+    started.mkdir()
+    (started / "config.json").write_text((half / "config.json").read_text())
+    build_report([root], tmp_path / "r1")
+    assert read_csv(tmp_path / "r1" / "comparison.csv")["finetune"]["seeds"] == "0"
+    text = (tmp_path / "r1" / "report.md").read_text()
+    assert "half: unfinished (last evaluation at step 10,000)" in text
+    assert "started: no evaluations yet" in text
+    build_report([root], tmp_path / "r2", include_unfinished=True)
+    assert read_csv(tmp_path / "r2" / "comparison.csv")["finetune"]["seeds"] == "0 1"
+    assert "1 unfinished" in (tmp_path / "r2" / "report.md").read_text()
+    with pytest.raises(RunDirectoryError, match=r"no run to report.*--include-unfinished"):
+        build_report([half], tmp_path / "r3")
+
+
+def test_identical_runs_count_as_one_seed(tmp_path):
+    # A grid over memory_size also repeats `full`, which does not read it: same run twice.
+    for size in (100, 1000):
+        write_run(tmp_path / "runs" / f"full-{size}", "full", 0, SEED0,
+                  replay={"memory_size": size})  # fmt: skip
+    build_report([tmp_path / "runs"], tmp_path / "report")
+    rows = read_csv(tmp_path / "report" / "comparison.csv")
+    assert list(rows) == ["full"] and rows["full"]["seeds"] == "0"
+
+
+def test_runs_away_from_the_main_setting_keep_their_label(tmp_path):
+    # Only Frechet weights 0.1 and 10: no ecd run at the main setting; nothing may crash.
+    for weight in (0.1, 10.0):
+        write_run(tmp_path / "runs" / f"f{weight}", "ecd", 0, SEED0,
+                  replay={"frechet_weight": weight})  # fmt: skip
+    write_run(tmp_path / "runs" / "pd", "pd", 0, SEED0, replay={"memory_size": 500})
+    report = build_report([tmp_path / "runs"], tmp_path / "report")
+    names = {p.name for p in report.files}
+    assert "fig7-frechet-weight.png" in names
+    # pd was run once, at 500: Table II/III show it under its paper name and its label.
+    text = (tmp_path / "report" / "report.md").read_text()
+    assert "*Table III: ablation of the components: not enough of its methods were run" in text
+    table_csvs = [p for p in report.files if p.name.startswith("table-")]
+    assert not table_csvs  # one method each at most: no paper table of two rows
+    assert "| pd (memory_size=500) |" in text

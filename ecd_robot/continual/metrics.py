@@ -3,12 +3,18 @@
 Input: the evaluation rows of a run (`metrics.jsonl`), each with the global `step`, the index of
 the task being trained (`train_task`) and the stochastic success of every task (`success`).
 
-- average performance: per task, the mean success over the last 5 evaluations of the run,
+- average performance: per task, the mean success over the last K = 5 evaluations of the run,
   averaged over tasks;
-- forgetting F_i = p_i(end of task i) - p_i(end of run), each the mean of the last 5
+- forgetting F_i = p_i(end of task i) - p_i(end of run), each the mean of the last K
   evaluations in that window; F is the mean over tasks;
 - forward transfer FT_i = (AUC_i - AUC_i^ref) / (1 - AUC_i^ref), AUC_i the mean success of task
   i over its own training window and AUC_i^ref the same for a single-task reference run.
+
+K is 5 as in Continual World, whose task windows hold 50 evaluations (the last 100k of 1M
+steps). A run evaluated fewer than 50 times per task smooths over the same last tenth of the
+window instead (`smoothing_window`, at least 1): with 4 evaluations per task, 5 would reach back
+to the window's first evaluation (right after the random-action phase) and, for the average,
+into the previous task.
 """
 
 from __future__ import annotations
@@ -21,6 +27,13 @@ from typing import Any
 import numpy as np
 
 LAST_K = 5  # Continual World smooths over the last 5 evaluations (100k steps at the default)
+CW_EVALUATIONS_PER_TASK = 50  # 1M steps per task / an evaluation every 20k
+
+
+def smoothing_window(steps_per_task: int, eval_every: int) -> int:
+    """K: 5 at Continual World's density or above, else the last tenth of a task window."""
+    per_task = max(1, steps_per_task // eval_every)
+    return max(1, min(LAST_K, round(LAST_K * per_task / CW_EVALUATIONS_PER_TASK)))
 
 
 def _success_matrix(rows: Sequence[dict[str, Any]]) -> np.ndarray:
@@ -31,23 +44,27 @@ def _window(rows: Sequence[dict[str, Any]], task: int) -> list[int]:
     return [k for k, row in enumerate(rows) if row["train_task"] == task]
 
 
-def average_performance(rows: Sequence[dict[str, Any]]) -> tuple[float, list[float]]:
-    """Mean over tasks of each task's mean success over the last 5 evaluations."""
+def average_performance(
+    rows: Sequence[dict[str, Any]], last_k: int = LAST_K
+) -> tuple[float, list[float]]:
+    """Mean over tasks of each task's mean success over the last `last_k` evaluations."""
     success = _success_matrix(rows)
-    per_task = success[-LAST_K:].mean(axis=0)
+    per_task = success[-last_k:].mean(axis=0)
     return float(per_task.mean()), per_task.tolist()
 
 
-def forgetting(rows: Sequence[dict[str, Any]], num_tasks: int) -> tuple[float, list[float]]:
-    """F_i = p_i(i*Delta) - p_i(T) with last-5 smoothing; tasks not yet trained are left out."""
+def forgetting(
+    rows: Sequence[dict[str, Any]], num_tasks: int, last_k: int = LAST_K
+) -> tuple[float, list[float]]:
+    """F_i = p_i(i*Delta) - p_i(T) with last-K smoothing; tasks not yet trained are left out."""
     success = _success_matrix(rows)
-    final = success[-LAST_K:].mean(axis=0)
+    final = success[-last_k:].mean(axis=0)
     per_task: list[float] = []
     for i in range(num_tasks):
         window = _window(rows, i)
         if not window:
             continue
-        at_end = success[window[-LAST_K:], i].mean()
+        at_end = success[window[-last_k:], i].mean()
         per_task.append(float(at_end - final[i]))
     return (float(np.mean(per_task)) if per_task else float("nan")), per_task
 
@@ -82,14 +99,16 @@ def summarize(
     tasks: Sequence[str],
     memory_sizes: dict[int, int],
     reference_aucs: Sequence[float | None] | None = None,
+    last_k: int = LAST_K,
 ) -> dict[str, Any]:
     """The run's summary.json: all metrics plus per-task detail."""
     if not rows:
         return {"evaluations": 0, "tasks": list(tasks)}
-    perf, perf_tasks = average_performance(rows)
-    forg, forg_tasks = forgetting(rows, len(tasks))
+    perf, perf_tasks = average_performance(rows, last_k)
+    forg, forg_tasks = forgetting(rows, len(tasks), last_k)
     summary: dict[str, Any] = {
         "evaluations": len(rows),
+        "smoothing_evaluations": last_k,
         "final_step": rows[-1]["step"],
         "tasks": list(tasks),
         "average_performance": perf,
@@ -117,8 +136,14 @@ def reference_auc(rows: Sequence[dict[str, Any]], steps: int) -> float:
     return float(np.mean([row["success"][0] for row in window]))
 
 
-def reference_aucs(references: Sequence[Path] | None, tasks: Sequence[str]) -> list | None:
-    """Per-task reference AUCs from single-task run directories (mean over runs of a task)."""
+def reference_aucs(
+    references: Sequence[Path] | None, tasks: Sequence[str], steps_per_task: int
+) -> list | None:
+    """Per-task reference AUCs over the continual run's task window (mean over runs of a task).
+
+    The AUC covers the reference's first `steps_per_task` steps, the length of the continual
+    run's window; a reference that trained fewer steps cannot supply it and is refused.
+    """
     if not references:
         return None
     from ecd_robot.continual.run_dir import RunDir
@@ -130,6 +155,18 @@ def reference_aucs(references: Sequence[Path] | None, tasks: Sequence[str]) -> l
         record = run.read_record()
         if len(record["tasks"]) != 1:
             raise ConfigError(f"reference run {ref} is not a single-task run")
-        steps = record["config"]["steps_per_task"]
-        by_task.setdefault(record["tasks"][0], []).append(reference_auc(run.read_metrics(), steps))
+        check_reference_length(str(ref), record["config"]["steps_per_task"], steps_per_task)
+        auc = reference_auc(run.read_metrics(), steps_per_task)
+        by_task.setdefault(record["tasks"][0], []).append(auc)
     return [float(np.mean(by_task[t])) if t in by_task else None for t in tasks]
+
+
+def check_reference_length(name: str, reference_steps: int, steps_per_task: int) -> None:
+    if reference_steps < steps_per_task:
+        from ecd_robot.errors import ConfigError
+
+        raise ConfigError(
+            f"reference run {name} trained {reference_steps:,} steps, fewer than the "
+            f"{steps_per_task:,} of a task window; forward transfer needs a reference at least "
+            "as long"
+        )

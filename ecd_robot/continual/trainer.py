@@ -21,7 +21,7 @@ from ecd_robot.config import TrainConfig
 from ecd_robot.continual.checkpoint import load_training_state, save_training_state
 from ecd_robot.continual.evaluation import Evaluator, episode_seed
 from ecd_robot.continual.methods import ContinualMethod, TaskContext
-from ecd_robot.continual.metrics import summarize
+from ecd_robot.continual.metrics import smoothing_window, summarize
 from ecd_robot.continual.registry import make_method
 from ecd_robot.continual.run_dir import RunDir
 from ecd_robot.envs import ACTION_DIM, ContinualWorldEnv, observation_dim, resolve_sequence
@@ -249,8 +249,13 @@ class Trainer:
         self._emit("evaluation", success=row["success"])
 
     def _summary(self) -> dict[str, Any]:
+        cfg = self.config
         summary = summarize(
-            self.run_dir.read_metrics(), self.tasks, self.method.memory_sizes(), self.reference_aucs
+            self.run_dir.read_metrics(),
+            self.tasks,
+            self.method.memory_sizes(),
+            self.reference_aucs,
+            smoothing_window(cfg.steps_per_task, cfg.eval_every),
         )
         summary["method"] = self.config.method
         summary["steps_per_task"] = self.config.steps_per_task

@@ -77,13 +77,17 @@ def _run_dirs_under(path: Path) -> list[Path]:
     return [p for p in found if "checkpoints" not in p.relative_to(path).parts]
 
 
+class NoEvaluations(RunDirectoryError):
+    """A run directory that has not evaluated yet."""
+
+
 def load_run(path: Path) -> RunResult:
     """Read one run directory; a run that has not evaluated yet is an error naming it."""
     run = RunDir.open(path)
     record = run.read_record()
     rows = run.read_metrics()
     if not rows:
-        raise RunDirectoryError(
+        raise NoEvaluations(
             f"{path} has no evaluations yet (metrics.jsonl is missing or empty); "
             "let it evaluate once or leave it out of the report"
         )
@@ -108,20 +112,52 @@ def load_run(path: Path) -> RunResult:
     )
 
 
-def collect_runs(paths: Sequence[Path]) -> list[RunResult]:
-    """Every run directory in or under `paths`, each listed once."""
+@dataclass
+class Collected:
+    runs: list[RunResult]
+    left_out: list[str]  # why each left-out run directory is not in the report
+
+
+def collect_runs(paths: Sequence[Path], include_unfinished: bool = False) -> Collected:
+    """Every run directory in or under `paths`, each once.
+
+    A run named directly must have evaluated. Runs found inside a folder (a sweep in progress)
+    that have not evaluated, or (unless `include_unfinished`) have not finished, are left out
+    and listed, so a report never mixes half-trained runs into its tables unannounced.
+    """
     if not paths:
         raise ConfigError("give at least one run or sweep directory")
     seen: dict[Path, RunResult] = {}
+    left_out: list[str] = []
     for path in paths:
+        named = (Path(path) / "config.json").is_file()
         dirs = _run_dirs_under(Path(path))
         if not dirs:
             raise RunDirectoryError(f"{path} holds no run directories (no config.json found)")
         for d in dirs:
             key = d.resolve()
-            if key not in seen:
-                seen[key] = load_run(d)
-    return list(seen.values())
+            if key in seen:
+                continue
+            try:
+                run = load_run(d)
+            except NoEvaluations:
+                if named:
+                    raise
+                left_out.append(f"{d}: no evaluations yet")
+                continue
+            if not run.finished and not include_unfinished:
+                left_out.append(
+                    f"{d}: unfinished (last evaluation at step {run.rows[-1]['step']:,})"
+                )
+                continue
+            seen[key] = run
+    if not seen:
+        raise RunDirectoryError(
+            "no run to report: "
+            + "; ".join(left_out)
+            + " (--include-unfinished reports unfinished runs too)"
+        )
+    return Collected(list(seen.values()), left_out)
 
 
 def split_references(runs: list[RunResult]) -> tuple[list[RunResult], list[RunResult]]:
@@ -150,21 +186,39 @@ def check_one_sequence(runs: list[RunResult]) -> tuple[str, ...]:
     )
 
 
+def smoothing_of(run: RunResult) -> int:
+    return metrics.smoothing_window(
+        int(run.config["steps_per_task"]), int(run.config["eval_every"])
+    )
+
+
 def score(runs: list[RunResult], references: list[RunResult]) -> None:
-    """Fill each run's Continual World metrics (forward transfer where references exist)."""
-    aucs_by_task: dict[str, list[float]] = {}
-    for ref in references:
-        steps = int(ref.config["steps_per_task"])
-        aucs_by_task.setdefault(ref.tasks[0], []).append(metrics.reference_auc(ref.rows, steps))
+    """Fill each run's Continual World metrics (forward transfer where references exist).
+
+    A reference's AUC covers the continual run's task window (its first steps_per_task steps);
+    references that trained fewer steps or saw another observation layout are refused.
+    """
     for run in runs:
-        run.average_success, run.per_task_success = metrics.average_performance(run.rows)
-        run.forgetting, _ = metrics.forgetting(run.rows, len(run.tasks))
-        if aucs_by_task:
-            ref_aucs = [
-                (sum(aucs_by_task[t]) / len(aucs_by_task[t])) if t in aucs_by_task else None
-                for t in run.tasks
-            ]
-            run.forward_transfer, _ = metrics.forward_transfer(run.rows, ref_aucs)
+        steps = int(run.config["steps_per_task"])
+        last_k = smoothing_of(run)
+        run.average_success, run.per_task_success = metrics.average_performance(run.rows, last_k)
+        run.forgetting, _ = metrics.forgetting(run.rows, len(run.tasks), last_k)
+        if not references:
+            continue
+        aucs_by_task: dict[str, list[float]] = {}
+        for ref in references:
+            metrics.check_reference_length(str(ref.path), int(ref.config["steps_per_task"]), steps)
+            if ref.config["obs_layout"] != run.config["obs_layout"]:
+                raise ConfigError(
+                    f"reference run {ref.path} observes {ref.config['obs_layout']}, the runs "
+                    f"{run.config['obs_layout']}; forward transfer needs the same observation"
+                )
+            aucs_by_task.setdefault(ref.tasks[0], []).append(metrics.reference_auc(ref.rows, steps))
+        ref_aucs = [
+            (sum(aucs_by_task[t]) / len(aucs_by_task[t])) if t in aucs_by_task else None
+            for t in run.tasks
+        ]
+        run.forward_transfer, _ = metrics.forward_transfer(run.rows, ref_aucs)
 
 
 @dataclass
@@ -200,7 +254,7 @@ def group_variants(runs: list[RunResult]) -> list[Variant]:
             )
         )
         groups.setdefault(key, []).append(run)
-    variants = [Variant(key, sorted(rs, key=lambda r: r.seed)) for key, rs in groups.items()]
+    variants = [Variant(key, _one_per_seed(rs)) for key, rs in groups.items()]
     values: dict[str, set[str]] = {}
     for v in variants:
         for k, value in v.key:
@@ -215,6 +269,14 @@ def group_variants(runs: list[RunResult]) -> list[Variant]:
         ]
         variant.label = variant.method + (f" ({', '.join(shown)})" if shown else "")
     return variants
+
+
+def _one_per_seed(runs: list[RunResult]) -> list[RunResult]:
+    """Runs of one variant sorted by seed; identical runs (same seed) count once."""
+    by_seed: dict[int, RunResult] = {}
+    for run in sorted(runs, key=lambda r: (r.seed, str(r.path))):
+        by_seed.setdefault(run.seed, run)
+    return list(by_seed.values())
 
 
 # Fields that only some methods read: shown in a label only where they change something.
@@ -236,10 +298,14 @@ def _matters(method: str, key: str) -> bool:
 MAIN_SETTING = {"replay.memory_size": 1000, "replay.frechet_weight": 1.0}
 
 
-def main_variant(variants: list[Variant], method: str) -> Variant | None:
-    """The method's variant at the paper's main setting (1000 per task, Fréchet weight 1)."""
+def main_variants(variants: list[Variant], method: str) -> list[Variant]:
+    """The method's variants at the paper's main setting (1000 per task, Fréchet weight 1).
+
+    A method run only at another setting gives that variant (its label says which); a method
+    run at several settings at the main one (e.g. a kl_weight sweep) gives each of them.
+    """
     mine = [v for v in variants if v.method == method]
-    if len(mine) <= 1:
-        return mine[0] if mine else None
     at_main = [v for v in mine if all(v.config.get(k, x) == x for k, x in MAIN_SETTING.items())]
-    return at_main[0] if len(at_main) == 1 else None
+    if at_main:
+        return at_main
+    return mine if len(mine) == 1 else []

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ecd_robot.experiments.collect import Variant, main_variant
+from ecd_robot.experiments.collect import Variant, main_variants
 
 FIG6_FIELD = "replay.memory_size"
 FIG7_FIELD = "replay.frechet_weight"
@@ -142,23 +142,26 @@ def _field_family(variants: list[Variant], field: str) -> list[Variant]:
     return best
 
 
-def main_variants(variants: list[Variant]) -> list[Variant]:
-    """One variant per method for the comparison figures (the paper's main setting)."""
-    chosen = [main_variant(variants, m) for m in dict.fromkeys(v.method for v in variants)]
-    return [v for v in chosen if v is not None]
+def comparison_variants(variants: list[Variant]) -> list[Variant]:
+    """The variants of the comparison figures: each method's at the paper's main setting."""
+    methods = dict.fromkeys(v.method for v in variants)
+    return [v for m in methods for v in main_variants(variants, m)]
 
 
 def write_figures(
     variants: list[Variant], tasks: Sequence[str], out: Path
 ) -> list[tuple[str, Path]]:
     """Every figure the runs support, as (caption, path)."""
-    shown = main_variants(variants)
-    written = [
-        ("Fig. 5: success of each task during continual learning",
-         plot_per_task(shown, tasks, out / "fig5-per-task-success.png")),
-        ("Average success over all tasks during continual learning",
-         plot_average(shown, out / "average-success.png", "average success (stochastic policy)")),
-    ]  # fmt: skip
+    shown = comparison_variants(variants)
+    written = []
+    if shown:
+        written = [
+            ("Fig. 5: success of each task during continual learning",
+             plot_per_task(shown, tasks, out / "fig5-per-task-success.png")),
+            ("Average success over all tasks during continual learning",
+             plot_average(shown, out / "average-success.png",
+                          "average success (stochastic policy)")),
+        ]  # fmt: skip
     for field, stem, caption in (
         (FIG6_FIELD, "fig6-buffer-size", "Fig. 6: per-task buffer size"),
         (FIG7_FIELD, "fig7-frechet-weight", "Fig. 7: Fréchet (FID) loss weight"),

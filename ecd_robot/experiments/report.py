@@ -23,8 +23,9 @@ from ecd_robot.experiments.collect import (
     check_one_sequence,
     collect_runs,
     group_variants,
-    main_variant,
+    main_variants,
     score,
+    smoothing_of,
     split_references,
 )
 from ecd_robot.experiments.stats import Estimate, bootstrap_ci
@@ -75,11 +76,12 @@ def _order(variant: Variant) -> tuple[int, str]:
 
 
 def paper_table(variants: list[Variant], names: Sequence[tuple[str, str]]) -> list[Row]:
+    """The paper's rows in its order; a variant not at the main setting keeps its label."""
     rows = []
     for method, name in names:
-        variant = main_variant(variants, method)
-        if variant is not None:
-            rows.append(variant_row(name, variant))
+        for variant in main_variants(variants, method):
+            shown = name if variant.label == method else f"{name} — {variant.label}"
+            rows.append(variant_row(shown, variant))
     return rows
 
 
@@ -131,7 +133,9 @@ def write_csv(rows: list[Row], path: Path) -> Path:
 
 
 def _triple(e: Estimate) -> tuple[float, float, float]:
-    return e.mean, e.low, e.high
+    """Mean and interval; one seed has no interval (blank cells, as in the Markdown)."""
+    nan = float("nan")
+    return (e.mean, e.low, e.high) if e.n >= 2 else (e.mean, nan, nan)
 
 
 def _num(x: float) -> str:
@@ -195,12 +199,17 @@ class Report:
     variants: list[Variant]
 
 
-def build_report(paths: Sequence[Path], out: Path, title: str | None = None) -> Report:
+def build_report(
+    paths: Sequence[Path],
+    out: Path,
+    title: str | None = None,
+    include_unfinished: bool = False,
+) -> Report:
     """Read the runs, write report.md, the CSV tables and the PNG figures into `out`."""
     from ecd_robot.experiments import figures
 
-    runs = collect_runs(paths)
-    continual, references = split_references(runs)
+    collected = collect_runs(paths, include_unfinished)
+    continual, references = split_references(collected.runs)
     if not continual:
         return build_reference_report(references, out)
     tasks = check_one_sequence(continual)
@@ -212,12 +221,20 @@ def build_report(paths: Sequence[Path], out: Path, title: str | None = None) -> 
     sequence = continual[0].config["sequence"]
     md = [f"# {title or 'Continual learning report'}: {sequence} ({len(tasks)} tasks)", ""]
     md += scale_note(variants, references)
+    if collected.left_out:
+        md += ["", f"Left out ({len(collected.left_out)}):"]
+        md += [f"- `{why}`" for why in collected.left_out]
+    ks = sorted({smoothing_of(r) for r in continual})
     md += [
         "",
-        "Cells: mean over seeds [90% bootstrap interval, 4000 resamples], Continual World's "
-        "definitions: average success = mean over tasks of the last 5 evaluations; forgetting "
-        "= last 5 evaluations in the task's window minus the last 5 of the run; per-task "
-        "buffer size = transitions the method keeps per finished task.",
+        "Cells: mean over seeds [90% bootstrap interval, 4000 resamples; none for one seed]. "
+        "Continual World's definitions: average success = mean over tasks of the last K "
+        "evaluations of the run; forgetting = the last K evaluations in the task's window minus "
+        "the last K of the run; forward transfer = normalised AUC against the references over "
+        "the same window; per-task buffer size = transitions the method keeps per finished "
+        f"task. K = {', '.join(map(str, ks))} here (Continual World: 5 of its 50 evaluations "
+        "per task, the last tenth of the window; runs evaluated less often use the same last "
+        "tenth, at least one evaluation).",
         "",
     ]
     all_rows = [variant_row(v.label, v) for v in variants]
@@ -238,7 +255,7 @@ def build_report(paths: Sequence[Path], out: Path, title: str | None = None) -> 
         files.append(write_csv(rows, out / f"{stem}.csv"))
         md.append(f"CSV: [{stem}.csv]({stem}.csv)")
         md.append("")
-    md += ["## Per-task success at the end (mean over seeds of the last 5 evaluations)", ""]
+    md += ["## Per-task success at the end (mean over seeds of the last K evaluations)", ""]
     md += per_task_table(variants, tasks)
     md.append("")
     md += ["## Figures", ""]
