@@ -582,6 +582,7 @@ def sweep(
         Resources,
         expand,
         load_spec,
+        parse_spec,
         spec_from_flags,
     )
 
@@ -589,8 +590,11 @@ def sweep(
         raise ConfigError("give a sweep file (or preset), or --grid/--set flags")
     if spec_file is not None:
         spec = load_spec(Path(spec_file))
-        extra = spec_from_flags(spec.name, spec.base, grid or [], set_field or [])
-        spec.base, spec.grid = extra.base, {**spec.grid, **extra.grid}
+        extra = spec_from_flags(spec.name, spec.base, grid or [], set_field or [], check=False)
+        # One check of the merged spec: a flag's axis replaces the file's axis of that field.
+        spec = parse_spec(
+            {**spec.to_dict(), "base": extra.base, "grid": {**spec.grid, **extra.grid}}, spec.name
+        )
     else:
         spec = spec_from_flags(name or "sweep", {}, grid or [], set_field or [])
     if name is not None:

@@ -52,7 +52,8 @@ def test_grid_keys_are_leaf_or_dotted_names():
     ]  # fmt: skip
     assert runs[0].name == "memory_size=100,frechet_weight=0.1"
     # Characters a directory name should not carry become '-'.
-    seq = expand(spec(grid={"sequence": ["single:push-v3"]}))
+    no_sequence = {k: v for k, v in BASE.items() if k != "sequence"}
+    seq = expand(parse_spec({"base": no_sequence, "grid": {"sequence": ["single:push-v3"]}}, "t"))
     assert seq[0].name == "sequence=single-push-v3"
     assert seq[0].config.sequence == "single:push-v3"
 
@@ -70,8 +71,10 @@ def test_grid_keys_are_leaf_or_dotted_names():
         ({"resources": {"cpus": 0}}, "resources.cpus must be positive"),
         ({"max_concurrent": 0}, "max_concurrent"),
         ({"grid": {"method": ["finetune", "nope"]}}, "sweep run method=nope: unknown method"),
-        ({"grid": {"steps_per_task": [100, -1]}}, "steps_per_task must be positive"),
+        ({"grid": {"eval_every": [100, -1]}}, "eval_every must be positive"),
         ({"grid": {"seed": [1, "1"]}}, "get the same name 'seed=1'"),
+        ({"grid": {"start_steps": [1, 2]}}, "both a grid axis and a fixed value"),
+        ({"grid": {"sac.start_steps": [1, 2]}}, "both a grid axis and a fixed value"),
     ],
 )
 def test_bad_sweep_specs_are_refused_before_anything_runs(data, fragment):
@@ -251,3 +254,81 @@ def test_a_run_no_node_can_host_is_refused(tmp_path):
     plans = plan_sweep(s, expand(s), tmp_path / "sweep")
     with pytest.raises(ConfigError, match="no Ray node offers 64 CPU"):
         run_sweep(s, plans, None, ray_init_kwargs={"num_cpus": 2})
+
+
+def test_sigint_checkpoints_every_run_and_the_same_command_resumes(tmp_path):
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "sweep"
+    args = ["sweep", "--name", "stop", "--grid", "seed=0,1",
+            "--set", "sequence=window-close-v3", "--set", "steps_per_task=3000",
+            "--set", "hidden_size=32", "--set", "batch_size=32", "--set", "start_steps=100",
+            "--set", "update_after=100", "--set", "eval_every=1000", "--set", "eval_episodes=1",
+            "--set", "eval_workers=0", "--set", "checkpoint_every=200",
+            "--out", str(out), "--num-cpus", "2"]  # fmt: skip
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "cli", *args], cwd=Path(__file__).parent.parent,
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+        env={**os.environ, "PYTHONUNBUFFERED": "1", "COLUMNS": "200"},
+    )  # fmt: skip
+    latest = [out / "runs" / f"seed={s}" / "checkpoints" / "latest" for s in (0, 1)]
+    deadline = time.time() + 240
+    while not all((p / "trainer.json").is_file() for p in latest) and time.time() < deadline:
+        time.sleep(0.2)  # both runs have checkpointed once: training is under way
+    proc.send_signal(signal.SIGINT)
+    output, _ = proc.communicate(timeout=240)
+    assert proc.returncode == 130, output
+    assert "interrupted 2" in output and "run the same command again" in output
+    assert "Traceback" not in output
+    steps = [json.loads((p / "trainer.json").read_text())["global_step"] for p in latest]
+    assert all(0 < s < 3000 for s in steps), steps
+
+    again = subprocess.run(
+        [sys.executable, "-m", "cli", *args], cwd=Path(__file__).parent.parent,
+        capture_output=True, text=True, timeout=300, env={**os.environ, "COLUMNS": "200"},
+    )  # fmt: skip
+    assert again.returncode == 0, again.stdout + again.stderr
+    assert "2 to resume" in again.stdout and "finished 2" in again.stdout
+    for seed in (0, 1):
+        rows = RunDir(out / "runs" / f"seed={seed}").read_metrics()
+        assert [r["step"] for r in rows] == [1000, 2000, 3000]
+
+
+def test_a_second_driver_on_a_live_sweep_is_refused(tmp_path):
+    import fcntl
+
+    s = tiny_spec(seeds=(0,))
+    out = tmp_path / "sweep"
+    plans = plan_sweep(s, expand(s), out)
+    out.mkdir(parents=True)
+    with (out / ".sweep.lock").open("w") as held:
+        fcntl.flock(held, fcntl.LOCK_EX)
+        with pytest.raises(RunDirectoryError, match="being run by another `ecd sweep`"):
+            run_sweep(s, plans, None, ray_init_kwargs={"num_cpus": 1})
+
+
+def test_cpus_per_run_default_to_the_runs_processes():
+    from ecd_robot.experiments.sweep import run_cpus
+
+    s = parse_spec({"base": {**BASE, "eval_workers": 2}, "grid": {"seed": [0]}}, "c")
+    (run,) = expand(s)
+    assert run_cpus(s, run.config) == 3  # the trainer and its 2 evaluation workers
+    pinned = parse_spec({**s.to_dict(), "resources": {"cpus": 1}}, "c")
+    assert run_cpus(pinned, run.config) == 1
+
+
+def test_cli_refuses_a_set_that_a_file_grid_also_varies(tmp_path):
+    path = tmp_path / "s.yaml"
+    path.write_text("name: s\nbase: {sequence: push-v3}\ngrid: {seed: [0, 1]}\n")
+    result = CliRunner().invoke(
+        app, ["sweep", str(path), "--set", "seed=3", "--out", str(tmp_path / "o"), "--dry-run"]
+    )
+    assert result.exit_code == 1 and "both a grid axis and a fixed value" in result.output
+    result = CliRunner().invoke(
+        app, ["sweep", str(path), "--grid", "seed=5,6", "--out", str(tmp_path / "o"), "--dry-run"]
+    )
+    assert result.exit_code == 0 and "seed=5" in result.output and "seed=0" not in result.output

@@ -11,11 +11,13 @@ On a cluster (`--address`), the sweep directory must be on storage every node se
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import json
 import signal
 import socket
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -139,21 +141,19 @@ def check_devices(spec: SweepSpec, runs: list[PlannedRun]) -> None:
         )
 
 
-def _check_cluster_fits(spec: SweepSpec) -> None:
+def _check_cluster_fits(spec: SweepSpec, todo: list[RunPlan]) -> None:
     """A run that no node can host would wait forever: say so instead."""
     import ray
 
+    cpus = max(run_cpus(spec, p.run.config) for p in todo)
     nodes = [n.get("Resources", {}) for n in ray.nodes() if n.get("Alive")]
-    fits = any(
-        r.get("CPU", 0) >= spec.resources.cpus and r.get("GPU", 0) >= spec.resources.gpus
-        for r in nodes
-    )
+    fits = any(r.get("CPU", 0) >= cpus and r.get("GPU", 0) >= spec.resources.gpus for r in nodes)
     if not fits:
         largest = max(nodes, key=lambda r: (r.get("GPU", 0), r.get("CPU", 0)), default={})
         raise ConfigError(
-            f"no Ray node offers {spec.resources.cpus:g} CPU(s) and {spec.resources.gpus:g} "
-            f"GPU(s) for a run (the largest has {largest.get('CPU', 0):g} CPUs, "
-            f"{largest.get('GPU', 0):g} GPUs); lower --cpus-per-run / --gpus-per-run"
+            f"no Ray node offers {cpus:g} CPU(s) and {spec.resources.gpus:g} GPU(s) for a run "
+            f"(the largest has {largest.get('CPU', 0):g} CPUs, {largest.get('GPU', 0):g} "
+            "GPUs); lower --cpus-per-run / --gpus-per-run (or the runs' eval_workers)"
         )
 
 
@@ -187,9 +187,8 @@ def train_run(path: str, config: dict[str, Any], report: Callable[[dict], None])
 
     try:
         if run.config_path.is_file():
+            # A finished state resumes too: run() then only rewrites a summary a kill cut short.
             trainer = Trainer.resume(run, progress=progress)
-            if trainer.state.finished:
-                return {"state": FINISHED, "summary": json.loads(run.summary_path.read_text())}
         else:
             from ecd_robot.envs import resolve_sequence
 
@@ -248,59 +247,109 @@ def run_sweep(
     kwargs = {"include_dashboard": False, "log_to_driver": False, **(ray_init_kwargs or {})}
     if address is not None:
         kwargs["address"] = address
-    ray.init(**kwargs)
-    previous = _stop_on_signals()
-    try:
-        _check_cluster_fits(spec)
-        board = ray.remote(num_cpus=0)(_ProgressBoard).remote()
-        task = ray.remote(_remote_train).options(
-            num_cpus=spec.resources.cpus, num_gpus=spec.resources.gpus, max_retries=0
-        )
-        limit = spec.max_concurrent or len(todo)
-        waiting = list(todo)
-        running: dict[Any, RunPlan] = {}
-        states = {p.run.name: ("queued" if p.status == NEW else "to resume") for p in todo}
-        stopping = False
-        while waiting or running:
+    with _sweep_lock(plans):
+        ray.init(**kwargs)
+        previous = _stop_on_signals()
+        try:
+            _check_cluster_fits(spec, todo)
+            return _drive(ray, spec, todo, outcome, on_progress)
+        finally:
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
+            ray.shutdown()
+
+
+def run_cpus(spec: SweepSpec, config: TrainConfig) -> float:
+    """CPUs reserved for a run: the spec's, else its trainer plus its evaluation workers."""
+    return spec.resources.cpus if spec.resources.cpus is not None else 1 + config.eval_workers
+
+
+def _drive(
+    ray: Any,
+    spec: SweepSpec,
+    todo: list[RunPlan],
+    outcome: SweepOutcome,
+    on_progress: Callable[[dict[str, dict[str, Any]], dict[str, str]], None] | None,
+) -> SweepOutcome:
+    """Submit, watch and collect the runs; Ctrl-C asks each running run to checkpoint."""
+    board = ray.remote(num_cpus=0)(_ProgressBoard).remote()
+    task = ray.remote(_remote_train)
+    limit = spec.max_concurrent or len(todo)
+    waiting = list(todo)
+    running: dict[Any, RunPlan] = {}
+    cancelled: set[Any] = set()
+    states = {p.run.name: ("queued" if p.status == NEW else "to resume") for p in todo}
+    stopping = False
+    while waiting or running:
+        try:
             while waiting and len(running) < limit and not stopping:
                 plan = waiting.pop(0)
-                ref = task.remote(board, plan.run.name, str(plan.path), plan.run.config.to_dict())
+                options = {"num_cpus": run_cpus(spec, plan.run.config),
+                           "num_gpus": spec.resources.gpus, "max_retries": 0}  # fmt: skip
+                ref = task.options(**options).remote(
+                    board, plan.run.name, str(plan.path), plan.run.config.to_dict()
+                )
                 running[ref] = plan
-                states[plan.run.name] = "running"
-            try:
-                done, _ = ray.wait(list(running), num_returns=1, timeout=1.0)
-                for ref in done:
-                    plan = running.pop(ref)
-                    name = plan.run.name
-                    try:
-                        result = ray.get(ref)
-                    except ray.exceptions.RayError as exc:  # a crash inside the run
-                        result = {"state": "failed", "error": str(exc).strip().splitlines()[-1]}
-                    states[name] = result["state"]
-                    if result["state"] == FINISHED:
-                        outcome.finished.append(name)
-                    elif result["state"] == "interrupted":
-                        outcome.interrupted.append(name)
-                    else:
-                        outcome.failed[name] = result["error"]
-                if on_progress is not None:
-                    on_progress(ray.get(board.snapshot.remote()), dict(states))
-            except KeyboardInterrupt:
-                if stopping:
-                    for ref in running:  # second Ctrl-C: stop now, last checkpoints stand
-                        ray.cancel(ref, force=True)
-                    outcome.interrupted += [p.run.name for p in running.values()]
-                    break
-                stopping = True
-                outcome.interrupted += [p.run.name for p in waiting]
-                waiting.clear()
-                for ref in running:  # SIGINT in each run: it finishes its episode, checkpoints
-                    ray.cancel(ref)
-        return outcome
-    finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
-        ray.shutdown()
+            done, _ = ray.wait(list(running), num_returns=1, timeout=1.0)
+            for ref in done:
+                _collect(ray, ref, running.pop(ref), ref in cancelled, states, outcome)
+            rows = ray.get(board.snapshot.remote())
+            for plan in running.values():  # "running" once it reports, not while Ray queues it
+                if plan.run.name in rows:
+                    states[plan.run.name] = "running"
+            if on_progress is not None:
+                on_progress(rows, dict(states))
+        except KeyboardInterrupt:
+            if stopping:  # second Ctrl-C: stop now, the last checkpoints stand
+                for ref, plan in running.items():
+                    ray.cancel(ref, force=True)
+                    outcome.interrupted.append(plan.run.name)
+                break
+            stopping = True
+            outcome.interrupted += [p.run.name for p in waiting]
+            waiting.clear()
+            for ref in running:  # SIGINT in each run: it finishes its episode, checkpoints
+                ray.cancel(ref)
+                cancelled.add(ref)
+    return outcome
+
+
+def _collect(
+    ray: Any, ref: Any, plan: RunPlan, cancelled: bool, states: dict, outcome: SweepOutcome
+) -> None:
+    name = plan.run.name
+    try:
+        result = ray.get(ref)
+    except ray.exceptions.RayError as exc:
+        if cancelled:  # stopped on request before it could return its checkpointed state
+            result = {"state": "interrupted", "error": "cancelled"}
+        else:  # a crash inside the run
+            result = {"state": "failed", "error": str(exc).strip().splitlines()[-1]}
+    states[name] = result["state"]
+    if result["state"] == FINISHED:
+        outcome.finished.append(name)
+    elif result["state"] == "interrupted":
+        outcome.interrupted.append(name)
+    else:
+        outcome.failed[name] = result["error"]
+
+
+@contextlib.contextmanager
+def _sweep_lock(plans: list[RunPlan]) -> Iterator[None]:
+    """One driver per sweep directory: a second `ecd sweep` on a live sweep is refused."""
+    out = plans[0].path.parent.parent
+    out.mkdir(parents=True, exist_ok=True)
+    with (out / ".sweep.lock").open("w") as handle:
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise RunDirectoryError(
+                f"{out} is being run by another `ecd sweep`; wait for it or stop it (Ctrl-C)"
+            ) from None
+        try:
+            yield
+        finally:
+            fcntl.flock(handle, fcntl.LOCK_UN)
 
 
 def _stop_on_signals() -> dict[int, Any]:

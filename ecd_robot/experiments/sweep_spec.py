@@ -37,13 +37,13 @@ RESOURCE_FIELDS = ("cpus", "gpus")
 
 @dataclass(frozen=True)
 class Resources:
-    """What Ray reserves for each run (a run trains in one process)."""
+    """What Ray reserves for each run; cpus None: 1 + the run's eval_workers (its processes)."""
 
-    cpus: float = 1.0
+    cpus: float | None = None
     gpus: float = 0.0
 
     def validate(self) -> None:
-        if self.cpus <= 0:
+        if self.cpus is not None and self.cpus <= 0:
             raise ConfigError(f"resources.cpus must be positive, got {self.cpus}")
         if self.gpus < 0:
             raise ConfigError(f"resources.gpus must be zero or positive, got {self.gpus}")
@@ -122,6 +122,15 @@ def run_name(values: dict[str, Any]) -> str:
     return ",".join(parts)
 
 
+def _fixed_leaves(base: dict[str, Any]) -> set[str]:
+    """Leaf names the base fixes (top-level fields and fields inside its sections)."""
+    out = {k for k, v in base.items() if not isinstance(v, dict)}
+    for value in base.values():
+        if isinstance(value, dict):
+            out |= set(value)
+    return out
+
+
 def parse_spec(data: dict[str, Any], default_name: str) -> SweepSpec:
     """Check a spec mapping field by field; unknown fields are named in the error."""
     unknown = sorted(set(data) - set(SPEC_FIELDS))
@@ -142,6 +151,11 @@ def parse_spec(data: dict[str, Any], default_name: str) -> SweepSpec:
             f"unknown resources field(s): {', '.join(bad_resources)}; use cpus and gpus"
         )
     for key, values in grid.items():
+        if str(key).rsplit(".", 1)[-1] in _fixed_leaves(base):
+            raise ConfigError(
+                f"{key!r} is both a grid axis and a fixed value in the base (or --set); "
+                "keep one of them"
+            )
         if not isinstance(values, list) or not values:
             raise ConfigError(f"grid field {key!r} must be a non-empty list of values")
         if len({repr(v) for v in values}) != len(values):
@@ -154,7 +168,8 @@ def parse_spec(data: dict[str, Any], default_name: str) -> SweepSpec:
         base=base,
         grid={str(k): list(v) for k, v in grid.items()},
         resources=Resources(
-            cpus=float(resources.get("cpus", 1.0)), gpus=float(resources.get("gpus", 0.0))
+            cpus=None if resources.get("cpus") is None else float(resources["cpus"]),
+            gpus=float(resources.get("gpus", 0.0)),
         ),
         out=data.get("out"),
         max_concurrent=max_concurrent,
@@ -199,9 +214,16 @@ def expand(spec: SweepSpec) -> list[PlannedRun]:
 
 
 def spec_from_flags(
-    name: str, base: dict[str, Any], grid_flags: list[str], set_flags: list[str]
+    name: str,
+    base: dict[str, Any],
+    grid_flags: list[str],
+    set_flags: list[str],
+    check: bool = True,
 ) -> SweepSpec:
-    """A spec from `--grid FIELD=V1,V2` and `--set FIELD=V` flags (values parsed as YAML)."""
+    """A spec from `--grid FIELD=V1,V2` and `--set FIELD=V` flags (values parsed as YAML).
+
+    `check=False` leaves the base/grid consistency check to the caller (it merges a file).
+    """
     import yaml
 
     def split(flag: str, option: str) -> tuple[str, str]:
@@ -219,6 +241,8 @@ def spec_from_flags(
         key, text = split(flag, "--grid")
         nested_override(key, None)  # names the field now if it is unknown
         grid[key] = [yaml.safe_load(part) for part in text.split(",")]
+    if not check:
+        return SweepSpec(name=name, base=data, grid=grid)
     return parse_spec({"name": name, "base": data, "grid": grid}, name)
 
 
