@@ -206,11 +206,45 @@ def apply_overrides(config: TrainConfig, data: dict[str, Any]) -> TrainConfig:
         raise ConfigError(f"unknown config field(s): {', '.join(unknown)}")
     for key, value in data.items():
         if key in SECTIONS:
+            section = getattr(config, key)
+            types = {f.name: str(f.type) for f in dataclasses.fields(section)}
             for sub, sub_value in value.items():
-                setattr(getattr(config, key), sub, sub_value)
+                setattr(section, sub, _coerce(f"{key}.{sub}", types[sub], sub_value))
         else:
-            setattr(config, key, value)
+            types = {f.name: str(f.type) for f in dataclasses.fields(config)}
+            setattr(config, key, _coerce(key, types[key], value))
     return config
+
+
+def _coerce(name: str, type_text: str, value: Any) -> Any:
+    """Check a value against its field's type; YAML's string '1e4' is a float, 5.0 an int 5."""
+    optional = type_text.endswith(" | None")
+    kind = type_text.removesuffix(" | None")
+    if value is None and optional:
+        return None
+    wrong = ConfigError(f"config field {name} must be {kind}, got {value!r}")
+    if kind == "bool":
+        if not isinstance(value, bool):
+            raise wrong
+        return value
+    if kind == "str":
+        if not isinstance(value, str):
+            raise wrong
+        return value
+    if isinstance(value, bool):
+        raise wrong
+    if isinstance(value, str):  # PyYAML reads 1e4 (no dot) as a string
+        try:
+            value = float(value)
+        except ValueError:
+            raise wrong from None
+    if not isinstance(value, int | float) or not math.isfinite(value):
+        raise wrong
+    if kind == "int":
+        if value != int(value):
+            raise wrong
+        return int(value)
+    return float(value)
 
 
 def load_config_file(path: Path) -> dict[str, Any]:

@@ -348,3 +348,22 @@ def test_runs_away_from_the_main_setting_keep_their_label(tmp_path):
     table_csvs = [p for p in report.files if p.name.startswith("table-")]
     assert not table_csvs  # one method each at most: no paper table of two rows
     assert "| pd (memory_size=500) |" in text
+
+
+def test_bench_rows_cut_short_or_repeated_are_refused(tmp_path):
+    short = write_rows(tmp_path / "short.jsonl", [
+        {"method": "ecd", "finished_task": 0, "task": "a", "success": [1.0, 0.0]},
+    ])  # fmt: skip
+    result = CliRunner().invoke(app, ["report", str(short), "--out", str(tmp_path / "r")])
+    assert result.exit_code == 1 and "stopped after 1 of 2 tasks" in result.output
+    row = {"task": "push-v3", "method": "krr", "size": 100, "seed": 0, "success": 1.0,
+           "action_mse": 0.1}  # fmt: skip
+    a = write_rows(tmp_path / "a.jsonl", [row])
+    b = write_rows(tmp_path / "b.jsonl", [row, {**row, "init": "subset"}])
+    result = CliRunner().invoke(app, ["report", str(a), str(b), "--out", str(tmp_path / "r")])
+    assert result.exit_code == 1 and "repeats the measurement" in result.output
+    # The same file twice counts once; another init is a memory of its own.
+    result = CliRunner().invoke(app, ["report", str(b), str(b), "--out", str(tmp_path / "r")])
+    assert result.exit_code == 0, result.output
+    text = (tmp_path / "r" / "report.md").read_text()
+    assert "| krr | 100 |" in text and "| krr (init subset) | 100 |" in text

@@ -332,3 +332,20 @@ def test_cli_refuses_a_set_that_a_file_grid_also_varies(tmp_path):
         app, ["sweep", str(path), "--grid", "seed=5,6", "--out", str(tmp_path / "o"), "--dry-run"]
     )
     assert result.exit_code == 0 and "seed=5" in result.output and "seed=0" not in result.output
+
+
+def test_values_are_checked_against_the_fields_types(tmp_path):
+    path = tmp_path / "s.yaml"
+    # PyYAML reads 1e4 (no dot) as a string: it is still the float the field wants.
+    path.write_text("base: {replay: {kl_weight: 1e4}, steps_per_task: 5.0e3}\ngrid: {seed: [0]}\n")
+    (run,) = expand(load_spec(path))
+    assert run.config.replay.kl_weight == 10_000.0 and run.config.steps_per_task == 5000
+    assert isinstance(run.config.steps_per_task, int)
+    for bad, fragment in (
+        ({"steps_per_task": 5.5}, "steps_per_task must be int, got 5.5"),
+        ({"sac": {"lr": "fast"}}, "sac.lr must be float, got 'fast'"),
+        ({"record_eval": 1}, "record_eval must be bool"),
+        ({"method": 3}, "method must be str"),
+    ):
+        with pytest.raises(ConfigError, match=fragment):
+            expand(parse_spec({"base": bad}, "t"))

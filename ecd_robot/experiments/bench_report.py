@@ -55,7 +55,9 @@ def rows_kind(path: Path, rows: list[dict[str, Any]]) -> str:
 
 def build_bench_report(paths: Sequence[Path], out: Path) -> list[Path]:
     """Render benchmark row files (all of one benchmark) into `out`."""
-    loaded = [(p, read_rows(p)) for p in paths]
+    by_file = {Path(p).resolve(): Path(p) for p in reversed(list(paths))}  # a file twice: once
+    unique = list(reversed(by_file.values()))
+    loaded = [(p, read_rows(p)) for p in unique]
     kinds = {rows_kind(p, rows) for p, rows in loaded}
     if len(kinds) > 1:
         raise ConfigError(
@@ -63,8 +65,24 @@ def build_bench_report(paths: Sequence[Path], out: Path) -> list[Path]:
         )
     out.mkdir(parents=True, exist_ok=True)
     if kinds == {"distill_fidelity"}:
-        return fidelity_report([r for _, rows in loaded for r in rows], paths, out)
+        return fidelity_report(_deduplicated(loaded), unique, out)
     return continual_bc_report(loaded, out)
+
+
+def _deduplicated(loaded: list[tuple[Path, list[dict[str, Any]]]]) -> list[dict[str, Any]]:
+    """Fidelity rows of all files; a (task, memory, init, size, seed) measured twice is refused."""
+    seen: dict[tuple, Path] = {}
+    rows = []
+    for path, file_rows in loaded:
+        for r in file_rows:
+            key = (r["task"], r["method"], r.get("init"), r["size"], r["seed"])
+            if key in seen:
+                raise ConfigError(
+                    f"{path} repeats the measurement {key} of {seen[key]}; give each once"
+                )
+            seen[key] = path
+            rows.append(r)
+    return rows
 
 
 # ----------------------------------------------------------------------------- fidelity
@@ -72,9 +90,13 @@ def fidelity_report(rows: list[dict[str, Any]], sources: Sequence[Path], out: Pa
     tasks = list(dict.fromkeys(r["task"] for r in rows))
     memories: dict[tuple[str, int], list[dict[str, Any]]] = {}
     for r in rows:
-        # `full` trains on all data: its size is the data's, one row per task and seed.
+        # `full` trains on all data: its size is the data's, one row per task and seed. Memories
+        # built from another initialisation (distillation `init`) are rows of their own.
         size = 0 if r["method"] == "full" else int(r["size"])
-        memories.setdefault((r["method"], size), []).append(r)
+        name = r["method"] if r.get("init") in (None, "random") or r["method"] == "full" else (
+            f"{r['method']} (init {r['init']})"
+        )  # fmt: skip
+        memories.setdefault((name, size), []).append(r)
     order = sorted(memories, key=lambda k: (k[1], k[0] != "full", k[0]))
     seeds = sorted({r["seed"] for r in rows})
     md = [
@@ -168,6 +190,11 @@ def continual_bc_report(loaded: list[tuple[Path, list[dict[str, Any]]]], out: Pa
                           key=lambda r: r["finished_task"])  # fmt: skip
             if len({r["finished_task"] for r in mine}) != len(mine):
                 raise ConfigError(f"{path}: method {method} appears twice; one seed per file")
+            if len(mine) != len(mine[0]["success"]):
+                raise ConfigError(
+                    f"{path}: method {method} stopped after {len(mine)} of "
+                    f"{len(mine[0]['success'])} tasks; a cut-short run is not a seed"
+                )
             after = np.array([r["success"] for r in mine], dtype=float)
             tasks = tasks or [r["task"] for r in mine]
             final = after[-1]
