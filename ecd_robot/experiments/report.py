@@ -86,10 +86,7 @@ def paper_table(variants: list[Variant], names: Sequence[tuple[str, str]]) -> li
 
 
 def _buffer_text(size: float) -> str:
-    if size <= 0:
-        return "0"
-    exponent = math.floor(math.log10(size))
-    return f"{size:,.0f} (~1e{exponent})"
+    return f"{size:,.0f}"
 
 
 def markdown_table(rows: list[Row], with_ft: bool) -> str:
