@@ -153,6 +153,8 @@ def test_sigterm_checkpoints_and_resume_finishes(tmp_path):
         "markers",
         "robot check",
         "robot jog",
+        "sweep",
+        "report",
     ],
 )
 def test_help_for_every_command(command):
