@@ -24,6 +24,20 @@ from ecd_robot.config import TrainConfig, dumps, provenance
 from ecd_robot.errors import CheckpointError, RunDirectoryError
 
 
+@contextlib.contextmanager
+def exclusive_lock(lock_file: Path, busy_message: str) -> Iterator[None]:
+    """Hold an exclusive lock on `lock_file` (never blocks: busy raises `busy_message`)."""
+    with lock_file.open("w") as handle:
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise RunDirectoryError(busy_message) from None
+        try:
+            yield
+        finally:
+            fcntl.flock(handle, fcntl.LOCK_UN)
+
+
 class RunDir:
     def __init__(self, path: Path) -> None:
         self.path = Path(path)
@@ -45,20 +59,12 @@ class RunDir:
                 return candidate
         return None
 
-    @contextlib.contextmanager
-    def exclusive(self) -> Iterator[None]:
+    def exclusive(self) -> contextlib.AbstractContextManager[None]:
         """Hold the run's lock: two processes never train one run directory at once."""
-        with (self.path / ".train.lock").open("w") as handle:
-            try:
-                fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            except BlockingIOError:
-                raise RunDirectoryError(
-                    f"{self.path} is being trained by another process; wait for it or stop it"
-                ) from None
-            try:
-                yield
-            finally:
-                fcntl.flock(handle, fcntl.LOCK_UN)
+        return exclusive_lock(
+            self.path / ".train.lock",
+            f"{self.path} is being trained by another process; wait for it or stop it",
+        )
 
     def memory_path(self, index: int, name: str) -> Path:
         return self.path / "memories" / f"task-{index:02d}-{name}.npz"

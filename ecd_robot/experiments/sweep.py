@@ -12,18 +12,17 @@ On a cluster (`--address`), the sweep directory must be on storage every node se
 from __future__ import annotations
 
 import contextlib
-import fcntl
 import json
 import signal
 import socket
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from ecd_robot.config import TrainConfig, dumps, provenance
-from ecd_robot.continual.run_dir import RunDir
+from ecd_robot.continual.run_dir import RunDir, exclusive_lock
 from ecd_robot.errors import ConfigError, EcdError, RunDirectoryError
 from ecd_robot.experiments.sweep_spec import PlannedRun, SweepSpec
 
@@ -334,22 +333,14 @@ def _collect(
         outcome.failed[name] = result["error"]
 
 
-@contextlib.contextmanager
-def _sweep_lock(plans: list[RunPlan]) -> Iterator[None]:
+def _sweep_lock(plans: list[RunPlan]) -> contextlib.AbstractContextManager[None]:
     """One driver per sweep directory: a second `ecd sweep` on a live sweep is refused."""
     out = plans[0].path.parent.parent
     out.mkdir(parents=True, exist_ok=True)
-    with (out / ".sweep.lock").open("w") as handle:
-        try:
-            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            raise RunDirectoryError(
-                f"{out} is being run by another `ecd sweep`; wait for it or stop it (Ctrl-C)"
-            ) from None
-        try:
-            yield
-        finally:
-            fcntl.flock(handle, fcntl.LOCK_UN)
+    return exclusive_lock(
+        out / ".sweep.lock",
+        f"{out} is being run by another `ecd sweep`; wait for it or stop it (Ctrl-C)",
+    )
 
 
 def _stop_on_signals() -> dict[int, Any]:
