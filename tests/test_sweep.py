@@ -349,3 +349,12 @@ def test_values_are_checked_against_the_fields_types(tmp_path):
     ):
         with pytest.raises(ConfigError, match=fragment):
             expand(parse_spec({"base": bad}, "t"))
+
+
+def test_errors_without_a_message_are_named_by_type():
+    import ray
+
+    from ecd_robot.experiments.sweep import error_line
+
+    assert error_line(ray.exceptions.TaskCancelledError()) == "TaskCancelledError"
+    assert error_line(RuntimeError("first\nlast line")) == "last line"

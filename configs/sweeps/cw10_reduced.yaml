@@ -1,6 +1,6 @@
 # The reduced CW10 comparison committed in results/cw10-reduced/ (the paper's Tables I-III methods).
 # Scale: 5k steps per task (the paper: 1M), 2 seeds (the paper: 3); sized to finish in about
-# 2 hours on the 2-core CPU box with two runs at a time.
+# 2.5 hours on the 2-core CPU box with two runs at a time.
 #   ecd sweep configs/sweeps/cw10_reduced.yaml
 #   ecd report runs/sweeps/cw10-reduced --out results/cw10-reduced
 name: cw10-reduced
@@ -20,6 +20,6 @@ base:
     distill_iterations: 200
     distill_init: subset     # the measured better initialisation (results/distill-fidelity)
 grid:
-  method: [perfect_memory, ecd, pd_krr, full, pd, finetune]  # longest first: packs 2 cores
+  method: [perfect_memory, ecd, finetune, full, pd, pd_krr]  # the order the runs went
   seed: [0, 1]
 resources: {cpus: 1, gpus: 0}

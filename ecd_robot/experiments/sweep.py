@@ -218,6 +218,12 @@ def _remote_train(board: Any, name: str, path: str, config: dict[str, Any]) -> d
     return train_run(path, config, lambda row: board.update.remote(name, row))
 
 
+def error_line(exc: BaseException) -> str:
+    """The last line of an error's message, or its type when the message is empty."""
+    lines = str(exc).strip().splitlines()
+    return lines[-1] if lines else type(exc).__name__
+
+
 @dataclass
 class SweepOutcome:
     finished: list[str]
@@ -323,7 +329,7 @@ def _collect(
         if cancelled:  # stopped on request before it could return its checkpointed state
             result = {"state": "interrupted", "error": "cancelled"}
         else:  # a crash inside the run
-            result = {"state": "failed", "error": str(exc).strip().splitlines()[-1]}
+            result = {"state": "failed", "error": error_line(exc)}
     states[name] = result["state"]
     if result["state"] == FINISHED:
         outcome.finished.append(name)
