@@ -69,6 +69,7 @@ def test_grid_keys_are_leaf_or_dotted_names():
         ({"grid": {"seed": [0, 0]}}, "lists a value twice"),
         ({"resources": {"cpu": 1}}, "unknown resources field(s): cpu"),
         ({"resources": {"cpus": 0}}, "resources.cpus must be positive"),
+        ({"resources": {"gpus": "many"}}, "must be numbers"),
         ({"max_concurrent": 0}, "max_concurrent"),
         ({"grid": {"method": ["finetune", "nope"]}}, "sweep run method=nope: unknown method"),
         ({"grid": {"eval_every": [100, -1]}}, "eval_every must be positive"),

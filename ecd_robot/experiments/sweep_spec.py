@@ -163,14 +163,16 @@ def parse_spec(data: dict[str, Any], default_name: str) -> SweepSpec:
     max_concurrent = data.get("max_concurrent")
     if max_concurrent is not None and (not isinstance(max_concurrent, int) or max_concurrent < 1):
         raise ConfigError(f"max_concurrent must be a positive integer, got {max_concurrent!r}")
+    try:
+        cpus = None if resources.get("cpus") is None else float(resources["cpus"])
+        gpus = float(resources.get("gpus", 0.0))
+    except (TypeError, ValueError):
+        raise ConfigError(f"resources cpus and gpus must be numbers, got {resources}") from None
     spec = SweepSpec(
         name=str(data.get("name") or default_name),
         base=base,
         grid={str(k): list(v) for k, v in grid.items()},
-        resources=Resources(
-            cpus=None if resources.get("cpus") is None else float(resources["cpus"]),
-            gpus=float(resources.get("gpus", 0.0)),
-        ),
+        resources=Resources(cpus=cpus, gpus=gpus),
         out=data.get("out"),
         max_concurrent=max_concurrent,
     )
