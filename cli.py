@@ -608,6 +608,10 @@ def sweep(
         if max_concurrent < 1:
             raise ConfigError(f"--max-concurrent must be positive, got {max_concurrent}")
         spec.max_concurrent = max_concurrent
+    if address is not None and num_cpus is not None:
+        raise ConfigError(
+            "--num-cpus sizes a local Ray instance; a cluster (--address) has its own"
+        )
     if address is not None:
         check_address(address)  # before anything is written or started
     out = (out or Path(spec.out or Path("runs") / "sweeps" / spec.name)).resolve()
