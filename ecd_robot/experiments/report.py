@@ -192,8 +192,7 @@ def _wall_text(runs: list[RunResult]) -> str:
 @dataclass
 class Report:
     out: Path
-    files: list[Path]
-    variants: list[Variant]
+    files: list[Path]  # report.md first
 
 
 def build_report(
@@ -264,7 +263,7 @@ def build_report(
     report_path = out / "report.md"
     report_path.write_text("\n".join(md).rstrip() + "\n")
     files.insert(0, report_path)
-    return Report(out, files, variants)
+    return Report(out, files)
 
 
 def per_task_table(variants: list[Variant], tasks: Sequence[str]) -> list[str]:
@@ -313,8 +312,4 @@ def build_reference_report(runs: list[RunResult], out: Path) -> Report:
                              " ".join(map(str, seeds))])  # fmt: skip
     path = out / "report.md"
     path.write_text("\n".join(md) + "\n")
-    return Report(out, [path, csv_path], [])
-
-
-def summary_lines(report: Report) -> list[str]:
-    return [f"written: {p}" for p in report.files]
+    return Report(out, [path, csv_path])
