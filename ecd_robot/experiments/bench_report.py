@@ -148,12 +148,9 @@ def fidelity_report(rows: list[dict[str, Any]], sources: Sequence[Path], out: Pa
 
 
 def _plot_fidelity(curve: dict[str, list[tuple[int, float, float, float]]], path: Path) -> Path:
-    import matplotlib
+    from ecd_robot.experiments.figures import pyplot, save
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(7, 4))
+    fig, ax = pyplot().subplots(figsize=(7, 4))
     for method, points in sorted(curve.items()):
         if method == "full":
             _, mean, low, high = points[0]
@@ -173,9 +170,7 @@ def _plot_fidelity(curve: dict[str, list[tuple[int, float, float, float]]], path
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save(fig, path)
 
 
 # ----------------------------------------------------------------------------- continual BC

@@ -18,10 +18,11 @@ FIG6_FIELD = "replay.memory_size"
 FIG7_FIELD = "replay.frechet_weight"
 
 
-def _plt():
+def pyplot():
+    """matplotlib.pyplot on the headless Agg backend (never needs a display)."""
     import matplotlib
 
-    matplotlib.use("Agg")  # headless: never needs a display
+    matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     return plt
@@ -43,20 +44,20 @@ def _band(ax, steps: np.ndarray, values: np.ndarray, label: str, color) -> None:
 
 
 def _colors(n: int):
-    cmap = _plt().get_cmap("tab10")
+    cmap = pyplot().get_cmap("tab10")
     return [cmap(i % 10) for i in range(n)]
 
 
-def _save(fig, path: Path) -> Path:
+def save(fig, path: Path) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
-    _plt().close(fig)
+    pyplot().close(fig)
     return path
 
 
 def plot_per_task(variants: list[Variant], tasks: Sequence[str], path: Path) -> Path:
     """Fig. 5: one panel per task, one curve per variant, the task's window shaded."""
-    plt = _plt()
+    plt = pyplot()
     steps_per_task = int(variants[0].config["steps_per_task"])
     fig, axes = plt.subplots(len(tasks), 1, figsize=(9, 1.25 * len(tasks) + 1.2), sharex=True)
     axes = np.atleast_1d(axes)
@@ -74,12 +75,12 @@ def plot_per_task(variants: list[Variant], tasks: Sequence[str], path: Path) -> 
                    bbox_to_anchor=(0, 1.02))  # fmt: skip
     fig.suptitle("success of each task during continual learning (stochastic policy)", fontsize=10)
     fig.tight_layout()
-    return _save(fig, path)
+    return save(fig, path)
 
 
 def plot_average(variants: list[Variant], path: Path, title: str) -> Path:
     """Average success over all tasks vs training step, one curve per variant."""
-    plt = _plt()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(8, 4))
     for variant, color in zip(variants, _colors(len(variants)), strict=True):
         steps, success = curves(variant)
@@ -91,12 +92,12 @@ def plot_average(variants: list[Variant], path: Path, title: str) -> Path:
     ax.legend(fontsize=8)
     ax.set_title(title, fontsize=10)
     fig.tight_layout()
-    return _save(fig, path)
+    return save(fig, path)
 
 
 def plot_field_sweep(variants: list[Variant], field: str, path: Path, title: str) -> Path:
     """Fig. 6/7: average-success curves per value of `field`, and the final value against it."""
-    plt = _plt()
+    plt = pyplot()
     ordered = sorted(variants, key=lambda v: float(v.config[field]))
     fig, (left, right) = plt.subplots(1, 2, figsize=(11, 4), width_ratios=[2, 1])
     values, finals, lows, highs = [], [], [], []
@@ -124,7 +125,7 @@ def plot_field_sweep(variants: list[Variant], field: str, path: Path, title: str
     right.grid(alpha=0.3)
     fig.suptitle(title, fontsize=10)
     fig.tight_layout()
-    return _save(fig, path)
+    return save(fig, path)
 
 
 def _field_family(variants: list[Variant], field: str) -> list[Variant]:
