@@ -10,7 +10,7 @@ from ecd_robot.config import SACConfig, TrainConfig
 from ecd_robot.continual.memory import TaskMemory
 from ecd_robot.continual.replay_methods import PolicyDistillation
 from ecd_robot.errors import ConfigError, NonFiniteLossError
-from ecd_robot.rl.manual_grad import Heads, sac_gradients
+from ecd_robot.rl.manual_grad import sac_gradients
 from ecd_robot.rl.networks import NetworkSpec
 from ecd_robot.rl.replay import Batch
 from ecd_robot.rl.sac import SAC
@@ -58,7 +58,7 @@ def test_manual_gradients_equal_autograd(task, clamped):
     g = torch.Generator().manual_seed(1)
     next_noise, noise = torch.randn(64, 4, generator=g), torch.randn(64, 4, generator=g)
     losses, want = autograd_gradients(sac, b, next_noise, noise)
-    got = sac_gradients(sac, b, Heads.of(b.task), next_noise, noise)
+    got = sac_gradients(sac, b, next_noise, noise)
     for a, m in zip(losses, (got.critic_loss, got.actor_loss, got.alpha_loss), strict=True):
         torch.testing.assert_close(m, a.detach(), rtol=1e-5, atol=1e-5)
     mine = [*got.actor, *got.critic1, *got.critic2, got.log_alpha]
@@ -81,8 +81,13 @@ def pd_hooks(sac: SAC) -> PolicyDistillation:
     return method
 
 
-@pytest.mark.parametrize("backend", ["manual", "compiled"])
-def test_backends_train_like_autograd_including_a_methods_kl_term(backend):
+@pytest.mark.parametrize(
+    "backend,tasks",
+    [("manual", "one"), ("compiled", "one"), ("compiled", "mixed")],
+    ids=["manual", "compiled", "compiled, mixed heads"],
+)
+def test_backends_train_like_autograd_including_a_methods_kl_term(backend, tasks):
+    task = torch.full((32,), 1) if tasks == "one" else torch.arange(32) % 3
     torch.manual_seed(0)
     reference = SAC(SPEC, SACConfig())
     other = SAC(SPEC, dataclasses.replace(SACConfig(), update_backend=backend))
@@ -91,7 +96,7 @@ def test_backends_train_like_autograd_including_a_methods_kl_term(backend):
     for sac in (reference, other):
         torch.manual_seed(7)  # the same noise stream: both backends draw it in the same order
         for step in range(4):
-            b = batch(32, torch.full((32,), 1), seed=step)
+            b = batch(32, task, seed=step)
             stats = sac.update(b, hooks[id(sac)]).as_floats()
         sac.last_stats = stats
     for p, q in zip(reference.actor.parameters(), other.actor.parameters(), strict=True):
@@ -136,7 +141,35 @@ def test_manual_kl_gradients_equal_autograd(direction):
         weight=10.0, direction=direction, log_std_floor=-5.0,
     )  # fmt: skip
     want = torch.autograd.grad(term.loss(sac.actor), sac.actor_params)
-    loss, got = kl_gradients(sac.actor, term, Heads.of(term.task))
+    loss, got = kl_gradients(sac, term)
     torch.testing.assert_close(loss, term.loss(sac.actor).detach(), rtol=1e-5, atol=1e-5)
     for m, w in zip(got, want, strict=True):
         torch.testing.assert_close(m, w, rtol=1e-4, atol=1e-6)
+
+
+def test_adam_step_is_torchs_fused_adam_step_bitwise():
+    from ecd_robot.rl.optim import adam_step
+
+    def trained(step_fn) -> list[torch.Tensor]:
+        torch.manual_seed(0)
+        params = [torch.nn.Parameter(torch.randn(5, 3)), torch.nn.Parameter(torch.randn(7))]
+        opt = torch.optim.Adam(params, lr=1e-2, fused=True)
+        for _ in range(4):  # the first step creates the state (adam_step hands it to step())
+            for p in params:
+                p.grad = torch.randn_like(p)
+            step_fn(opt)
+        return [*params, *(s for p in params for s in opt.state[p].values())]
+
+    for mine, torchs in zip(trained(adam_step), trained(torch.optim.Adam.step), strict=True):
+        torch.testing.assert_close(mine, torchs, rtol=0, atol=0)
+
+
+def test_adam_step_defers_to_step_for_what_it_does_not_reproduce():
+    from ecd_robot.rl.optim import adam_step
+
+    p = torch.nn.Parameter(torch.ones(3))
+    opt = torch.optim.Adam([p], lr=0.1, weight_decay=0.5, fused=True)
+    for _ in range(2):
+        p.grad = torch.zeros(3)
+        adam_step(opt)
+    assert (p < 1).all()  # weight decay alone moved it: step() ran, with its weight decay

@@ -18,13 +18,14 @@ import torch
 from ecd_robot.config import SACConfig, cw_target_entropy
 from ecd_robot.errors import NonFiniteLossError
 from ecd_robot.rl.manual_grad import (
-    Heads,
+    Layout,
     compiled_kl_gradients,
     compiled_sac_gradients,
     kl_gradients,
     sac_gradients,
 )
 from ecd_robot.rl.networks import MultiHeadActor, MultiHeadCritic, NetworkSpec
+from ecd_robot.rl.optim import adam_step
 from ecd_robot.rl.replay import Batch
 
 log = logging.getLogger(__name__)
@@ -97,8 +98,13 @@ class SAC:
             else cw_target_entropy(spec.action_dim)
         )
         self.actor_params = list(self.actor.parameters())
-        self.critic_params = list(self.critic1.parameters()) + list(self.critic2.parameters())
-        self._target_params = list(self.target1.parameters()) + list(self.target2.parameters())
+        self.critic1_params = list(self.critic1.parameters())
+        self.critic2_params = list(self.critic2.parameters())
+        self.target1_params = list(self.target1.parameters())
+        self.target2_params = list(self.target2.parameters())
+        self.critic_params = self.critic1_params + self.critic2_params
+        self._target_params = self.target1_params + self.target2_params
+        self.layout = Layout.of(spec, self.actor.trunk, config.gamma, self.target_entropy)
         self._compiled_ok: bool | None = None  # the compiled backend: untried / works / failed
         self._make_optimizers()
 
@@ -209,7 +215,7 @@ class SAC:
         self.log_alpha.grad = grads.log_alpha
         if hooks is not None:
             hooks.adjust_gradients(self, batch)
-        self.optimizer.step()
+        adam_step(self.optimizer)
         with torch.no_grad():
             torch._foreach_lerp_(self._target_params, self.critic_params, 1.0 - self.config.polyak)
         return UpdateStats(grads.critic_loss, grads.actor_loss, grads.alpha_loss, extra)
@@ -222,8 +228,8 @@ class SAC:
             term = hooks.actor_kl(self, batch)
             if term is not None:
                 compiled = self.config.update_backend == "compiled" and self._compiled_ok
-                kl = compiled_kl_gradients() if compiled else kl_gradients
-                extra["method_actor_loss"], more = kl(self.actor, term, Heads.of(term.task))
+                kl = compiled_kl_gradients if compiled else kl_gradients
+                extra["method_actor_loss"], more = kl(self, term)
                 _accumulate(actor_grads, more)
         else:
             actor_loss = hooks.actor_loss(self, batch)
@@ -241,10 +247,9 @@ class SAC:
                 _accumulate(grads, torch.autograd.grad(loss, params, allow_unused=True))
 
     def _manual_gradients(self, batch: Batch, next_noise: torch.Tensor, noise: torch.Tensor):
-        heads = Heads.of(batch.task)
         if self.config.update_backend == "compiled" and self._compiled_ok is not False:
             try:
-                grads = compiled_sac_gradients()(self, batch, heads, next_noise, noise)
+                grads = compiled_sac_gradients(self, batch, next_noise, noise)
             except Exception as exc:
                 if self._compiled_ok:  # it worked before: a real error, not a compiler problem
                     raise
@@ -254,7 +259,7 @@ class SAC:
             else:
                 self._compiled_ok = True
                 return grads
-        return sac_gradients(self, batch, heads, next_noise, noise)
+        return sac_gradients(self, batch, next_noise, noise)
 
     @torch.no_grad()
     def act(self, obs: np.ndarray, task: int, deterministic: bool = False) -> np.ndarray:
