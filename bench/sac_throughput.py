@@ -1,18 +1,20 @@
 """SAC throughput on this machine, against the compute-bound ceiling measured in the same run.
 
-Prints one JSON line:
-- update_per_s: SAC updates/s with the Continual World network (4x256, 10 heads) at batch 128
-  (autograd backend); `backends` repeats it for every SACConfig.update_backend, same process;
-- update_per_s_with_kl, kl_overhead: the same with the `pd` KL term (memory batch 128) added;
-- flops_per_update: counted by torch's FlopCounterMode (GEMMs) for one real update;
-- gemm_gflops: the measured rate of the update's dominant GEMM (128x256 @ 256x256);
-- ceiling_updates_per_s = gemm rate / flops per update; ratio = update_per_s / ceiling;
-- gemm_only_ms_per_update: the update's own mm/addmm calls (same shapes and transpositions)
-  replayed alone, and gemm_share_of_update = that time x update_per_s;
+Prints one JSON line. Per SACConfig.update_backend (`backends`, all in one process):
+- update_per_s: SAC updates/s with the Continual World network (4x256, 10 heads) at batch 128;
+- flops_per_update: the GEMM FLOPs of one update as that backend computes it (torch's
+  FlopCounterMode; autograd computes all ten heads' outputs, the others only the batch's head);
+- ceiling_updates_per_s = GEMM rate / FLOPs per update, with the GEMM rate that of the
+  update's dominant GEMM (128x256 @ 256x256, best of three, `gemm_gflops`);
+- ratio_to_ceiling = update_per_s / ceiling (issue 2's target: >= 0.6), median over rounds;
+  each round times the GEMM and then every backend, so drifting load hits both sides alike;
+- update_per_s_with_kl, kl_overhead: the same with the `pd` KL term (memory batch 128) added.
+And: compiled_gemm_only_ms_per_update, the compiled update's own GEMMs (same shapes and
+transpositions) replayed alone, and its share of the update's time;
 - env_steps_per_s: Meta-World v3 steps (random actions) through ContinualWorldEnv;
 - eval_episodes_per_s: 200-step evaluation episodes through the real Evaluator (workers given).
 
-Usage: python bench/sac_throughput.py [--threads 1] [--updates 300] [--eval-workers 2]
+Usage: python bench/sac_throughput.py [--threads 1] [--updates 300] [--rounds 10] [--eval-workers 2]
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ import argparse
 import json
 import os
 import platform
+import statistics
 import time
 from dataclasses import replace
 
@@ -68,10 +71,10 @@ class _RecordGemms(TorchDispatchMode):
         return func(*args, **(kwargs or {}))
 
 
-def gemm_only_seconds(sac: SAC, batch, repeats: int = 20) -> float:
+def gemm_only_seconds(sac: SAC, buf: ReplayBuffer, rng, repeats: int = 20) -> float:
     """Time of the update's own GEMMs alone (same shapes and transpositions), per update."""
     with _RecordGemms() as recorder:
-        sac.update(batch)
+        sac.update(buf.sample(rng, 128, sac.device))
     operands = [
         (func, [torch.empty_strided(shape, stride).normal_() for shape, stride in layout])
         for func, layout in recorder.calls
@@ -109,39 +112,61 @@ def kl_hooks(rng: np.random.Generator, sac: SAC) -> PolicyDistillation:
 
 
 BACKENDS = ("autograd", "manual", "compiled")
+TARGET_RATIO = 0.6  # issue 2: updates/s at least 0.6 of the compute-bound ceiling
 
 
-def update_rates(updates: int) -> tuple[dict[str, dict[str, float]], float, float]:
-    """Per update backend: updates/s without and with the pd KL term (all backends alternated
-    in one process, so drifting load hits them alike); FLOPs of one update; GEMM-only s."""
+def update_flops(sac: SAC, batch) -> float:
+    """GEMM FLOPs of one update as this backend computes it. The compiled graph's GEMMs are C++
+    calls the counter cannot see; it computes exactly the manual backend's, so count those."""
+    if sac.config.update_backend == "compiled":
+        sac = SAC(sac.spec, replace(sac.config, update_backend="manual"))
+    with FlopCounterMode(display=False) as counter:
+        sac.update(batch)
+    return float(counter.get_total_flops())
+
+
+def update_rates(updates: int, rounds: int) -> dict[str, dict[str, object]]:
+    """Per update backend: updates/s without and with the pd KL term, its FLOPs per update, and
+    its ratio to the ceiling. Each round times the reference GEMM and then every backend, so a
+    machine that slows down during the run slows ceiling and updates alike; figures are the
+    medians over rounds."""
     rng = np.random.default_rng(0)
     sacs = {
         b: SAC(NetworkSpec(12, 4, 10), replace(SACConfig(), update_backend=b)) for b in BACKENDS
     }
     buf = filled_buffer(rng)
     hooks = {b: kl_hooks(rng, sac) for b, sac in sacs.items()}
-    reference = sacs["autograd"]
-    gemm_s = gemm_only_seconds(reference, buf.sample(rng, 128, reference.device))
-    with FlopCounterMode(display=False) as counter:
-        reference.update(buf.sample(rng, 128, reference.device))
+    flops = {b: update_flops(sac, buf.sample(rng, 128, sac.device)) for b, sac in sacs.items()}
     for b, sac in sacs.items():  # warm-up, and compilation for "compiled"
         for _ in range(30):
             sac.update(buf.sample(rng, 128, sac.device), hooks[b])
             sac.update(buf.sample(rng, 128, sac.device))
-    elapsed = {(b, kl): 0.0 for b in BACKENDS for kl in (False, True)}
-    for _ in range(3):
+    per_round = max(1, updates // rounds)
+    gemm, rate = [], {(b, kl): [] for b in BACKENDS for kl in (False, True)}
+    for _ in range(rounds):
+        gemm.append(gemm_rate(repeats=300))
         for b, sac in sacs.items():
             for use_kl in (False, True):
                 t = time.perf_counter()
-                for _ in range(updates // 3):
+                for _ in range(per_round):
                     sac.update(buf.sample(rng, 128, sac.device), hooks[b] if use_kl else None)
-                elapsed[b, use_kl] += time.perf_counter() - t
-    n = 3 * (updates // 3)
-    rates = {
-        b: {"update_per_s": n / elapsed[b, False], "update_per_s_with_kl": n / elapsed[b, True]}
-        for b in BACKENDS
-    }
-    return rates, float(counter.get_total_flops()), gemm_s
+                rate[b, use_kl].append(per_round / (time.perf_counter() - t))
+    out: dict[str, dict[str, object]] = {}
+    for b in BACKENDS:
+        ratios = [r * flops[b] / g for r, g in zip(rate[b, False], gemm, strict=True)]
+        plain, with_kl = statistics.median(rate[b, False]), statistics.median(rate[b, True])
+        out[b] = {
+            "update_per_s": round(plain, 1),
+            "flops_per_update": flops[b],
+            "ceiling_updates_per_s": round(statistics.median(gemm) / flops[b], 1),
+            "ratio_to_ceiling": round(statistics.median(ratios), 3),
+            "ratio_min_max": [round(min(ratios), 3), round(max(ratios), 3)],
+            "update_per_s_with_kl": round(with_kl, 1),
+            "kl_overhead": round(plain / with_kl - 1.0, 3),
+        }
+    out["_gemm_gflops"] = {"median": round(statistics.median(gemm) / 1e9, 1)}
+    out["_gemm_only_ms"] = {"compiled": round(gemm_only_seconds(sacs["manual"], buf, rng) * 1e3, 2)}
+    return out
 
 
 def env_rate(steps: int) -> float:
@@ -170,39 +195,31 @@ def eval_rate(workers: int) -> float:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--threads", type=int, default=1)
-    parser.add_argument("--updates", type=int, default=300)
+    parser.add_argument("--updates", type=int, default=300, help="per backend, over all rounds")
+    parser.add_argument("--rounds", type=int, default=10)
     parser.add_argument("--env-steps", type=int, default=4000)
     parser.add_argument("--eval-workers", type=int, default=2)
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
-    gemm = gemm_rate()
-    rates, flops, gemm_s = update_rates(args.updates)
-    ceiling = gemm / flops
-    backends = {
-        b: {
-            "update_per_s": round(r["update_per_s"], 1),
-            "ratio_to_ceiling": round(r["update_per_s"] / ceiling, 3),
-            "update_per_s_with_kl": round(r["update_per_s_with_kl"], 1),
-            "kl_overhead": round(r["update_per_s"] / r["update_per_s_with_kl"] - 1.0, 3),
-        }
-        for b, r in rates.items()
-    }
-    plain = rates["autograd"]["update_per_s"]
+    rates = update_rates(args.updates, args.rounds)
+    gemm = rates.pop("_gemm_gflops")["median"]
+    gemm_ms = rates.pop("_gemm_only_ms")["compiled"]
+    best = max(BACKENDS, key=lambda b: rates[b]["ratio_to_ceiling"])
     print(
         json.dumps(
             {
                 "bench": "sac_throughput",
                 "torch_threads": args.threads,
-                "update_per_s": round(plain, 1),
-                "flops_per_update": flops,
-                "gemm_gflops": round(gemm / 1e9, 1),
-                "ceiling_updates_per_s": round(ceiling, 1),
-                "ratio_to_ceiling": round(plain / ceiling, 3),
-                "gemm_only_ms_per_update": round(gemm_s * 1e3, 2),
-                "gemm_share_of_update": round(gemm_s * plain, 3),
-                "update_per_s_with_kl": backends["autograd"]["update_per_s_with_kl"],
-                "kl_overhead": backends["autograd"]["kl_overhead"],
-                "backends": backends,
+                "rounds": args.rounds,
+                "gemm_gflops": gemm,
+                "backends": rates,
+                "best_backend": best,
+                "target_ratio": TARGET_RATIO,
+                "target_met": rates[best]["ratio_to_ceiling"] >= TARGET_RATIO,
+                "compiled_gemm_only_ms_per_update": gemm_ms,
+                "compiled_gemm_share_of_update": round(
+                    gemm_ms * rates["compiled"]["update_per_s"] / 1e3, 3
+                ),
                 "env_steps_per_s": round(env_rate(args.env_steps), 1),
                 "eval_workers": args.eval_workers,
                 "eval_episodes_per_s": round(eval_rate(args.eval_workers), 2),
