@@ -144,7 +144,8 @@ def test_manual_kl_gradients_equal_autograd(direction):
     loss, got = kl_gradients(sac, term)
     torch.testing.assert_close(loss, term.loss(sac.actor).detach(), rtol=1e-5, atol=1e-5)
     for m, w in zip(got, want, strict=True):
-        torch.testing.assert_close(m, w, rtol=1e-4, atol=1e-6)
+        # float32 sums in another order: the error scales with the tensor's largest terms
+        torch.testing.assert_close(m, w, rtol=1e-4, atol=1e-6 * max(1.0, float(w.abs().max())))
 
 
 def test_adam_step_is_torchs_fused_adam_step_bitwise():

@@ -263,12 +263,21 @@ def critic_backward(critic: Critic, cache, heads: Heads, grad_q, layout: Layout,
     return dx, trunk_grads + head_grads
 
 
+def _joint_head(actor: Actor, a: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """The mu and log-std layers as one layer whose task t owns rows [2at, 2a(t + 1)): mu's a
+    rows, then log std's. One GEMM per pass instead of two."""
+    hidden = actor.mu_w.shape[1]
+    w = torch.cat([actor.mu_w.view(-1, a, hidden), actor.log_std_w.view(-1, a, hidden)], 1)
+    b = torch.cat([actor.mu_b.view(-1, a), actor.log_std_b.view(-1, a)], 1)
+    return w.view(-1, hidden), b.view(-1)
+
+
 def actor_forward(actor: Actor, obs: torch.Tensor, heads: Heads, layout: Layout):
     """(mu, raw log std, clamped log std, the trunk's cache) of every row."""
     cache = trunk_forward(actor.trunk, obs, layout)
-    h, a = cache.outs[-1], layout.action_dim
-    mu = head_forward(actor.mu_w, actor.mu_b, h, heads, a)
-    raw_log_std = head_forward(actor.log_std_w, actor.log_std_b, h, heads, a)
+    a = layout.action_dim
+    out = head_forward(*_joint_head(actor, a), cache.outs[-1], heads, 2 * a)
+    mu, raw_log_std = out[:, :a], out[:, a:]
     log_std = raw_log_std.clamp(layout.log_std_min, layout.log_std_max)
     return mu, raw_log_std, log_std, cache
 
@@ -276,11 +285,16 @@ def actor_forward(actor: Actor, obs: torch.Tensor, heads: Heads, layout: Layout)
 def actor_backward(actor: Actor, cache, heads: Heads, d_mu, d_log_std, layout: Layout):
     """The actor's parameter gradients (in `parameters()` order) for the given output gradients
     of the cache's rows."""
-    h, k = cache.outs[-1], len(d_mu)
-    dh_mu, mu_grads = head_backward(actor.mu_w, h, heads, d_mu, k)
-    dh_ls, ls_grads = head_backward(actor.log_std_w, h, heads, d_log_std, k)
-    _, trunk_grads = trunk_backward(actor.trunk, cache, dh_mu + dh_ls, layout, None)
-    return trunk_grads + mu_grads + ls_grads
+    h, k, a = cache.outs[-1], len(d_mu), layout.action_dim
+    w, _ = _joint_head(actor, a)
+    dh, (d_w, d_b) = head_backward(w, h, heads, torch.cat([d_mu, d_log_std], -1), k)
+    _, trunk_grads = trunk_backward(actor.trunk, cache, dh, layout, None)
+    d_w, d_b = d_w.view(-1, 2 * a, h.shape[1]), d_b.view(-1, 2 * a)
+    head_grads = [
+        d_w[:, :a].reshape(actor.mu_w.shape), d_b[:, :a].reshape(actor.mu_b.shape),
+        d_w[:, a:].reshape(actor.log_std_w.shape), d_b[:, a:].reshape(actor.log_std_b.shape),
+    ]  # fmt: skip
+    return trunk_grads + head_grads
 
 
 def _squashed_sample(mu, log_std, noise):
