@@ -317,6 +317,7 @@ class Gradients:
     critic1: list[torch.Tensor]
     critic2: list[torch.Tensor]
     log_alpha: torch.Tensor
+    finite: torch.Tensor  # all three losses finite (a bool tensor)
 
 
 class SacInputs(NamedTuple):
@@ -403,9 +404,10 @@ def sac_gradients_of(layout: Layout, inp: SacInputs) -> Gradients:
     per_row = -(logp + layout.target_entropy) / n
     alpha_loss = (inp.log_alpha[inp.task] * per_row).sum()
     d_log_alpha = torch.zeros_like(inp.log_alpha).index_add_(0, inp.task, per_row)
+    finite = torch.isfinite(critic_loss + actor_loss + alpha_loss)
     return Gradients(
         critic_loss, actor_loss, alpha_loss, actor_grads, critic1_grads, critic2_grads,
-        d_log_alpha,
+        d_log_alpha, finite,
     )  # fmt: skip
 
 

@@ -202,8 +202,10 @@ class SAC:
         actor_grads, critic_grads = grads.actor, grads.critic1 + grads.critic2
         if hooks is not None:
             self._add_method_terms(hooks, batch, actor_grads, critic_grads, extra)
-        total = grads.critic_loss + grads.actor_loss + grads.alpha_loss + sum(extra.values())
-        if not torch.isfinite(total):
+        finite = grads.finite
+        if extra:
+            finite = finite & torch.isfinite(sum(extra.values()))
+        if not finite:
             parts = {"critic": grads.critic_loss, "actor": grads.actor_loss, **extra}
             parts["alpha"] = grads.alpha_loss
             bad = ", ".join(f"{k}={float(v)}" for k, v in parts.items())
