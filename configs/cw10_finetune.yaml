@@ -7,4 +7,4 @@ eval_every: 20000
 eval_episodes: 10
 checkpoint_every: 100000
 sac:
-  update_backend: compiled  # autograd's gradients, ~1.27x the updates/s; compiles ~15 s once
+  update_backend: compiled  # autograd's gradients, ~1.5x the updates/s; compiles once (~20 s)

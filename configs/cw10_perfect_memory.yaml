@@ -5,4 +5,4 @@ method: perfect_memory
 steps_per_task: 1000000
 perfect_memory_batch_size: 512
 sac:
-  update_backend: compiled  # autograd's gradients, ~1.27x the updates/s; compiles ~15 s once
+  update_backend: compiled  # autograd's gradients, ~1.5x the updates/s; compiles once (~20 s)

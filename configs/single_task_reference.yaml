@@ -4,4 +4,4 @@ sequence: single:window-close-v3
 method: finetune
 steps_per_task: 1000000
 sac:
-  update_backend: compiled  # autograd's gradients, ~1.27x the updates/s; compiles ~15 s once
+  update_backend: compiled  # autograd's gradients, ~1.5x the updates/s; compiles once (~20 s)

@@ -47,8 +47,9 @@ class SACConfig:
     reset_optimizer_on_task_change: bool = True
     reset_critic_on_task_change: bool = False
     # How an update's gradients are computed: autograd; "manual" (the same gradients written out,
-    # ecd_robot/rl/manual_grad.py); or "compiled" (manual, fused by torch.compile: ~1.27x the
-    # updates/s of autograd on the 2-core CPU, after ~15 s of compilation per process).
+    # ecd_robot/rl/manual_grad.py); or "compiled" (manual, fused by torch.compile: ~1.5x the
+    # updates/s of autograd on the 2-core CPU; ~20 s of compilation once per machine, ~3 s per
+    # process after).
     update_backend: str = "autograd"
 
 

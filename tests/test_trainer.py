@@ -138,6 +138,24 @@ def test_two_trainers_never_share_a_run(tmp_path, tiny):
         Trainer(tiny, run).run()
 
 
+def test_resuming_a_run_that_is_still_training_changes_nothing(tmp_path, tiny):
+    run, trainer = start(tmp_path, "live", tiny)
+    with pytest.raises(TrainingInterrupted):
+        trainer.run(stop_after_step=700)
+    # A row past the checkpoint, as the live process would have written it by now.
+    with run.metrics_path.open("a") as f:
+        f.write(json.dumps({"step": 1900, "success": [0.0, 0.0]}) + "\n")
+    before = run.metrics_path.read_text()
+    with run.exclusive():  # the live process holds the lock
+        second = Trainer.resume(run)
+        with pytest.raises(RunDirectoryError, match="another process"):
+            second.run()
+    assert run.metrics_path.read_text() == before
+    summary = Trainer.resume(run).run()  # once it is free, resuming drops the lost rows
+    assert [r["step"] for r in run.read_metrics()] == [400, 800, 1000, 1200, 1600, 2000]
+    assert summary["finished"]
+
+
 def test_record_eval_records_every_evaluation_episode_under_the_run(tmp_path):
     config = tiny_config(sequence="window-close-v3", steps_per_task=400, eval_every=400,
                          eval_deterministic_episodes=0, record_eval=True)  # fmt: skip

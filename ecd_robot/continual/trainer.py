@@ -142,6 +142,9 @@ class Trainer:
         self.env: ContinualWorldEnv | None = None
         self._stop_signal: str | None = None
         self._acc = _Accumulator()
+        # Metrics rows after this step are from the part a resumed run lost; `run` drops them
+        # once it holds the run's lock (never while another process may still be writing).
+        self._drop_metrics_after: int | None = None
 
     # ----------------------------------------------------------------------------- resume
     @classmethod
@@ -156,7 +159,7 @@ class Trainer:
         checkpoint = run.resumable_checkpoint()
         if checkpoint is None:
             # Killed before the first checkpoint: start from scratch in the same directory.
-            run.truncate_metrics(0)
+            trainer._drop_metrics_after = 0
             return trainer
         saved = load_training_state(checkpoint, trainer.sac, trainer.buffer, trainer.method)
         try:
@@ -165,7 +168,7 @@ class Trainer:
             raise CheckpointError(f"{checkpoint / 'trainer.json'} is corrupt: {exc}") from exc
         trainer.rng.bit_generator.state = trainer.state.rng
         trainer._acc = _Accumulator(**trainer.state.accumulator)
-        run.truncate_metrics(trainer.state.global_step)
+        trainer._drop_metrics_after = trainer.state.global_step
         return trainer
 
     # ----------------------------------------------------------------------------- helpers
@@ -289,6 +292,9 @@ class Trainer:
             pass  # not the main thread: no signal handling, the caller manages stopping
         try:
             with self.run_dir.exclusive():
+                if self._drop_metrics_after is not None:
+                    self.run_dir.truncate_metrics(self._drop_metrics_after)
+                    self._drop_metrics_after = None
                 while self.state.task_index < len(self.tasks):
                     self._run_task(stop_after_step)
                 self.state.finished = True
