@@ -576,7 +576,6 @@ def sweep(
         check_devices,
         plan_sweep,
         run_sweep,
-        write_sweep_record,
     )
     from ecd_robot.experiments.sweep_spec import (
         Resources,
@@ -627,7 +626,6 @@ def sweep(
         for plan in plans:
             console.print(f"  {plan.status:>8}  {plan.run.name}", highlight=False)
         return
-    write_sweep_record(spec, plans, out)
     init = {} if address is not None or num_cpus is None else {"num_cpus": num_cpus}
     if console.is_terminal:
         from rich.live import Live

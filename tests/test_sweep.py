@@ -310,6 +310,7 @@ def test_a_second_driver_on_a_live_sweep_is_refused(tmp_path):
         fcntl.flock(held, fcntl.LOCK_EX)
         with pytest.raises(RunDirectoryError, match="being run by another `ecd sweep`"):
             run_sweep(s, plans, None, ray_init_kwargs={"num_cpus": 1})
+    assert not (out / "sweep.json").exists()  # the live driver's record is left alone
 
 
 def test_cpus_per_run_default_to_the_runs_processes():

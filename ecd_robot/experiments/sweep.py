@@ -239,7 +239,8 @@ def run_sweep(
     on_progress: Callable[[dict[str, dict[str, Any]], dict[str, str]], None] | None = None,
     ray_init_kwargs: dict[str, Any] | None = None,
 ) -> SweepOutcome:
-    """Train every unfinished run as a Ray task; Ctrl-C checkpoints the runs and stops."""
+    """Record the sweep (sweep.json) and train every unfinished run as a Ray task, holding the
+    sweep's lock; Ctrl-C checkpoints the runs and stops."""
     import ray
 
     if address is not None:
@@ -247,12 +248,13 @@ def run_sweep(
     check_devices(spec, [p.run for p in plans])
     todo = [p for p in plans if p.status != FINISHED]
     outcome = SweepOutcome([], [p.run.name for p in plans if p.status == FINISHED], {}, [])
-    if not todo:
-        return outcome
     kwargs = {"include_dashboard": False, "log_to_driver": False, **(ray_init_kwargs or {})}
     if address is not None:
         kwargs["address"] = address
     with _sweep_lock(plans):
+        write_sweep_record(spec, plans, _sweep_dir(plans))  # under the lock: one writer
+        if not todo:
+            return outcome
         ray.init(**kwargs)
         previous = _stop_on_signals()
         try:
@@ -339,9 +341,13 @@ def _collect(
         outcome.failed[name] = result["error"]
 
 
+def _sweep_dir(plans: list[RunPlan]) -> Path:
+    return plans[0].path.parent.parent  # SWEEP/runs/NAME
+
+
 def _sweep_lock(plans: list[RunPlan]) -> contextlib.AbstractContextManager[None]:
     """One driver per sweep directory: a second `ecd sweep` on a live sweep is refused."""
-    out = plans[0].path.parent.parent
+    out = _sweep_dir(plans)
     out.mkdir(parents=True, exist_ok=True)
     return exclusive_lock(
         out / ".sweep.lock",
