@@ -29,8 +29,17 @@ app = typer.Typer(
     no_args_is_help=True,
     help="Continual robot learning with Experience Consistency Distillation.",
 )
-console = Console()
-err_console = Console(stderr=True)
+def _console(stderr: bool = False) -> Console:
+    """Rich's console. Without a terminal (a log file, a pipe) rich would hard-wrap every line at
+    80 columns; there text lines are left whole and tables get 160 (COLUMNS still decides)."""
+    plain = Console(stderr=stderr)
+    if plain.is_terminal or "COLUMNS" in os.environ:
+        return plain
+    return Console(stderr=stderr, width=160, soft_wrap=True)
+
+
+console = _console()
+err_console = _console(stderr=True)
 
 
 def handle_errors(fn: Callable[..., Any]) -> Callable[..., Any]:
