@@ -29,6 +29,8 @@ app = typer.Typer(
     no_args_is_help=True,
     help="Continual robot learning with Experience Consistency Distillation.",
 )
+
+
 def _console(stderr: bool = False) -> Console:
     """Rich's console. Without a terminal (a log file, a pipe) rich would hard-wrap every line at
     80 columns; there text lines are left whole and tables get 160 (COLUMNS still decides)."""
