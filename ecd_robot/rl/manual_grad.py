@@ -28,6 +28,7 @@ import torch
 from torch import nn
 
 from ecd_robot.rl.networks import LOG_2, LOG_SQRT_2PI, NetworkSpec
+from ecd_robot.rl.replay import Batch
 
 aten = torch.ops.aten
 
@@ -349,12 +350,7 @@ class SacInputs(NamedTuple):
     target1: list[torch.Tensor]
     target2: list[torch.Tensor]
     log_alpha: torch.Tensor
-    obs: torch.Tensor
-    action: torch.Tensor
-    reward: torch.Tensor
-    next_obs: torch.Tensor
-    done: torch.Tensor
-    task: torch.Tensor
+    batch: Batch
     single_head: torch.Tensor | None
     next_noise: torch.Tensor  # unit Gaussian draws for the next-state actions
     noise: torch.Tensor  # ... and for the current actions
@@ -363,39 +359,39 @@ class SacInputs(NamedTuple):
 def sac_inputs(sac, batch, next_noise: torch.Tensor, noise: torch.Tensor) -> SacInputs:
     return SacInputs(
         sac.actor_params, sac.critic1_params, sac.critic2_params, sac.target1_params,
-        sac.target2_params, sac.log_alpha, batch.obs, batch.action, batch.reward, batch.next_obs,
-        batch.done, batch.task, Heads.single_head(batch.task), next_noise, noise,
+        sac.target2_params, sac.log_alpha, batch, Heads.single_head(batch.task), next_noise, noise,
     )  # fmt: skip
 
 
 @torch.no_grad()
 def sac_gradients_of(layout: Layout, inp: SacInputs) -> Gradients:
     """The three SAC losses and their gradients (the maths of SAC.sac_losses)."""
-    n = len(inp.obs)
-    heads = Heads(inp.task, inp.single_head)
+    b = inp.batch
+    n = len(b.obs)
+    heads = Heads(b.task, inp.single_head)
     actor = actor_of(inp.actor, layout)
     critics = [critic_of(inp.critic1, layout), critic_of(inp.critic2, layout)]
-    alpha = inp.log_alpha[inp.task].exp()
+    alpha = inp.log_alpha[b.task].exp()
 
     # The actor on [obs; next_obs]: the next actions for the target, the current for the loss.
     mu, raw_log_std, log_std, actor_cache = actor_forward(
-        actor, torch.cat([inp.obs, inp.next_obs]), heads.twice(), layout
+        actor, torch.cat([b.obs, b.next_obs]), heads.twice(), layout
     )
     next_action, next_logp, _ = _squashed_sample(mu[n:], log_std[n:], inp.next_noise)
     action, logp, std = _squashed_sample(mu[:n], log_std[:n], inp.noise)
     raw_log_std = raw_log_std[:n]
 
     # Bellman target: min of the two target critics.
-    x_next_t = torch.cat([inp.next_obs.t(), next_action.t()])  # features x rows
+    x_next_t = torch.cat([b.next_obs.t(), next_action.t()])  # features x rows
     q_next = torch.min(
         target_value(critic_of(inp.target1, layout), x_next_t, heads, layout),
         target_value(critic_of(inp.target2, layout), x_next_t, heads, layout),
     )
-    backup = inp.reward + layout.gamma * (1.0 - inp.done) * (q_next - alpha * next_logp)
+    backup = b.reward + layout.gamma * (1.0 - b.done) * (q_next - alpha * next_logp)
 
     # Each critic on [(s, a); (s, pi(s))]: the critic loss from the first half, the actor's
     # mean(alpha logp - min Q(s, pi(s))) from the second.
-    x = torch.cat([torch.cat([inp.obs, inp.action], -1), torch.cat([inp.obs, action], -1)])
+    x = torch.cat([torch.cat([b.obs, b.action], -1), torch.cat([b.obs, action], -1)])
     (q1, cache1), (q2, cache2) = (critic_forward(c, x, heads.twice(), layout) for c in critics)
     err1, err2 = q1[:n] - backup, q2[:n] - backup
     critic_loss = err1.square().mean() + err2.square().mean()
@@ -422,8 +418,8 @@ def sac_gradients_of(layout: Layout, inp: SacInputs) -> Gradients:
 
     # Alpha loss: -mean(log_alpha[task] (logp + target entropy)).
     per_row = -(logp + layout.target_entropy) / n
-    alpha_loss = (inp.log_alpha[inp.task] * per_row).sum()
-    d_log_alpha = torch.zeros_like(inp.log_alpha).index_add_(0, inp.task, per_row)
+    alpha_loss = (inp.log_alpha[b.task] * per_row).sum()
+    d_log_alpha = torch.zeros_like(inp.log_alpha).index_add_(0, b.task, per_row)
     finite = torch.isfinite(critic_loss + actor_loss + alpha_loss)
     return Gradients(
         critic_loss, actor_loss, alpha_loss, actor_grads, critic1_grads, critic2_grads,
