@@ -125,11 +125,11 @@ def update_flops(sac: SAC, batch) -> float:
     return float(counter.get_total_flops())
 
 
-def update_rates(updates: int, rounds: int) -> dict[str, dict[str, object]]:
+def update_rates(updates: int, rounds: int) -> tuple[dict[str, dict[str, object]], float, float]:
     """Per update backend: updates/s without and with the pd KL term, its FLOPs per update, and
-    its ratio to the ceiling. Each round times the reference GEMM and then every backend, so a
-    machine that slows down during the run slows ceiling and updates alike; figures are the
-    medians over rounds."""
+    its ratio to the ceiling; and the median GEMM rate and the compiled update's GEMM-only time.
+    Each round times the reference GEMM and then every backend, so a machine that slows down
+    during the run slows ceiling and updates alike; figures are the medians over rounds."""
     rng = np.random.default_rng(0)
     sacs = {
         b: SAC(NetworkSpec(12, 4, 10), replace(SACConfig(), update_backend=b)) for b in BACKENDS
@@ -164,9 +164,10 @@ def update_rates(updates: int, rounds: int) -> dict[str, dict[str, object]]:
             "update_per_s_with_kl": round(with_kl, 1),
             "kl_overhead": round(plain / with_kl - 1.0, 3),
         }
-    out["_gemm_gflops"] = {"median": round(statistics.median(gemm) / 1e9, 1)}
-    out["_gemm_only_ms"] = {"compiled": round(gemm_only_seconds(sacs["manual"], buf, rng) * 1e3, 2)}
-    return out
+    # The compiled graph's GEMMs are C++ calls a dispatch mode cannot record; the manual
+    # backend makes the same ones.
+    gemm_only_s = gemm_only_seconds(sacs["manual"], buf, rng)
+    return out, statistics.median(gemm), gemm_only_s
 
 
 def env_rate(steps: int) -> float:
@@ -201,9 +202,8 @@ def main() -> None:
     parser.add_argument("--eval-workers", type=int, default=2)
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
-    rates = update_rates(args.updates, args.rounds)
-    gemm = rates.pop("_gemm_gflops")["median"]
-    gemm_ms = rates.pop("_gemm_only_ms")["compiled"]
+    rates, gemm, gemm_only_s = update_rates(args.updates, args.rounds)
+    gemm_ms = round(gemm_only_s * 1e3, 2)
     best = max(BACKENDS, key=lambda b: rates[b]["ratio_to_ceiling"])
     print(
         json.dumps(
@@ -211,7 +211,7 @@ def main() -> None:
                 "bench": "sac_throughput",
                 "torch_threads": args.threads,
                 "rounds": args.rounds,
-                "gemm_gflops": gemm,
+                "gemm_gflops": round(gemm / 1e9, 1),
                 "backends": rates,
                 "best_backend": best,
                 "target_ratio": TARGET_RATIO,
