@@ -192,8 +192,7 @@ def test_tiny_sweep_on_local_ray_trains_resumes_and_skips(tmp_path):
 
     plans = plan_sweep(s, runs, out)
     assert [p.status for p in plans] == [NEW, RESUME]
-    write_sweep_record(s, plans, out)
-    seen: list[dict] = []
+    seen: list[dict] = []  # run_sweep itself records the sweep (sweep.json), under its lock
     outcome = run_sweep(
         s, plans, None, on_progress=lambda rows, states: seen.append(states),
         ray_init_kwargs={"num_cpus": 2},

@@ -89,13 +89,14 @@ class Actor(NamedTuple):
     log_std_b: torch.Tensor
 
 
-def _trunk(params: list[torch.Tensor], layout: Layout) -> Trunk:
-    hidden = [(params[i], params[i + 1]) for i in range(4, 4 + 2 * (layout.hidden_layers - 1), 2)]
-    return Trunk(params[0], params[1], params[2], params[3], hidden)
-
-
 def _trunk_size(layout: Layout) -> int:
+    """Parameters of a trunk: input layer and LayerNorm (2 each), then 2 per hidden layer."""
     return 4 + 2 * (layout.hidden_layers - 1)
+
+
+def _trunk(params: list[torch.Tensor], layout: Layout) -> Trunk:
+    hidden = [(params[i], params[i + 1]) for i in range(4, _trunk_size(layout), 2)]
+    return Trunk(params[0], params[1], params[2], params[3], hidden)
 
 
 def critic_of(params: list[torch.Tensor], layout: Layout) -> Critic:
