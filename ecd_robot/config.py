@@ -72,6 +72,25 @@ class ReplayConfig:
     state_pool: int = 300  # pd_krr/ecd: task resets searched when realising distilled states
 
 
+@dataclass
+class DemoConfig:
+    """Demonstrations that each task starts from (`--demos`, `--demos-dir`) and how they are used.
+
+    Without demonstrations (`demos: 0`, no `demos_dir`) the paper's pure-RL protocol is untouched.
+    """
+
+    demos: int = 0  # expert episodes per task (scripted expert unless demos_dir; 0 = none / all)
+    demos_dir: str | None = (
+        None  # `ecd collect` files, DIR/TASK*.npz (teleoperation in that format)
+    )
+    demo_noise: float = 0.1  # std of the Gaussian action noise of scripted demonstrations
+    demo_cache: str = "data/demos"  # scripted demonstrations are collected once and kept here
+    bc_kl_weight: float = 1.0  # the KL's weight for the bc learner (its loss is O(0.1), not SAC's)
+    demo_fraction: float = 0.5  # sac learner: share of every batch drawn from the demos (RLPD)
+    bc_warm_start: int = 0  # sac learner: behaviour-cloning steps on the demos before interaction
+
+
+LEARNERS = ("sac", "bc")
 KL_DIRECTIONS = ("old_new", "new_old")
 UPDATE_BACKENDS = ("autograd", "manual", "compiled")
 
@@ -82,6 +101,10 @@ class TrainConfig:
 
     sequence: str = "cw10"  # cw10, cw20, single:TASK, or comma-separated Meta-World v3 names
     method: str = "finetune"
+    # How each task is learned: "sac" (interaction, the paper's protocol; with --demos the demos
+    # fill half of every batch) or "bc" (behaviour cloning of the task's head on its demos;
+    # steps_per_task then counts gradient steps).
+    learner: str = "sac"
     steps_per_task: int = 1_000_000
     seed: int = 0
     obs_layout: str = "cw12"  # cw12 (Continual World's 12-D) or full39
@@ -96,6 +119,7 @@ class TrainConfig:
     perfect_memory_batch_size: int = 512  # CW's reservoir runs replay with batch 512
     sac: SACConfig = field(default_factory=SACConfig)
     replay: ReplayConfig = field(default_factory=ReplayConfig)
+    demo: DemoConfig = field(default_factory=DemoConfig)
 
     def validate(self) -> None:
         """Raise ConfigError naming the first invalid field."""
@@ -159,11 +183,11 @@ class TrainConfig:
                 f"method {self.method} completes distilled states in the env, which works on the "
                 "12-D cw12 layout only; use --obs-layout cw12"
             )
-        kept = {"pd": self.replay.memory_size, "coreset": self.replay.memory_size,
-                "icarl": self.replay.memory_size, "agem": self.replay.agem_memory_size,
-                "pd_krr": self.replay.memory_size, "ecd": self.replay.memory_size}  # fmt: skip
+        kept = self._kept_per_task()
         # Checked now, not after a whole task: distillation also holds out 5% for validation.
-        if self.method in kept and kept[self.method] > 0.95 * self.steps_per_task:
+        # (A bc run's tasks supply their demonstrations instead: checked with them below.)
+        sac = self.learner != "bc"
+        if sac and self.method in kept and kept[self.method] > 0.95 * self.steps_per_task:
             raise ConfigError(
                 f"method {self.method} keeps {kept[self.method]} transitions per task, more than "
                 f"a task of {self.steps_per_task} steps can supply (with 5% held out); lower "
@@ -175,6 +199,49 @@ class TrainConfig:
             raise ConfigError(f"replay.kl_weight must be >= 0, got {self.replay.kl_weight}")
         if self.device not in ("cpu", "cuda"):
             raise ConfigError(f"device must be cpu or cuda, got {self.device!r}")
+        self._validate_demos(resolve_sequence(self.sequence))
+
+    def _validate_demos(self, tasks: tuple[str, ...]) -> None:
+        """The learner and its demonstrations; files are read now, before anything is written."""
+        from ecd_robot.envs.demos import demo_source
+        from ecd_robot.errors import UnknownNameError
+
+        d = self.demo
+        if self.learner not in LEARNERS:
+            raise UnknownNameError("learner", self.learner, list(LEARNERS))
+        if d.demos < 0 or d.bc_warm_start < 0:
+            raise ConfigError("demo.demos and demo.bc_warm_start must be zero or positive")
+        if not d.demo_noise >= 0:  # NaN fails too
+            raise ConfigError(f"demo.demo_noise must be >= 0, got {d.demo_noise}")
+        if not d.bc_kl_weight >= 0:
+            raise ConfigError(f"demo.bc_kl_weight must be >= 0, got {d.bc_kl_weight}")
+        if not 0 <= d.demo_fraction < 1:
+            raise ConfigError(f"demo.demo_fraction must be in [0, 1), got {d.demo_fraction}")
+        source = demo_source(self)
+        if not source.enabled:
+            if self.learner == "bc":
+                raise ConfigError(
+                    "--learner bc learns from demonstrations: give --demos N (scripted expert "
+                    "episodes per task) or --demos-dir DIR"
+                )
+            if d.bc_warm_start:
+                raise ConfigError("--bc-warm-start needs demonstrations (--demos or --demos-dir)")
+            return
+        source.check(tasks)
+        kept = self._kept_per_task()
+        supply = source.transitions_bound(tasks)
+        if self.learner == "bc" and self.method in kept and kept[self.method] > 0.95 * supply:
+            raise ConfigError(
+                f"method {self.method} keeps {kept[self.method]} transitions per task, more than "
+                f"the {supply} demonstration transitions of a task can supply (with 5% held "
+                "out); lower --memory-size / --agem-memory-size or raise --demos"
+            )
+
+    def _kept_per_task(self) -> dict[str, int]:
+        """What each memory method keeps of a finished task."""
+        r = self.replay
+        same = ("pd", "coreset", "icarl", "pd_krr", "ecd")
+        return {**dict.fromkeys(same, r.memory_size), "agem": r.agem_memory_size}
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -185,7 +252,7 @@ class TrainConfig:
         return apply_overrides(cls(), data)
 
 
-SECTIONS = ("sac", "replay")  # nested dataclass fields of TrainConfig
+SECTIONS = ("sac", "replay", "demo")  # nested dataclass fields of TrainConfig
 
 
 def _field_names(obj: Any) -> set[str]:

@@ -47,8 +47,10 @@ class ContinualMethod:
         self.num_tasks = num_tasks
         self._finished: list[int] = []
 
-    def buffer_capacity(self) -> int:
-        return self.config.sac.replay_size
+    def buffer_capacity(self, per_task: int) -> int:
+        """Rows of the replay buffer, given the most transitions one task adds to it
+        (its steps for SAC, its demonstrations for behaviour cloning)."""
+        return min(self.config.sac.replay_size, per_task)
 
     def batch_size(self) -> int:
         return self.config.sac.batch_size
@@ -106,11 +108,28 @@ class PerfectMemory(ContinualMethod):
     name = "perfect_memory"
     resets_buffer_on_task_change = False
 
-    def buffer_capacity(self) -> int:
-        return self.config.steps_per_task * self.num_tasks
+    def __init__(self, config: TrainConfig, num_tasks: int) -> None:
+        super().__init__(config, num_tasks)
+        self._kept: dict[int, int] = {}
+
+    def buffer_capacity(self, per_task: int) -> int:
+        return per_task * self.num_tasks
 
     def batch_size(self) -> int:
         return self.config.perfect_memory_batch_size
 
+    def on_task_end(self, ctx: TaskContext) -> None:
+        super().on_task_end(ctx)
+        self._kept[ctx.index] = int(np.count_nonzero(ctx.buffer.arrays()["task"] == ctx.index))
+
     def memory_sizes(self) -> dict[int, int]:
-        return dict.fromkeys(self._finished, self.config.steps_per_task)
+        return {i: self._kept.get(i, self.config.steps_per_task) for i in self._finished}
+
+    def state_arrays(self) -> dict[str, np.ndarray]:
+        kept = np.array([self._kept.get(i, -1) for i in self._finished], dtype=np.int64)
+        return {**super().state_arrays(), "kept": kept}
+
+    def load_state_arrays(self, arrays: dict[str, np.ndarray]) -> None:
+        super().load_state_arrays(arrays)
+        kept = arrays.get("kept", np.full(len(self._finished), -1))
+        self._kept = {i: int(k) for i, k in zip(self._finished, kept, strict=True) if k >= 0}

@@ -91,13 +91,21 @@ class MemoryMethod(ContinualMethod):
 
     def actor_kl(self, sac: SAC, batch: Batch) -> KlTerm | None:
         """This update's KL term (memory rows sampled now), or None without memories."""
-        if not self.uses_kl or not self.bank.memories or self.replay.kl_weight == 0:
+        weight = self.kl_weight()
+        if not self.uses_kl or not self.bank.memories or weight == 0:
             return None
         rows = self.bank.sample(self._rng, self.replay.kl_batch_size, sac.device)
         return KlTerm(
             rows["obs"], rows["task"], rows["mu_old"], rows["log_std_old"],
-            self.replay.kl_weight, self.replay.kl_direction, self.replay.kl_log_std_floor,
+            weight, self.replay.kl_direction, self.replay.kl_log_std_floor,
         )  # fmt: skip
+
+    def kl_weight(self) -> float:
+        """The KL's weight on the learner's scale: the paper's 1e4 against SAC's actor loss,
+        `bc_kl_weight` (1) against a behaviour-cloning loss of O(0.1)."""
+        if self.config.learner == "bc":
+            return self.config.demo.bc_kl_weight
+        return self.replay.kl_weight
 
     def actor_loss(self, sac: SAC, batch: Batch) -> torch.Tensor | None:
         term = self.actor_kl(sac, batch)
@@ -152,7 +160,7 @@ class ICaRL(MemoryMethod):
         pool = random_subset(n, min(n, max(self.replay.herding_pool, self.memory_size())), ctx.rng)
         with torch.no_grad():
             obs = torch.from_numpy(arrays["obs"][pool]).to(ctx.sac.device)
-            features = ctx.sac.actor.trunk(obs).cpu().numpy()
+            features = ctx.sac.actor.features(obs).cpu().numpy()
         return np.sort(pool[herding(features, self.memory_size())])
 
 
@@ -242,12 +250,12 @@ class AGEM(MemoryMethod):
     def adjust_gradients(self, sac: SAC, batch: Batch) -> None:
         if not self.bank.memories:
             return
-        params = [*sac.actor_params, *sac.critic_params]
         ref_batch = self.bank.sample_batch(self._rng, self.replay.replay_batch_size, sac.device)
-        critic_loss, actor_loss, _ = sac.sac_losses(ref_batch)
-        ref_actor = torch.autograd.grad(actor_loss, sac.actor_params)
-        ref_critic = torch.autograd.grad(critic_loss, sac.critic_params)
-        ref = torch.cat([g.reshape(-1) for g in (*ref_actor, *ref_critic)])
+        # The learner's own losses on the memory (SAC: actor and critic; BC: the cloning loss).
+        terms = sac.loss_terms(ref_batch)
+        params = [p for _, group in terms for p in group]
+        ref_grads = [g for loss, group in terms for g in torch.autograd.grad(loss, group)]
+        ref = torch.cat([g.reshape(-1) for g in ref_grads])
         grads = [p.grad if p.grad is not None else torch.zeros_like(p) for p in params]
         current = torch.cat([g.reshape(-1) for g in grads])
         dot = torch.dot(current, ref)

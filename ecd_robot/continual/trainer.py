@@ -1,13 +1,22 @@
 """The sequential trainer: learns the tasks of a sequence one after another.
 
-For each task: `method.on_task_start` -> interaction and SAC updates (the method may add loss
-terms and mix replay into batches) -> evaluation of *all* tasks every `eval_every` steps ->
-`method.on_task_end` -> checkpoint. Checkpoints are taken only at episode boundaries, so a
-resumed run continues exactly as the uninterrupted one would have.
+For each task: `method.on_task_start` -> learning -> evaluation of *all* tasks every
+`eval_every` steps -> `method.on_task_end` -> checkpoint. The method may add loss terms and mix
+replay into batches whichever learner runs:
+
+- `sac`: interaction and SAC updates; a step is an environment step. With demonstrations they
+  sit in their own buffer and fill `demo_fraction` of every batch (RLPD's symmetric sampling),
+  optionally after `bc_warm_start` cloning steps of the task's head.
+- `bc`: behaviour cloning of the task's head on its demonstrations (they fill the replay buffer,
+  so a method's memory is built from them); a step is a gradient step.
+
+Checkpoints are taken only at episode boundaries (every step for `bc`), so a resumed run
+continues exactly as the uninterrupted one would have.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import signal
 import time
 from collections.abc import Callable
@@ -25,10 +34,12 @@ from ecd_robot.continual.metrics import smoothing_window, summarize
 from ecd_robot.continual.registry import make_method
 from ecd_robot.continual.run_dir import RunDir
 from ecd_robot.envs import ACTION_DIM, ContinualWorldEnv, observation_dim, resolve_sequence
+from ecd_robot.envs.demos import demo_source
 from ecd_robot.errors import CheckpointError, ConfigError, EcdError, NonFiniteLossError
 from ecd_robot.policy import PolicyMeta, identity_normalisation, save_policy
-from ecd_robot.rl.networks import NetworkSpec
-from ecd_robot.rl.replay import ReplayBuffer
+from ecd_robot.rl.bc import BehaviourCloning
+from ecd_robot.rl.networks import NetworkSpec, workspace_normalisation
+from ecd_robot.rl.replay import Batch, ReplayBuffer
 from ecd_robot.rl.sac import SAC
 
 
@@ -72,6 +83,7 @@ class Progress:
 
 
 ProgressCallback = Callable[[Progress], None]
+BC_PROGRESS_EVERY = 100  # cloning steps between progress reports (SAC reports every episode)
 
 
 @dataclass
@@ -127,9 +139,21 @@ class Trainer:
             log_std_min=config.sac.log_std_min,
             log_std_max=config.sac.log_std_max,
         )
+        if config.learner == "bc":  # cloning needs cm-scale input differences resolved
+            norm = workspace_normalisation(config.obs_layout)
+            if norm is not None:
+                self.spec = dataclasses.replace(self.spec, obs_shift=norm[0], obs_scale=norm[1])
         self.sac = SAC(self.spec, config.sac, config.device)
+        self.bc = BehaviourCloning(self.sac)
         self.method: ContinualMethod = make_method(config, len(self.tasks))
-        self.buffer = ReplayBuffer(self.obs_dim, ACTION_DIM, self.method.buffer_capacity())
+        self.demos = demo_source(config)
+        demo_rows = self.demos.transitions_bound(self.tasks) if self.demos.enabled else 0
+        per_task = demo_rows if config.learner == "bc" else config.steps_per_task
+        self.buffer = ReplayBuffer(self.obs_dim, ACTION_DIM, self.method.buffer_capacity(per_task))
+        # The sac learner keeps the current task's demonstrations apart from its own experience.
+        self.demo_buffer: ReplayBuffer | None = None
+        if config.learner == "sac" and self.demos.enabled:
+            self.demo_buffer = ReplayBuffer(self.obs_dim, ACTION_DIM, demo_rows)
         self.rng = np.random.default_rng(config.seed)
         self.state = TrainerState(next_checkpoint=config.checkpoint_every)
         self.evaluator = Evaluator(
@@ -261,6 +285,7 @@ class Trainer:
             smoothing_window(cfg.steps_per_task, cfg.eval_every),
         )
         summary["method"] = self.config.method
+        summary["learner"] = self.config.learner
         summary["steps_per_task"] = self.config.steps_per_task
         summary["seed"] = self.config.seed
         summary["memory_build_s"] = list(self.state.memory_build_s)
@@ -312,10 +337,8 @@ class Trainer:
         i = s.task_index
         name = self.tasks[i]
         ctx = self._context(i)
-        self.env = ContinualWorldEnv(
-            name, seed=episode_seed(cfg.seed, 100_003, i, 0), obs_layout=cfg.obs_layout
-        )
-        if s.task_step == 0:
+        starting = s.task_step == 0
+        if starting:
             if self.method.resets_buffer_on_task_change:
                 self.buffer.clear()
             if i > 0 and sac_cfg.reset_optimizer_on_task_change:
@@ -324,7 +347,66 @@ class Trainer:
                 self.sac.reset_critics()
             self.method.on_task_start(ctx)
             self._emit("message", f"task {i + 1}/{len(self.tasks)}: {name}")
-        elif s.env_rng is not None:
+        if self.demos.enabled and (starting or self.demo_buffer is not None):
+            # bc: into the replay buffer once (a resumed task has them in its checkpoint);
+            # sac: the demo buffer is not checkpointed, it is refilled identically.
+            self._load_demos(i, self.buffer if cfg.learner == "bc" else self.demo_buffer)
+        if cfg.learner == "bc":
+            self._clone_task(ctx, stop_after_step)
+        else:
+            if starting and cfg.demo.bc_warm_start:
+                self._emit("message", f"{cfg.demo.bc_warm_start} cloning steps on the demos")
+                for _ in range(cfg.demo.bc_warm_start):
+                    self.bc.update(self._demo_batch(sac_cfg.batch_size), self.method)
+            self._interact_task(ctx, stop_after_step)
+        self._finish_task(ctx, stop_after_step)
+
+    def _load_demos(self, index: int, into: ReplayBuffer) -> None:
+        data = self.demos.load(self.tasks[index], index)
+        if into is self.demo_buffer:
+            into.clear()
+        for k in range(len(data)):
+            into.add(data.obs[k], data.action[k], float(data.reward[k]), data.next_obs[k],
+                     bool(data.done[k]), index)  # fmt: skip
+        self._emit(
+            "message",
+            f"{len(data):,} demonstration transitions of {self.tasks[index]} "
+            f"({len(data.episode_success)} episodes, success {data.success_rate:.2f})",
+        )
+
+    def _demo_batch(self, n: int) -> Batch:
+        """n rows of the current task's demonstrations (sac learner)."""
+        assert self.demo_buffer is not None
+        return self.demo_buffer.sample(self.rng, n, self.sac.device)
+
+    def _clone_task(self, ctx: TaskContext, stop_after_step: int | None) -> None:
+        """The bc learner: `steps_per_task` cloning steps on the task's demonstrations."""
+        cfg, s = self.config, self.state
+        while s.task_step < cfg.steps_per_task:
+            batch = self.method.sample_batch(ctx)
+            try:
+                stats = self.bc.update(batch, self.method)
+            except NonFiniteLossError as exc:
+                self._save_nonfinite(exc)
+            s.updates += 1
+            self._acc.add_losses(stats.as_floats())
+            s.task_step += 1
+            s.global_step += 1
+            if s.global_step % cfg.eval_every == 0 or s.task_step == cfg.steps_per_task:
+                self._evaluate()
+            if s.task_step % BC_PROGRESS_EVERY == 0:
+                self._emit()
+            if s.task_step < cfg.steps_per_task:
+                self._at_episode_boundary(stop_after_step)  # every step is one here
+
+    def _interact_task(self, ctx: TaskContext, stop_after_step: int | None) -> None:
+        """The sac learner: `steps_per_task` environment steps with SAC updates."""
+        cfg, sac_cfg, s = self.config, self.config.sac, self.state
+        i = ctx.index
+        self.env = ContinualWorldEnv(
+            ctx.name, seed=episode_seed(cfg.seed, 100_003, i, 0), obs_layout=cfg.obs_layout
+        )
+        if s.task_step > 0 and s.env_rng is not None:
             self.env.set_rng_state(s.env_rng)
 
         obs: np.ndarray | None = None
@@ -357,6 +439,9 @@ class Trainer:
                 if s.task_step < cfg.steps_per_task:
                     self._at_episode_boundary(stop_after_step)
 
+    def _finish_task(self, ctx: TaskContext, stop_after_step: int | None) -> None:
+        s = self.state
+        i, name = ctx.index, ctx.name
         started = time.perf_counter()
         self.method.on_task_end(ctx)
         s.memory_build_s.append(round(time.perf_counter() - started, 3))
@@ -396,19 +481,29 @@ class Trainer:
 
     def _update(self, count: int) -> None:
         ctx = self._context(self.state.task_index)
+        demo_rows = 0
+        if self.demo_buffer is not None:
+            f = self.config.demo.demo_fraction
+            demo_rows = round(self.method.batch_size() * f / (1.0 - f))
         for _ in range(count):
             batch = self.method.sample_batch(ctx)
+            if demo_rows:
+                batch = Batch.concat([batch, self._demo_batch(demo_rows)])
             try:
                 stats = self.sac.update(batch, self.method)
             except NonFiniteLossError as exc:
-                where = self.run_dir.checkpoints / f"nonfinite-step-{self.state.global_step}"
-                where.mkdir(parents=True, exist_ok=True)
-                torch.save({"sac": self.sac.state_dict()}, where / "state.pt")
-                raise NonFiniteLossError(
-                    f"{exc} at step {self.state.global_step} (task {self.state.task_index}: "
-                    f"{self.tasks[self.state.task_index]}, update {self.state.updates}); the "
-                    f"offending weights are in {where}; the last resumable checkpoint is "
-                    f"{self.run_dir.latest}"
-                ) from exc
+                self._save_nonfinite(exc)
             self.state.updates += 1
             self._acc.add_losses(stats.as_floats())
+
+    def _save_nonfinite(self, exc: NonFiniteLossError) -> None:
+        """Keep the weights that produced a non-finite loss and raise, naming them."""
+        where = self.run_dir.checkpoints / f"nonfinite-step-{self.state.global_step}"
+        where.mkdir(parents=True, exist_ok=True)
+        torch.save({"sac": self.sac.state_dict()}, where / "state.pt")
+        raise NonFiniteLossError(
+            f"{exc} at step {self.state.global_step} (task {self.state.task_index}: "
+            f"{self.tasks[self.state.task_index]}, update {self.state.updates}); the "
+            f"offending weights are in {where}; the last resumable checkpoint is "
+            f"{self.run_dir.latest}"
+        ) from exc

@@ -58,8 +58,10 @@ class ExpertDataset:
                 arrays = {name: data[name] for name in TRANSITION_ARRAYS}
                 success = data["episode_success"]
                 meta = json.loads(str(data["meta"]))
-        except (OSError, KeyError, ValueError) as exc:
+        except Exception as exc:  # numpy/zipfile raise many types for damaged files
             raise CheckpointError(f"dataset file {path} is missing or corrupt: {exc}") from exc
+        if not isinstance(meta, dict):
+            raise CheckpointError(f"dataset file {path} is corrupt: its meta is not a mapping")
         return ExpertDataset(**arrays, episode_success=success, meta=meta)
 
 

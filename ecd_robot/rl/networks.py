@@ -25,6 +25,33 @@ class NetworkSpec:
     hidden_layers: int = 4
     log_std_min: float = -20.0
     log_std_max: float = 2.0
+    # A fixed affine map the actor applies to its input, (obs - obs_shift) * obs_scale, per
+    # dimension; None is the identity (SAC, as Continual World). The bc learner uses
+    # `workspace_normalisation`. Part of the spec, so every checkpoint rebuilds it.
+    obs_shift: tuple[float, ...] | None = None
+    obs_scale: tuple[float, ...] | None = None
+
+    def __post_init__(self) -> None:
+        for name in ("obs_shift", "obs_scale"):  # JSON gives lists; keep the spec hashable
+            value = getattr(self, name)
+            if value is not None:
+                if len(value) != self.obs_dim:
+                    raise ValueError(f"{name} has {len(value)} entries for {self.obs_dim}-D obs")
+                object.__setattr__(self, name, tuple(float(v) for v in value))
+
+
+# The Meta-World table region the 12-D layout's positions (hand, two objects, goal) lie in:
+# centred on it and in decimetres, cm-scale differences reach the first layer at O(0.1) instead
+# of O(0.01) against its biases; behaviour cloning's error fell 1.8x at 3000 steps (faucet-close).
+WORKSPACE_CENTRE_M = (0.0, 0.6, 0.15)
+WORKSPACE_SCALE_PER_M = 10.0
+
+
+def workspace_normalisation(obs_layout: str) -> tuple[tuple[float, ...], tuple[float, ...]] | None:
+    """(shift, scale) for the 12-D layout; None (identity) for any other."""
+    if obs_layout != "cw12":
+        return None
+    return WORKSPACE_CENTRE_M * 4, (WORKSPACE_SCALE_PER_M,) * 12
 
 
 def make_trunk(in_dim: int, hidden_size: int, hidden_layers: int) -> nn.Sequential:
@@ -50,10 +77,22 @@ class MultiHeadActor(nn.Module):
         self.trunk = make_trunk(spec.obs_dim, spec.hidden_size, spec.hidden_layers)
         self.mu = nn.Linear(spec.hidden_size, spec.action_dim * spec.num_tasks)
         self.log_std = nn.Linear(spec.hidden_size, spec.action_dim * spec.num_tasks)
+        self.normalises = spec.obs_shift is not None
+        if self.normalises:
+            # Not persistent: the spec carries the values, so state dicts stay the same keys.
+            shift, scale = torch.tensor(spec.obs_shift), torch.tensor(spec.obs_scale)
+            self.register_buffer("obs_shift", shift, persistent=False)
+            self.register_buffer("obs_scale", scale, persistent=False)
+
+    def features(self, obs: torch.Tensor) -> torch.Tensor:
+        """The trunk's output (shared by every head) for raw observations."""
+        if self.normalises:
+            obs = (obs - self.obs_shift) * self.obs_scale
+        return self.trunk(obs)
 
     def forward(self, obs: torch.Tensor, task: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Pre-tanh Gaussian parameters (mu, log sigma) of each row's task head."""
-        h = self.trunk(obs)
+        h = self.features(obs)
         a = self.spec.action_dim
         mu = select_heads(self.mu(h), task, a)
         log_std = select_heads(self.log_std(h), task, a)

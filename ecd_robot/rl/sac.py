@@ -16,7 +16,7 @@ import numpy as np
 import torch
 
 from ecd_robot.config import SACConfig, cw_target_entropy
-from ecd_robot.errors import NonFiniteLossError
+from ecd_robot.errors import ConfigError, NonFiniteLossError
 from ecd_robot.rl.manual_grad import (
     Layout,
     compiled_kl_gradients,
@@ -151,6 +151,11 @@ class SAC:
         alpha_loss = -(self.log_alpha[task] * (logp.detach() + self.target_entropy)).mean()
         return critic_loss, actor_loss, alpha_loss
 
+    def loss_terms(self, batch: Batch) -> list[tuple[torch.Tensor, list[torch.nn.Parameter]]]:
+        """(loss, the parameters it trains) pairs on `batch`: what A-GEM projects against."""
+        critic_loss, actor_loss, _ = self.sac_losses(batch)
+        return [(actor_loss, self.actor_params), (critic_loss, self.critic_params)]
+
     def update(self, batch: Batch, hooks: UpdateHooks | None = None) -> UpdateStats:
         """One gradient step on actor, critics and alpha from `batch`."""
         if self.config.update_backend != "autograd":
@@ -193,6 +198,11 @@ class SAC:
     def _update_manual(self, batch: Batch, hooks: UpdateHooks | None) -> UpdateStats:
         """`update` with the SAC (and KL) gradients from manual_grad; any other extra loss term
         of a method goes through autograd and is added to them."""
+        if self.actor.normalises:
+            raise ConfigError(
+                "the manual/compiled SAC gradients assume an actor without an input map; use "
+                "--update-backend autograd with a normalising network"
+            )
         n, a = len(batch.obs), self.spec.action_dim
         # The same two draws, in the same order, as sac_losses' two actor.sample calls.
         next_noise = torch.randn((n, a), device=self.device)
