@@ -305,20 +305,6 @@ def train(
 
 
 # --------------------------------------------------------------------------- eval
-def _policy_path(target: Path, checkpoint: Path | None) -> Path:
-    from ecd_robot.errors import CheckpointError
-
-    if checkpoint is not None:
-        path = checkpoint / "policy.pt" if checkpoint.is_dir() else checkpoint
-    elif target.is_dir():
-        path = target / "policy.pt"
-    else:
-        path = target
-    if not path.is_file():
-        raise CheckpointError(f"no policy checkpoint at {path}")
-    return path
-
-
 def _eval_ur5e_sim(
     source: str,
     checkpoint: Path | None,
@@ -337,9 +323,9 @@ def _eval_ur5e_sim(
     policy_tasks = sorted(TASKS)
     path = None
     if source != "scripted":
-        from ecd_robot.policy import load_policy
+        from ecd_robot.policy import load_policy, resolve_policy
 
-        path = _policy_path(Path(source), checkpoint)
+        path = resolve_policy(source, checkpoint)
         policy_tasks = load_policy(path).meta.tasks
     chosen = [t.strip() for t in tasks.split(",")] if tasks else [
         t for t in policy_tasks if t in TASKS
@@ -369,7 +355,7 @@ def _eval_ur5e_sim(
                 camera=camera[task],
                 on_episode=_print_episode,
                 record_dir=record,
-                policy_info=describe_policy(source),
+                policy_info=describe_policy(source if path is None else str(path)),
             )
         )
     _print_ur5e_table([r["summary"] for r in records])
@@ -402,12 +388,14 @@ GroundTruthOption = Annotated[
 def eval_cmd(
     target: Annotated[
         Optional[Path],  # noqa: UP045
-        typer.Argument(help="run directory or policy.pt file (or give --policy)"),
+        typer.Argument(help="run directory, policy.pt, released policy (or give --policy)"),
     ] = None,
     policy_opt: Annotated[
         Optional[str],  # noqa: UP045
         typer.Option(
-            "--policy", help="run directory, policy.pt, or 'scripted' (--robot ur5e-sim only)"
+            "--policy",
+            help="run directory, policy.pt, released policy (policies/NAME or NAME), or "
+            "'scripted' (--robot ur5e-sim only)",
         ),
     ] = None,
     robot: Annotated[
@@ -438,7 +426,7 @@ def eval_cmd(
     (--robot ur5e-sim) on the simulated UR5e through the full deployment pipeline next to
     Meta-World on the same seeds, Table IV's two rows."""
     from ecd_robot.continual.evaluation import Evaluator
-    from ecd_robot.policy import load_policy
+    from ecd_robot.policy import load_policy, resolve_policy
 
     if episodes <= 0 or deterministic_episodes < 0 or workers < 0:
         raise ConfigError("--episodes must be positive; --deterministic-episodes, --workers >= 0")
@@ -453,8 +441,7 @@ def eval_cmd(
         raise ConfigError(f"unknown robot {robot!r}; valid: metaworld, ur5e-sim")
     if source == "scripted":
         raise ConfigError("--policy scripted is for --robot ur5e-sim (the deployment pipeline)")
-    target = Path(source)
-    path = _policy_path(target, checkpoint)
+    path = resolve_policy(source, checkpoint)
     policy = load_policy(path)
     indices = list(range(len(policy.tasks)))
     if tasks:
@@ -486,8 +473,7 @@ def eval_cmd(
         "tasks": [dataclasses.asdict(r) for r in results],
     }
     if out is None:
-        base = target if target.is_dir() else path.parent
-        out = base / f"eval-{time.strftime('%Y%m%d-%H%M%S')}.json"
+        out = path.parent / f"eval-{time.strftime('%Y%m%d-%H%M%S')}.json"
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(record, indent=2) + "\n")
     console.print(f"written: {out}")
@@ -862,7 +848,13 @@ RigOption = Annotated[
 @handle_errors
 def deploy(
     task: Annotated[str, typer.Option(help="scene task, e.g. push-v3")],
-    policy: Annotated[str, typer.Option(help="'scripted' (Meta-World's expert) or a policy.pt")],
+    policy: Annotated[
+        str,
+        typer.Option(
+            help="'scripted' (Meta-World's expert), a policy.pt, a run directory or a released "
+            "policy (policies/NAME or NAME)"
+        ),
+    ],
     sim: Annotated[bool, typer.Option("--sim", help="the simulated UR5e")] = False,
     hardware: Annotated[
         bool, typer.Option("--hardware", help="the real UR5e (--robot-ip) and camera (--camera)")
@@ -996,7 +988,7 @@ def _deploy_policy(policy: str, task: str):
     from ecd_robot.sim.scenes import task_scene
 
     task_scene(task)  # unknown tasks fail here, listing the supported ones
-    return scripted_policy(task) if policy == "scripted" else checkpoint_policy(Path(policy), task)
+    return scripted_policy(task) if policy == "scripted" else checkpoint_policy(policy, task)
 
 
 def _print_episode(row: dict) -> None:

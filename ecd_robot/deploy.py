@@ -21,6 +21,7 @@ from ecd_robot.errors import ConfigError, EcdError
 from ecd_robot.perception.aruco import MarkerDetector
 from ecd_robot.perception.camera import CameraModel, SimCamera, sim_camera_truth
 from ecd_robot.perception.observation import ObservationBuilder
+from ecd_robot.policy import METAWORLD_ACTION_SCALE_M
 from ecd_robot.recording.topics import CALIBRATION_METADATA, EPISODE_METADATA
 from ecd_robot.recording.writer import EpisodeRecorder
 from ecd_robot.robot.action_adapter import ActionAdapter
@@ -39,7 +40,20 @@ from ecd_robot.sim.scenes import (
 Policy = Callable[[np.ndarray], np.ndarray]  # 12-D observation -> 4-D action
 
 
-def scripted_policy(task: str) -> Policy:
+@dataclass(frozen=True)
+class PolicyHead:
+    """One task's policy as deployment runs it: `act` maps the 12-D observation to a 4-D
+    action, of which the first three move the hand `action_scale_m` metres each at full scale
+    (the checkpoint says so; Meta-World's 1 cm for every policy trained there)."""
+
+    act: Policy
+    action_scale_m: float = METAWORLD_ACTION_SCALE_M
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        return self.act(obs)
+
+
+def scripted_policy(task: str) -> PolicyHead:
     """Meta-World's scripted expert for `task`, fed our 12-D observation (zeros elsewhere)."""
     from ecd_robot.envs.expert import scripted_policy as metaworld_policy
 
@@ -52,13 +66,15 @@ def scripted_policy(task: str) -> Policy:
             warnings.filterwarnings("ignore", message="Constant.*may be too high")
             return np.asarray(expert.get_action(obs39), dtype=float)
 
-    return act
+    return PolicyHead(act)
 
 
-def checkpoint_policy(path, task: str) -> Policy:
-    """A trained policy checkpoint's deterministic action through `task`'s head."""
-    from ecd_robot.policy import load_policy
+def checkpoint_policy(ref, task: str) -> PolicyHead:
+    """A trained policy's deterministic action through `task`'s head; `ref` is anything
+    `resolve_policy` takes (a policy.pt, a run directory, a released policy or its name)."""
+    from ecd_robot.policy import load_policy, resolve_policy
 
+    path = resolve_policy(ref)
     policy = load_policy(path)
     if task not in policy.meta.tasks:
         raise ConfigError(
@@ -70,7 +86,8 @@ def checkpoint_policy(path, task: str) -> Policy:
             "scenes build the 12-D cw12 layout"
         )
     head = policy.meta.tasks.index(task)
-    return lambda obs: policy.act(obs, head, deterministic=True)
+    act = lambda obs: policy.act(obs, head, deterministic=True)  # noqa: E731
+    return PolicyHead(act, policy.meta.action_scale_m)
 
 
 @dataclass
@@ -215,7 +232,8 @@ def closed_loop(
     With a `recorder`, every servo cycle's joints, every frame and every step go to MCAP (queued,
     never waited for)."""
     driver = stack.driver
-    adapter = ActionAdapter()
+    # A PolicyHead carries its checkpoint's action scale; a bare callable acts at Meta-World's.
+    adapter = ActionAdapter(scale_m=getattr(policy, "action_scale_m", METAWORLD_ACTION_SCALE_M))
     cycles = round(1.0 / (policy_hz * driver.settings.period))
     timings, seen, ended_by, steps, success = [], [], "steps", 0, False
     events_recorded = 0
@@ -449,9 +467,10 @@ def describe_policy(policy: str) -> dict[str, str]:
         return {"policy": "scripted (Meta-World's expert)"}
     import hashlib
 
-    path = Path(policy)
-    checkpoint = path / "policy.pt" if path.is_dir() else path
-    digest = hashlib.sha256(checkpoint.read_bytes()).hexdigest() if checkpoint.is_file() else ""
+    from ecd_robot.policy import resolve_policy
+
+    checkpoint = resolve_policy(policy)
+    digest = hashlib.sha256(checkpoint.read_bytes()).hexdigest()
     return {"policy": str(checkpoint), "policy_sha256": digest}
 
 

@@ -90,6 +90,14 @@ class Policy:
         return self.tasks.index(task)
 
     @torch.no_grad()
+    def sample(self, obs: torch.Tensor, head: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
+        """tanh(mu + sigma * noise) for a batch of raw observations, row i through head[i];
+        a zero noise row is that row's deterministic action. Everything that runs a trained
+        policy (`act`, evaluation) goes through here, normalisation included."""
+        mu, log_std = self.actor((obs - self._mean) / self._std, head)
+        return torch.tanh(mu + log_std.exp() * noise)
+
+    @torch.no_grad()
     def act(self, obs: np.ndarray, task: str | int, deterministic: bool = True) -> np.ndarray:
         """Action for one observation (or a batch, leading dimension first)."""
         obs = np.asarray(obs, dtype=np.float32)
@@ -101,11 +109,60 @@ class Policy:
         if not np.all(np.isfinite(obs)):
             raise ConfigError("observation contains NaN or inf")
         batch = torch.from_numpy(obs).reshape(-1, dim)
-        batch = (batch - self._mean) / self._std
         head = torch.full((batch.shape[0],), self.head_index(task), dtype=torch.long)
-        action, _ = self.actor.sample(batch, head, deterministic=deterministic)
-        out = action.numpy()
+        shape = (batch.shape[0], self.meta.spec.action_dim)
+        noise = torch.zeros(shape) if deterministic else torch.randn(shape)
+        out = self.sample(batch, head, noise).numpy()
         return out[0] if obs.ndim == 1 else out
+
+
+POLICY_FILE = "policy.pt"
+RELEASED_DIR = "policies"  # released policies: policies/NAME/{policy.pt, README.md}
+
+
+def released_policies_dirs() -> list[Path]:
+    """Where released policies are looked up by name: ./policies, then the source tree's."""
+    here = Path.cwd() / RELEASED_DIR
+    shipped = Path(__file__).resolve().parent.parent / RELEASED_DIR
+    return [here] if here.resolve() == shipped.resolve() else [here, shipped]
+
+
+def released_policy_names() -> list[str]:
+    names = {
+        p.name for d in released_policies_dirs() if d.is_dir() for p in d.iterdir()
+        if (p / POLICY_FILE).is_file()
+    }  # fmt: skip
+    return sorted(names)
+
+
+def resolve_policy(ref: str | Path, checkpoint: Path | None = None) -> Path:
+    """The policy checkpoint a user means: one function for every command that runs a policy.
+
+    `ref` may be a `policy.pt`, a run directory, a released policy folder (`policies/cw10-ecd`)
+    or a released policy's bare name (`cw10-ecd`). `checkpoint` (a `policy.pt` or a
+    `checkpoints/task-XX-NAME` directory) overrides the run's latest policy.
+    """
+    if checkpoint is not None:
+        return resolve_policy(checkpoint)
+    path = Path(ref)
+    if path.is_file():
+        return path
+    if path.is_dir():
+        if (path / POLICY_FILE).is_file():
+            return path / POLICY_FILE
+        raise CheckpointError(
+            f"no policy checkpoint in {path}: expected {path / POLICY_FILE} (a run directory, a "
+            "released policy folder or a policy.pt file)"
+        )
+    if len(path.parts) == 1:
+        for directory in released_policies_dirs():
+            if (directory / path / POLICY_FILE).is_file():
+                return directory / path / POLICY_FILE
+    released = ", ".join(released_policy_names()) or "none found"
+    raise CheckpointError(
+        f"no policy {ref!r}: not a policy.pt, a run directory or a released policy "
+        f"(released: {released})"
+    )
 
 
 def load_policy(path: Path) -> Policy:

@@ -84,7 +84,11 @@ def test_bad_input_gets_one_line_errors(tmp_path):
     assert_clean_error(invoke("train", "--method", "magic"), "magic", "finetune", "perfect_memory")
     assert_clean_error(invoke("train", "--steps-per-task", "0"), "steps_per_task")
     assert_clean_error(invoke("train", "--resume", str(tmp_path / "none")), "not a run directory")
-    assert_clean_error(invoke("eval", str(tmp_path / "none")), "no policy checkpoint")
+    assert_clean_error(
+        invoke("eval", str(tmp_path / "none")),
+        "no policy",
+        "not a policy.pt, a run directory or a released policy",
+    )
     bad = tmp_path / "bad.pt"
     bad.write_bytes(b"garbage")
     assert_clean_error(invoke("eval", str(bad)), "bad.pt", "corrupt")

@@ -19,13 +19,14 @@ import numpy as np
 import torch
 
 from ecd_robot.envs import ContinualWorldEnv
-from ecd_robot.policy import PolicyMeta
+from ecd_robot.policy import Policy, PolicyMeta, identity_normalisation
 from ecd_robot.recording.metaworld import RolloutRecorders
 from ecd_robot.rl.networks import MultiHeadActor, NetworkSpec
 
 
 @dataclass(frozen=True)
 class EvalJob:
+    tasks: tuple[str, ...]  # the policy's heads, in order
     task_index: int  # head to use
     task_name: str
     obs_layout: str
@@ -68,13 +69,17 @@ def run_job(spec: NetworkSpec, actor_state: dict[str, np.ndarray], job: EvalJob)
     """Run one task's evaluation episodes with the given actor weights."""
     actor = MultiHeadActor(spec)
     actor.load_state_dict({k: torch.from_numpy(v) for k, v in actor_state.items()})
+    if job.obs_mean is None:
+        mean, std = identity_normalisation(spec.obs_dim)
+    else:
+        mean, std = job.obs_mean, job.obs_std
+    meta = PolicyMeta(job.tasks, job.obs_layout, spec, mean, std)
+    policy = Policy(actor, meta)  # the same sampling and normalisation as every other runner
     n = job.n_stochastic + job.n_deterministic
     envs = _envs_for(job.task_name, job.obs_layout, n)
     for i, env in enumerate(envs):
         env.reseed(episode_seed(job.seed, 0, job.task_index, i))
     obs = np.stack([env.reset() for env in envs])
-    mean = np.zeros(spec.obs_dim, np.float32) if job.obs_mean is None else np.float32(job.obs_mean)
-    std = np.ones(spec.obs_dim, np.float32) if job.obs_std is None else np.float32(job.obs_std)
     stochastic = torch.zeros(n, 1)
     stochastic[: job.n_stochastic] = 1.0
     generator = torch.Generator().manual_seed(episode_seed(job.seed, 1, job.task_index, 0))
@@ -83,9 +88,8 @@ def run_job(spec: NetworkSpec, actor_state: dict[str, np.ndarray], job: EvalJob)
     alive = np.ones(n, dtype=bool)
     recorders = None if job.record_dir is None else RolloutRecorders(job, envs)
     while alive.any():
-        mu, log_std = actor(torch.from_numpy((obs - mean) / std), head)
-        noise = torch.randn(mu.shape, generator=generator) * stochastic
-        actions = torch.tanh(mu + log_std.exp() * noise).numpy()
+        noise = torch.randn((n, spec.action_dim), generator=generator) * stochastic
+        actions = policy.sample(torch.from_numpy(obs), head, noise).numpy()
         for i in np.flatnonzero(alive):
             seen = obs[i].copy()
             step = envs[i].step(actions[i])
@@ -156,6 +160,7 @@ class Evaluator:
         norm = (meta.obs_mean, meta.obs_std) if meta is not None else (None, None)
         jobs = [
             EvalJob(
+                self.tasks,
                 i,
                 self.tasks[i],
                 self.obs_layout,

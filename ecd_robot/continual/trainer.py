@@ -365,8 +365,10 @@ class Trainer:
         data = self.demos.load(self.tasks[index], index)
         if into is self.demo_buffer:
             into.clear()
+        # Cloning imitates the expert's own action; SAC learns from what was executed.
+        actions = data.labels if self.config.learner == "bc" else data.action
         for k in range(len(data)):
-            into.add(data.obs[k], data.action[k], float(data.reward[k]), data.next_obs[k],
+            into.add(data.obs[k], actions[k], float(data.reward[k]), data.next_obs[k],
                      bool(data.done[k]), index)  # fmt: skip
         self._emit(
             "message",

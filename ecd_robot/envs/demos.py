@@ -68,10 +68,13 @@ def _checked(data: ExpertDataset, path: Path, task: str, obs_layout: str) -> Exp
     for name in ("reward", "done", "episode"):
         if getattr(data, name).shape != (n,):
             raise CheckpointError(f"demonstrations file {path}: {name} has the wrong length")
-    for name in ("obs", "action", "next_obs", "reward"):
-        if not np.all(np.isfinite(getattr(data, name))):
+    if data.expert_action is not None and data.expert_action.shape != (n, 4):
+        raise CheckpointError(f"demonstrations file {path}: expert_action has the wrong shape")
+    for name in ("obs", "action", "next_obs", "reward", "expert_action"):
+        value = getattr(data, name)
+        if value is not None and not np.all(np.isfinite(value)):
             raise CheckpointError(f"demonstrations file {path}: {name} holds NaN or inf")
-    if np.any(np.abs(data.action) > 1.0 + 1e-6):
+    if np.any(np.abs(data.action) > 1.0 + 1e-6) or np.any(np.abs(data.labels) > 1.0 + 1e-6):
         raise CheckpointError(f"demonstrations file {path}: actions outside [-1, 1]")
     return data
 
@@ -79,14 +82,14 @@ def _checked(data: ExpertDataset, path: Path, task: str, obs_layout: str) -> Exp
 def _concat(parts: list[ExpertDataset], episodes: int) -> ExpertDataset:
     """Concatenate datasets (episode ids renumbered in order), keeping the first `episodes`
     (all when 0)."""
-    fields: dict[str, list[np.ndarray]] = {k: [] for k in ("obs", "action", "reward", "next_obs",
-                                                           "done", "episode")}  # fmt: skip
+    names = ("obs", "action", "reward", "next_obs", "done", "episode", "expert_action")
+    fields: dict[str, list[np.ndarray]] = {k: [] for k in names}
     success: list[np.ndarray] = []
     offset = 0
     for part in parts:
         _, ids = np.unique(part.episode, return_inverse=True)
         for name in fields:
-            value = getattr(part, name)
+            value = part.labels if name == "expert_action" else getattr(part, name)
             fields[name].append(ids + offset if name == "episode" else value)
         success.append(part.episode_success)
         offset += int(ids.max()) + 1
@@ -97,7 +100,7 @@ def _concat(parts: list[ExpertDataset], episodes: int) -> ExpertDataset:
         arrays = {k: v[keep] for k, v in arrays.items()}
         episode_success = episode_success[:episodes]
     meta = dict(parts[0].meta, episodes=int(arrays["episode"].max()) + 1)
-    return ExpertDataset(**arrays, episode_success=episode_success, meta=meta)
+    return ExpertDataset(**arrays, episode_success=episode_success, meta=meta)  # labels joined
 
 
 @dataclass(frozen=True)
@@ -160,12 +163,15 @@ class DemoSource:
         from ecd_robot.continual.evaluation import episode_seed
 
         seed = episode_seed(self.run_seed, DEMO_SEED_STREAM, task_index, 0) % 2**31
-        path = self.cache / f"{task}-{self.obs_layout}-e{self.episodes}-n{self.noise}-s{seed}.npz"
+        name = f"{task}-{self.obs_layout}-e{self.episodes}-n{self.noise}-s{seed}.npz"
+        path = self.cache / name
         if path.is_file():
             try:
-                return _checked(ExpertDataset.load(path), path, task, self.obs_layout)
+                data = _checked(ExpertDataset.load(path), path, task, self.obs_layout)
             except CheckpointError:
-                pass  # a damaged cache entry is collected again below
+                data = None  # a damaged cache entry is collected again below
+            if data is not None and data.expert_action is not None:
+                return data
         data = collect_expert_data(task, self.episodes, self.noise, seed, self.obs_layout)
         with contextlib.suppress(OSError):  # an unwritable cache costs a re-collection next time
             data.save(path)

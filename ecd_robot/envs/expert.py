@@ -2,7 +2,11 @@
 
 A dataset file (`.npz`, loaded without pickle) holds per-transition arrays `obs`, `action`
 (the executed action, noise included), `reward`, `next_obs`, `done`, `episode`, and per-episode
-`episode_success`, plus a JSON `meta` string (task, layout, noise, seed, episodes).
+`episode_success`, plus a JSON `meta` string (task, layout, noise, seed, episodes). Scripted
+collections also hold `expert_action`, what the expert asked for before the noise: the label
+behaviour cloning learns (DART: the noise visits the states the expert must recover from, the
+clean label teaches the recovery instead of the noise). Recorded teleoperation has no such
+array; its executed action is the label.
 """
 
 from __future__ import annotations
@@ -31,9 +35,15 @@ class ExpertDataset:
     episode: np.ndarray
     episode_success: np.ndarray
     meta: dict[str, Any] = field(default_factory=dict)
+    expert_action: np.ndarray | None = None  # the noise-free action, where an expert gave one
 
     def __len__(self) -> int:
         return len(self.obs)
+
+    @property
+    def labels(self) -> np.ndarray:
+        """The action behaviour cloning imitates: the expert's own where known."""
+        return self.action if self.expert_action is None else self.expert_action
 
     @property
     def success_rate(self) -> float:
@@ -43,6 +53,8 @@ class ExpertDataset:
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_name(path.name + ".partial.npz")
         arrays = {name: getattr(self, name) for name in TRANSITION_ARRAYS}
+        if self.expert_action is not None:
+            arrays["expert_action"] = self.expert_action
         np.savez(
             tmp,
             episode_success=self.episode_success,
@@ -58,11 +70,12 @@ class ExpertDataset:
                 arrays = {name: data[name] for name in TRANSITION_ARRAYS}
                 success = data["episode_success"]
                 meta = json.loads(str(data["meta"]))
+                expert = data["expert_action"] if "expert_action" in data.files else None
         except Exception as exc:  # numpy/zipfile raise many types for damaged files
             raise CheckpointError(f"dataset file {path} is missing or corrupt: {exc}") from exc
         if not isinstance(meta, dict):
             raise CheckpointError(f"dataset file {path} is corrupt: its meta is not a mapping")
-        return ExpertDataset(**arrays, episode_success=success, meta=meta)
+        return ExpertDataset(**arrays, episode_success=success, meta=meta, expert_action=expert)
 
 
 def scripted_policy(task_name: str) -> Any:
@@ -88,15 +101,17 @@ def collect_expert_data(
     env = ContinualWorldEnv(task_name, seed=seed, obs_layout="full39")
     policy = scripted_policy(task_name)
     rng = np.random.default_rng(seed)
-    rows: dict[str, list] = {name: [] for name in TRANSITION_ARRAYS}
+    rows: dict[str, list] = {name: [] for name in (*TRANSITION_ARRAYS, "expert_action")}
     success = []
     for ep in range(episodes):
         obs = env.reset()
         while True:
             action = policy.get_action(obs.astype(np.float64))
+            expert = np.clip(action, -1.0, 1.0)
             if noise > 0:
                 action = action + rng.normal(scale=noise, size=action.shape)
             action = np.clip(action, -1.0, 1.0).astype(np.float32)
+            rows["expert_action"].append(expert)
             step = env.step(action)
             rows["obs"].append(project_observation(obs.astype(np.float64), obs_layout))
             rows["action"].append(action)
@@ -118,7 +133,11 @@ def collect_expert_data(
         "episodes": episodes,
         "policy": type(policy).__name__,
     }
-    return ExpertDataset(**arrays, episode_success=np.asarray(success, dtype=bool), meta=meta)
+    expert_action = arrays.pop("expert_action")
+    return ExpertDataset(
+        **arrays, episode_success=np.asarray(success, dtype=bool), meta=meta,
+        expert_action=expert_action,
+    )  # fmt: skip
 
 
 def load_or_collect(

@@ -20,7 +20,8 @@ from ecd_robot.sim.frames import vector_mw_to_base
 
 @dataclass
 class ActionAdapter:
-    gain: float = 1.0  # multiplies Meta-World's 1 cm per step
+    gain: float = 1.0  # multiplies the policy's action scale
+    scale_m: float = METAWORLD_ACTION_SCALE_M  # metres per step at full action (the checkpoint's)
     # Meta-World's effort: positive closes; its scripted policies send 0 for "open" and 0.6-1 for
     # "grasp". Closed above 0.3, open below 0.1, unchanged in between.
     close_above: float = 0.3
@@ -32,7 +33,7 @@ class ActionAdapter:
         action = np.asarray(action, dtype=float)
         if action.shape != (4,) or not np.isfinite(action).all():
             raise ConfigError(f"policy action must be 4 finite numbers, got {action!r}")
-        delta_mw = np.clip(action[:3], -1.0, 1.0) * METAWORLD_ACTION_SCALE_M * self.gain
+        delta_mw = np.clip(action[:3], -1.0, 1.0) * self.scale_m * self.gain
         if action[3] > self.close_above:
             self.gripper_closed = True
         elif action[3] < self.open_below:

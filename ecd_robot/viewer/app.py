@@ -20,7 +20,7 @@ import viser
 import viser.uplot as uplot
 from scipy.spatial.transform import Rotation
 
-from ecd_robot.errors import ConfigError
+from ecd_robot.errors import ConfigError, EcdError
 from ecd_robot.recording import topics as T
 from ecd_robot.recording.reader import Episode, RecordingError, load_episode
 from ecd_robot.viewer.scene import EpisodeScene
@@ -126,10 +126,16 @@ def _line_plot(server: viser.ViserServer, x: np.ndarray, ys: dict[str, np.ndarra
 
 def find_sources(paths: list[Path]) -> tuple[list[Path], list[Path]]:
     """(recordings, training run directories) under the given paths, refusing unknown ones."""
+    from ecd_robot.policy import POLICY_FILE, resolve_policy
+
     recordings, runs = [], []
     for path in paths:
-        if not path.exists():
-            raise ConfigError(f"no such file or directory: {path}")
+        if not path.exists() or path.name == POLICY_FILE:
+            # A policy however it is named (policy.pt, released name): its run or folder.
+            try:
+                path = resolve_policy(path).parent
+            except EcdError:
+                raise ConfigError(f"no such file or directory: {path}") from None
         if path.is_file():
             if path.suffix != ".mcap":
                 raise ConfigError(f"{path} is not a recording (.mcap) or a directory")
