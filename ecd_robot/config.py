@@ -88,9 +88,18 @@ class DemoConfig:
     bc_kl_weight: float = 1.0  # the KL's weight for the bc learner (its loss is O(0.1), not SAC's)
     demo_fraction: float = 0.5  # sac learner: share of every batch drawn from the demos (RLPD)
     bc_warm_start: int = 0  # sac learner: behaviour-cloning steps on the demos before interaction
+    # What cloning imitates on scripted demos: "executed" (the noisy action taken, as recorded
+    # teleoperation has it) or "expert" (the noise-free action, DART-style). Measured on hammer
+    # (bc, 50 demos, 3000 steps): executed 0.8-1.0 at the last three evaluations, expert 0.1-0.6.
+    bc_labels: str = "executed"
+    bc_cosine_lr: bool = True  # cloning learners: lr from sac.lr down to 0 over each task
+    dagger_rounds: int = 4  # dagger learner: aggregation rounds per task (evenly spaced)
+    dagger_episodes: int = 10  # dagger learner: episodes of the current policy per round
 
 
-LEARNERS = ("sac", "bc")
+LEARNERS = ("sac", "bc", "dagger")
+BC_LABELS = ("expert", "executed")
+CLONING_LEARNERS = ("bc", "dagger")  # learners whose steps are cloning steps on a demo buffer
 KL_DIRECTIONS = ("old_new", "new_old")
 UPDATE_BACKENDS = ("autograd", "manual", "compiled")
 
@@ -102,8 +111,9 @@ class TrainConfig:
     sequence: str = "cw10"  # cw10, cw20, single:TASK, or comma-separated Meta-World v3 names
     method: str = "finetune"
     # How each task is learned: "sac" (interaction, the paper's protocol; with --demos the demos
-    # fill half of every batch) or "bc" (behaviour cloning of the task's head on its demos;
-    # steps_per_task then counts gradient steps).
+    # fill half of every batch), "bc" (behaviour cloning of the task's head on its demos;
+    # steps_per_task then counts gradient steps) or "dagger" (bc, plus rounds in which the
+    # current policy acts and the scripted expert labels the states it reaches).
     learner: str = "sac"
     steps_per_task: int = 1_000_000
     seed: int = 0
@@ -186,7 +196,7 @@ class TrainConfig:
         kept = self._kept_per_task()
         # Checked now, not after a whole task: distillation also holds out 5% for validation.
         # (A bc run's tasks supply their demonstrations instead: checked with them below.)
-        sac = self.learner != "bc"
+        sac = self.learner == "sac"
         if sac and self.method in kept and kept[self.method] > 0.95 * self.steps_per_task:
             raise ConfigError(
                 f"method {self.method} keeps {kept[self.method]} transitions per task, more than "
@@ -203,39 +213,60 @@ class TrainConfig:
 
     def _validate_demos(self, tasks: tuple[str, ...]) -> None:
         """The learner and its demonstrations; files are read now, before anything is written."""
-        from ecd_robot.envs.demos import demo_source
+        from ecd_robot.envs.demos import demo_source, has_scripted_expert
         from ecd_robot.errors import UnknownNameError
 
         d = self.demo
         if self.learner not in LEARNERS:
             raise UnknownNameError("learner", self.learner, list(LEARNERS))
-        if d.demos < 0 or d.bc_warm_start < 0:
-            raise ConfigError("demo.demos and demo.bc_warm_start must be zero or positive")
+        if min(d.demos, d.bc_warm_start, d.dagger_rounds, d.dagger_episodes) < 0:
+            raise ConfigError(
+                "demo.demos, bc_warm_start, dagger_rounds and dagger_episodes must be >= 0"
+            )
         if not d.demo_noise >= 0:  # NaN fails too
             raise ConfigError(f"demo.demo_noise must be >= 0, got {d.demo_noise}")
+        if d.bc_labels not in BC_LABELS:
+            raise UnknownNameError("demo.bc_labels value", d.bc_labels, list(BC_LABELS))
         if not d.bc_kl_weight >= 0:
             raise ConfigError(f"demo.bc_kl_weight must be >= 0, got {d.bc_kl_weight}")
         if not 0 <= d.demo_fraction < 1:
             raise ConfigError(f"demo.demo_fraction must be in [0, 1), got {d.demo_fraction}")
         source = demo_source(self)
+        cloning = self.learner in CLONING_LEARNERS
         if not source.enabled:
-            if self.learner == "bc":
+            if cloning:
                 raise ConfigError(
-                    "--learner bc learns from demonstrations: give --demos N (scripted expert "
-                    "episodes per task) or --demos-dir DIR"
+                    f"--learner {self.learner} learns from demonstrations: give --demos N "
+                    "(scripted expert episodes per task) or --demos-dir DIR"
                 )
             if d.bc_warm_start:
                 raise ConfigError("--bc-warm-start needs demonstrations (--demos or --demos-dir)")
             return
         source.check(tasks)
+        if self.learner == "dagger":
+            missing = [t for t in dict.fromkeys(tasks) if not has_scripted_expert(t)]
+            if missing:
+                raise ConfigError(
+                    f"--learner dagger asks the scripted expert to label the policy's states; "
+                    f"{', '.join(missing)} has none (use --learner bc)"
+                )
         kept = self._kept_per_task()
-        supply = source.transitions_bound(tasks)
-        if self.learner == "bc" and self.method in kept and kept[self.method] > 0.95 * supply:
+        supply = self.cloning_rows_per_task(source.transitions_bound(tasks))
+        if cloning and self.method in kept and kept[self.method] > 0.95 * supply:
             raise ConfigError(
                 f"method {self.method} keeps {kept[self.method]} transitions per task, more than "
                 f"the {supply} demonstration transitions of a task can supply (with 5% held "
                 "out); lower --memory-size / --agem-memory-size or raise --demos"
             )
+
+    def cloning_rows_per_task(self, demo_rows: int) -> int:
+        """The most rows a cloning learner's buffer gets from one task: its demonstrations plus,
+        for dagger, every aggregation round's episodes (200 steps at most each)."""
+        from ecd_robot.envs import EPISODE_STEPS
+
+        if self.learner != "dagger":
+            return demo_rows
+        return demo_rows + self.demo.dagger_rounds * self.demo.dagger_episodes * EPISODE_STEPS
 
     def _kept_per_task(self) -> dict[str, int]:
         """What each memory method keeps of a finished task."""

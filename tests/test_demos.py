@@ -182,8 +182,10 @@ def bad_dir_config(tmp_path, **demo):
 
 
 def test_bad_demonstrations_are_refused_before_anything_trains(tmp_path, monkeypatch):
-    with pytest.raises(UnknownNameError, match="unknown learner 'dagger'"):
-        tiny_config(learner="dagger").validate()
+    with pytest.raises(UnknownNameError, match="unknown learner 'ppo'; valid learners: sac"):
+        tiny_config(learner="ppo").validate()
+    with pytest.raises(UnknownNameError, match="unknown demo.bc_labels value 'clean'"):
+        bc_config(tmp_path, demo=DemoConfig(demos=2, bc_labels="clean")).validate()
     with pytest.raises(ConfigError, match="--learner bc learns from demonstrations"):
         tiny_config(learner="bc").validate()
     with pytest.raises(ConfigError, match="--bc-warm-start needs demonstrations"):
@@ -228,3 +230,40 @@ def test_bad_demonstrations_are_refused_before_anything_trains(tmp_path, monkeyp
     with pytest.raises(CheckpointError, match="action holds NaN"):
         bad_dir_config(tmp_path).validate()
     assert isinstance(ExpertDataset.load(path), ExpertDataset)
+
+
+def test_dagger_adds_expert_labelled_rounds_and_resumes_exactly(tmp_path):
+    demo = DemoConfig(demos=1, demo_cache=str(tmp_path / "cache"), dagger_rounds=2,
+                      dagger_episodes=1)  # fmt: skip
+    config = bc_config(tmp_path, learner="dagger", demo=demo)
+    run_a, trainer_a = start(tmp_path, "a", config)
+    trainer_a.run()
+    # the last task's buffer: its demonstration, then one policy episode per round (at 100, 200)
+    assert len(trainer_a.buffer) == 3 * 200
+    assert trainer_a.state.aggregated == 2
+    run_b, trainer_b = start(tmp_path, "b", config)
+    with pytest.raises(TrainingInterrupted):
+        trainer_b.run(stop_after_step=450)  # task 2, between its two rounds
+    Trainer.resume(run_b).run()
+    wa, wb = weights(run_a), weights(run_b)
+    for k in wa:
+        torch.testing.assert_close(wa[k], wb[k], rtol=0, atol=0)
+
+
+def test_expert_labels_are_the_experts_whoever_acts():
+    from ecd_robot.envs.expert import expert_labelled_rollouts, scripted_policy
+
+    arrays, _ = expert_labelled_rollouts("push-v3", 1, lambda obs, raw: -raw, seed=0)
+    assert np.allclose(arrays["action"], -arrays["expert_action"], atol=1e-6)
+    expert = scripted_policy("push-v3")
+    arrays39, _ = expert_labelled_rollouts("push-v3", 1, lambda o, r: -r, 0, obs_layout="full39")
+    relabelled = np.clip([expert.get_action(o.astype(np.float64)) for o in arrays39["obs"]], -1, 1)
+    np.testing.assert_allclose(relabelled, arrays39["expert_action"], atol=1e-5)
+
+
+def test_dagger_needs_a_scripted_expert(tmp_path, monkeypatch):
+    write_demos(tmp_path, "push-v3")
+    monkeypatch.setattr(demos_module, "has_scripted_expert", lambda task: False)
+    with pytest.raises(ConfigError, match="--learner dagger asks the scripted expert"):
+        bc_config(tmp_path, sequence="push-v3", learner="dagger",
+                  demo=DemoConfig(demos_dir=str(tmp_path))).validate()  # fmt: skip

@@ -16,6 +16,7 @@ import json
 import numpy as np
 import torch
 
+from ecd_robot.config import CLONING_LEARNERS
 from ecd_robot.continual.memory import MemoryBank, TaskMemory
 from ecd_robot.continual.methods import ContinualMethod, TaskContext
 from ecd_robot.distill.policy_distillation import KlTerm
@@ -103,7 +104,7 @@ class MemoryMethod(ContinualMethod):
     def kl_weight(self) -> float:
         """The KL's weight on the learner's scale: the paper's 1e4 against SAC's actor loss,
         `bc_kl_weight` (1) against a behaviour-cloning loss of O(0.1)."""
-        if self.config.learner == "bc":
+        if self.config.learner in CLONING_LEARNERS:
             return self.config.demo.bc_kl_weight
         return self.replay.kl_weight
 

@@ -9,6 +9,11 @@ replay into batches whichever learner runs:
   optionally after `bc_warm_start` cloning steps of the task's head.
 - `bc`: behaviour cloning of the task's head on its demonstrations (they fill the replay buffer,
   so a method's memory is built from them); a step is a gradient step.
+- `dagger`: `bc`, and at `dagger_rounds` evenly spaced steps the current (stochastic) policy
+  runs `dagger_episodes` episodes whose states the scripted expert labels; they join the buffer.
+  Cloning alone learns the expert's states only, and small errors lead the policy off them
+  (measured: hammer's success swung 0.0-0.8 between evaluations); DAgger (Ross et al., 2011)
+  teaches the way back.
 
 Checkpoints are taken only at episode boundaries (every step for `bc`), so a resumed run
 continues exactly as the uninterrupted one would have.
@@ -26,14 +31,20 @@ from typing import Any
 import numpy as np
 import torch
 
-from ecd_robot.config import TrainConfig
+from ecd_robot.config import CLONING_LEARNERS, TrainConfig
 from ecd_robot.continual.checkpoint import load_training_state, save_training_state
 from ecd_robot.continual.evaluation import Evaluator, episode_seed
 from ecd_robot.continual.methods import ContinualMethod, TaskContext
 from ecd_robot.continual.metrics import smoothing_window, summarize
 from ecd_robot.continual.registry import make_method
 from ecd_robot.continual.run_dir import RunDir
-from ecd_robot.envs import ACTION_DIM, ContinualWorldEnv, observation_dim, resolve_sequence
+from ecd_robot.envs import (
+    ACTION_DIM,
+    ContinualWorldEnv,
+    observation_dim,
+    project_observation,
+    resolve_sequence,
+)
 from ecd_robot.envs.demos import demo_source
 from ecd_robot.errors import CheckpointError, ConfigError, EcdError, NonFiniteLossError
 from ecd_robot.policy import PolicyMeta, identity_normalisation, save_policy
@@ -63,6 +74,7 @@ class TrainerState:
     env_rng: dict[str, Any] | None = None
     accumulator: dict[str, Any] = field(default_factory=dict)
     memory_build_s: list[float] = field(default_factory=list)  # per finished task
+    aggregated: int = 0  # dagger: aggregation rounds done in the current task
     finished: bool = False
 
 
@@ -83,6 +95,7 @@ class Progress:
 
 
 ProgressCallback = Callable[[Progress], None]
+DAGGER_SEED_STREAM = 300_007  # apart from training, evaluation and demonstration seeds
 BC_PROGRESS_EVERY = 100  # cloning steps between progress reports (SAC reports every episode)
 
 
@@ -139,7 +152,8 @@ class Trainer:
             log_std_min=config.sac.log_std_min,
             log_std_max=config.sac.log_std_max,
         )
-        if config.learner == "bc":  # cloning needs cm-scale input differences resolved
+        self.cloning = config.learner in CLONING_LEARNERS
+        if self.cloning:  # cloning needs cm-scale input differences resolved
             norm = workspace_normalisation(config.obs_layout)
             if norm is not None:
                 self.spec = dataclasses.replace(self.spec, obs_shift=norm[0], obs_scale=norm[1])
@@ -148,7 +162,9 @@ class Trainer:
         self.method: ContinualMethod = make_method(config, len(self.tasks))
         self.demos = demo_source(config)
         demo_rows = self.demos.transitions_bound(self.tasks) if self.demos.enabled else 0
-        per_task = demo_rows if config.learner == "bc" else config.steps_per_task
+        per_task = (
+            config.cloning_rows_per_task(demo_rows) if self.cloning else config.steps_per_task
+        )
         self.buffer = ReplayBuffer(self.obs_dim, ACTION_DIM, self.method.buffer_capacity(per_task))
         # The sac learner keeps the current task's demonstrations apart from its own experience.
         self.demo_buffer: ReplayBuffer | None = None
@@ -350,8 +366,8 @@ class Trainer:
         if self.demos.enabled and (starting or self.demo_buffer is not None):
             # bc: into the replay buffer once (a resumed task has them in its checkpoint);
             # sac: the demo buffer is not checkpointed, it is refilled identically.
-            self._load_demos(i, self.buffer if cfg.learner == "bc" else self.demo_buffer)
-        if cfg.learner == "bc":
+            self._load_demos(i, self.buffer if self.cloning else self.demo_buffer)
+        if self.cloning:
             self._clone_task(ctx, stop_after_step)
         else:
             if starting and cfg.demo.bc_warm_start:
@@ -365,11 +381,10 @@ class Trainer:
         data = self.demos.load(self.tasks[index], index)
         if into is self.demo_buffer:
             into.clear()
-        # Cloning imitates the expert's own action; SAC learns from what was executed.
-        actions = data.labels if self.config.learner == "bc" else data.action
-        for k in range(len(data)):
-            into.add(data.obs[k], actions[k], float(data.reward[k]), data.next_obs[k],
-                     bool(data.done[k]), index)  # fmt: skip
+        # Cloning imitates the expert's own action by default; SAC learns from what was done.
+        expert = self.cloning and self.config.demo.bc_labels == "expert"
+        actions = data.labels if expert else data.action
+        into.extend(vars(data), actions, index)
         self._emit(
             "message",
             f"{len(data):,} demonstration transitions of {self.tasks[index]} "
@@ -384,10 +399,18 @@ class Trainer:
     def _clone_task(self, ctx: TaskContext, stop_after_step: int | None) -> None:
         """The bc learner: `steps_per_task` cloning steps on the task's demonstrations."""
         cfg, s = self.config, self.state
+        if s.task_step == 0:
+            s.aggregated = 0
+        rounds = cfg.demo.dagger_rounds if cfg.learner == "dagger" else 0
         while s.task_step < cfg.steps_per_task:
+            if s.aggregated < rounds and s.task_step >= (
+                cfg.steps_per_task * (s.aggregated + 1) // (rounds + 1)
+            ):
+                self._aggregate(ctx)
             batch = self.method.sample_batch(ctx)
             try:
-                stats = self.bc.update(batch, self.method)
+                progress = s.task_step / cfg.steps_per_task if cfg.demo.bc_cosine_lr else None
+                stats = self.bc.update(batch, self.method, progress)
             except NonFiniteLossError as exc:
                 self._save_nonfinite(exc)
             s.updates += 1
@@ -400,6 +423,40 @@ class Trainer:
                 self._emit()
             if s.task_step < cfg.steps_per_task:
                 self._at_episode_boundary(stop_after_step)  # every step is one here
+
+    def _aggregate(self, ctx: TaskContext) -> None:
+        """One DAgger round: the current policy acts, the expert labels, the buffer grows."""
+        from ecd_robot.envs.expert import expert_labelled_rollouts
+
+        s, d = self.state, self.config.demo
+        s.aggregated += 1
+        seed = episode_seed(self.config.seed, DAGGER_SEED_STREAM, ctx.index, s.aggregated)
+        generator = torch.Generator().manual_seed(seed)
+        head = torch.tensor([ctx.index])
+        layout = self.config.obs_layout
+
+        @torch.no_grad()
+        def current_policy(obs39: np.ndarray, _expert: np.ndarray) -> np.ndarray:
+            obs = torch.from_numpy(project_observation(obs39, layout)).unsqueeze(0)
+            action, _ = self.sac.actor.sample(obs, head, generator=generator)
+            return action[0].numpy()
+
+        arrays, success = expert_labelled_rollouts(
+            ctx.name, d.dagger_episodes, current_policy, seed % 2**31, layout
+        )
+        labels = arrays["expert_action"]
+        if self.config.demo.bc_labels == "executed":
+            # Labelled as the demonstrations are: the expert's action with their action noise.
+            rng = np.random.default_rng(seed)
+            noise = rng.normal(scale=d.demo_noise, size=labels.shape) if d.demo_noise else 0.0
+            labels = np.clip(labels + noise, -1.0, 1.0).astype(np.float32)
+        self.buffer.extend(arrays, labels, ctx.index)
+        self._emit(
+            "message",
+            f"dagger round {s.aggregated}/{d.dagger_rounds}: the policy succeeded in "
+            f"{success.mean():.2f} of {d.dagger_episodes} episodes; {len(arrays['obs']):,} "
+            "states labelled by the expert",
+        )
 
     def _interact_task(self, ctx: TaskContext, stop_after_step: int | None) -> None:
         """The sac learner: `steps_per_task` environment steps with SAC updates."""

@@ -12,6 +12,8 @@ array; its executed action is the label.
 from __future__ import annotations
 
 import json
+import warnings
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -86,6 +88,52 @@ def scripted_policy(task_name: str) -> Any:
     return ENV_POLICY_MAP[task_name]()
 
 
+# What rollouts execute: (39-D observation, the expert's clipped action) -> the action taken.
+ActionChooser = Callable[[np.ndarray, np.ndarray], np.ndarray]
+
+
+def expert_labelled_rollouts(
+    task_name: str,
+    episodes: int,
+    choose: ActionChooser,
+    seed: int,
+    obs_layout: str = "cw12",
+) -> tuple[dict[str, np.ndarray], np.ndarray]:
+    """`episodes` episodes in which `choose` picks every executed action while the scripted
+    expert labels every visited state: per-transition arrays (`expert_action` included) and
+    per-episode success. Expert collection and DAgger's aggregation both roll out through here.
+    """
+    env = ContinualWorldEnv(task_name, seed=seed, obs_layout="full39")
+    expert_policy = scripted_policy(task_name)
+    rows: dict[str, list] = {name: [] for name in (*TRANSITION_ARRAYS, "expert_action")}
+    success = []
+    with warnings.catch_warnings():  # the experts' P gains exceed 1 by design; actions are clipped
+        warnings.filterwarnings("ignore", message="Constant.*may be too high")
+        for ep in range(episodes):
+            obs = env.reset()
+            while True:
+                raw = expert_policy.get_action(obs.astype(np.float64))
+                expert = np.clip(raw, -1.0, 1.0)
+                action = np.clip(choose(obs, raw), -1.0, 1.0).astype(np.float32)
+                step = env.step(action)
+                rows["expert_action"].append(expert)
+                rows["obs"].append(project_observation(obs.astype(np.float64), obs_layout))
+                rows["action"].append(action)
+                rows["reward"].append(step.reward)
+                rows["next_obs"].append(
+                    project_observation(step.obs.astype(np.float64), obs_layout)
+                )
+                rows["done"].append(float(step.terminated))
+                rows["episode"].append(ep)
+                obs = step.obs
+                if step.truncated or step.terminated:
+                    break
+            success.append(env.episode_success)
+    dtypes = {"reward": np.float32, "done": np.float32, "episode": np.int64}
+    arrays = {k: np.asarray(v, dtype=dtypes.get(k, np.float32)) for k, v in rows.items()}
+    return arrays, np.asarray(success, dtype=bool)
+
+
 def collect_expert_data(
     task_name: str,
     episodes: int,
@@ -96,47 +144,25 @@ def collect_expert_data(
     """Roll out the scripted expert for `episodes` 200-step episodes with Gaussian action noise."""
     if episodes <= 0:
         raise ConfigError(f"episodes must be positive, got {episodes}")
-    if noise < 0:
+    if not noise >= 0:
         raise ConfigError(f"noise must be >= 0, got {noise}")
-    env = ContinualWorldEnv(task_name, seed=seed, obs_layout="full39")
-    policy = scripted_policy(task_name)
     rng = np.random.default_rng(seed)
-    rows: dict[str, list] = {name: [] for name in (*TRANSITION_ARRAYS, "expert_action")}
-    success = []
-    for ep in range(episodes):
-        obs = env.reset()
-        while True:
-            action = policy.get_action(obs.astype(np.float64))
-            expert = np.clip(action, -1.0, 1.0)
-            if noise > 0:
-                action = action + rng.normal(scale=noise, size=action.shape)
-            action = np.clip(action, -1.0, 1.0).astype(np.float32)
-            rows["expert_action"].append(expert)
-            step = env.step(action)
-            rows["obs"].append(project_observation(obs.astype(np.float64), obs_layout))
-            rows["action"].append(action)
-            rows["reward"].append(step.reward)
-            rows["next_obs"].append(project_observation(step.obs.astype(np.float64), obs_layout))
-            rows["done"].append(float(step.terminated))
-            rows["episode"].append(ep)
-            obs = step.obs
-            if step.truncated or step.terminated:
-                break
-        success.append(env.episode_success)
-    dtypes = {"reward": np.float32, "done": np.float32, "episode": np.int64}
-    arrays = {k: np.asarray(v, dtype=dtypes.get(k, np.float32)) for k, v in rows.items()}
+
+    def noisy(_obs: np.ndarray, raw: np.ndarray) -> np.ndarray:
+        return raw + rng.normal(scale=noise, size=raw.shape) if noise > 0 else raw
+
+    arrays, success = expert_labelled_rollouts(task_name, episodes, noisy, seed, obs_layout)
     meta = {
         "task": task_name,
         "obs_layout": obs_layout,
         "noise": noise,
         "seed": seed,
         "episodes": episodes,
-        "policy": type(policy).__name__,
+        "policy": type(scripted_policy(task_name)).__name__,
     }
     expert_action = arrays.pop("expert_action")
     return ExpertDataset(
-        **arrays, episode_success=np.asarray(success, dtype=bool), meta=meta,
-        expert_action=expert_action,
+        **arrays, episode_success=success, meta=meta, expert_action=expert_action,
     )  # fmt: skip
 
 

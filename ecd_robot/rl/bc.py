@@ -20,12 +20,18 @@ never varies would otherwise drive it towards -20, where the KL's 1/sigma^2 weig
 
 from __future__ import annotations
 
+import math
+
 import torch
 
 from ecd_robot.errors import NonFiniteLossError
 from ecd_robot.rl.replay import Batch
 from ecd_robot.rl.sac import SAC, UpdateHooks
 
+# A scripted expert saturates most actions at exactly +-1, where tanh(mu) only gets as mu runs
+# off to infinity: the heads' weights grow without end and drag the shared trunk with them.
+# Targets are held inside the box (tanh(mu) = 0.97 at mu = 2.1), 3% of a full step.
+TARGET_LIMIT = 0.97
 LOG_STD_FLOOR = -5.0  # the KL's default floor on a stored log sigma (ReplayConfig)
 
 
@@ -33,10 +39,11 @@ def bc_losses(sac: SAC, batch: Batch) -> tuple[torch.Tensor, torch.Tensor]:
     """(mean loss, spread loss) of the actor on a batch of demonstrated (obs, action, task)."""
     mu, log_std = sac.actor(batch.obs, batch.task)
     mean = torch.tanh(mu)
-    mean_loss = (mean - batch.action).square().sum(-1).mean()
+    target = batch.action.clamp(-TARGET_LIMIT, TARGET_LIMIT)
+    mean_loss = (mean - target).square().sum(-1).mean()
     below = (LOG_STD_FLOOR - log_std).clamp_min(0.0)  # pulls an output under the floor back up
     log_std = log_std.clamp_min(LOG_STD_FLOOR)
-    z = (batch.action - mean.detach()) * torch.exp(-log_std)
+    z = (target - mean.detach()) * torch.exp(-log_std)
     spread_loss = (0.5 * z.square() + log_std + below.square()).sum(-1).mean()
     return mean_loss, spread_loss
 
@@ -69,7 +76,17 @@ class BehaviourCloning:
         mean_loss, spread_loss = bc_losses(self.sac, batch)
         return [(mean_loss + spread_loss, self.actor_params)]
 
-    def update(self, batch: Batch, hooks: UpdateHooks | None = None) -> BcStats:
+    def update(
+        self, batch: Batch, hooks: UpdateHooks | None = None, progress: float | None = None
+    ) -> BcStats:
+        """One step; with `progress` (0 at a task's first step, 1 at its end) the learning rate
+        follows a cosine from the configured one down to 0 over the task, so each task ends on
+        a converged head: at a constant rate hammer's success swung 0.0-0.9 between evaluations
+        500 steps apart."""
+        if progress is not None:
+            lr = self.sac.config.lr * 0.5 * (1.0 + math.cos(math.pi * progress))
+            for group in self.sac.optimizer.param_groups:
+                group["lr"] = lr
         mean_loss, spread_loss = bc_losses(self.sac, batch)
         total = mean_loss + spread_loss
         extra = {"bc_loss": mean_loss.detach(), "bc_spread_loss": spread_loss.detach()}

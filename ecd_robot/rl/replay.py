@@ -67,6 +67,13 @@ class ReplayBuffer:
         self.ptr = (i + 1) % self.capacity
         self.size = min(self.size + 1, self.capacity)
 
+    def extend(self, rows: dict[str, np.ndarray], actions: np.ndarray, task: int) -> None:
+        """Add transitions given as arrays (`obs`, `reward`, `next_obs`, `done`) with
+        `actions`, all of task `task`, in order."""
+        for k in range(len(actions)):
+            self.add(rows["obs"][k], actions[k], float(rows["reward"][k]), rows["next_obs"][k],
+                     bool(rows["done"][k]), task)  # fmt: skip
+
     def clear(self) -> None:
         self.ptr = 0
         self.size = 0
