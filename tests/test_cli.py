@@ -97,6 +97,28 @@ def test_bad_input_gets_one_line_errors(tmp_path):
     assert_clean_error(invoke("train", "--config", str(cfg)), "sac.learning_rate")
 
 
+def test_bad_demonstrations_are_one_line_errors_and_write_nothing(tmp_path):
+    from ecd_robot.envs.expert import collect_expert_data
+
+    out = tmp_path / "run"
+    demos = tmp_path / "demos"
+    demos.mkdir()
+    collect_expert_data("push-v3", 1, obs_layout="cw12").save(demos / "faucet-close-v3.npz")
+    cases = [
+        (["--learner", "bc"], "learns from demonstrations: give --demos N"),
+        (["--learner", "bc", "--demos", "0"], "learns from demonstrations"),
+        (["--learner", "imitate", "--demos", "2"], "unknown learner 'imitate'"),
+        (["--learner", "bc", "--demos-dir", str(tmp_path / "none")], "does not exist"),
+        (["--learner", "bc", "--demos-dir", str(demos)], "no demonstrations for window-close-v3"),
+        (["--sequence", "faucet-close-v3", "--learner", "bc", "--demos-dir", str(demos)],
+         "holds task 'push-v3', not faucet-close-v3"),
+        (["--learner", "bc", "--demos", "2", "--demo-noise", "nan"], "demo_noise"),
+    ]  # fmt: skip
+    for flags, message in cases:
+        assert_clean_error(invoke("train", *TINY, *flags, "--out", str(out)), message)
+        assert not out.exists(), flags
+
+
 def test_resume_refuses_contradicting_settings(tmp_path):
     out = tmp_path / "run"
     (tmp_path / "run").mkdir()

@@ -214,7 +214,12 @@ class _ProgressBoard:
         return dict(self.rows)
 
 
-def _remote_train(board: Any, name: str, path: str, config: dict[str, Any]) -> dict:
+def _remote_train(board: Any, name: str, path: str, config: dict[str, Any], cwd: str) -> dict:
+    import os
+
+    # Relative paths in a config (the demo cache, a demos directory) mean what they mean to
+    # `ecd train` run where the sweep was started, wherever Ray starts its workers.
+    os.chdir(cwd)
     return train_run(path, config, lambda row: board.update.remote(name, row))
 
 
@@ -294,8 +299,9 @@ def _drive(
                 options = {"num_cpus": run_cpus(spec, plan.run.config),
                            "num_gpus": spec.resources.gpus, "max_retries": 0}  # fmt: skip
                 ref = task.options(**options).remote(
-                    board, plan.run.name, str(plan.path), plan.run.config.to_dict()
-                )
+                    board, plan.run.name, str(plan.path), plan.run.config.to_dict(),
+                    str(Path.cwd()),
+                )  # fmt: skip
                 running[ref] = plan
             done, _ = ray.wait(list(running), num_returns=1, timeout=1.0)
             for ref in done:
