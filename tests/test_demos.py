@@ -184,7 +184,7 @@ def bad_dir_config(tmp_path, **demo):
 def test_bad_demonstrations_are_refused_before_anything_trains(tmp_path, monkeypatch):
     with pytest.raises(UnknownNameError, match="unknown learner 'ppo'; valid learners: sac"):
         tiny_config(learner="ppo").validate()
-    with pytest.raises(UnknownNameError, match="unknown demo.bc_labels value 'clean'"):
+    with pytest.raises(UnknownNameError, match=r"unknown demo\.bc_labels value 'clean'"):
         bc_config(tmp_path, demo=DemoConfig(demos=2, bc_labels="clean")).validate()
     with pytest.raises(ConfigError, match="--learner bc learns from demonstrations"):
         tiny_config(learner="bc").validate()

@@ -2,7 +2,8 @@
 
 - `bench/distill_fidelity.py` rows (task, method, size, seed, success, action_mse): behaviour
   cloning on each memory alone; a table per memory rule and size, a success-vs-size figure.
-- rows of the retired `bench/continual_bc.py` (now `ecd train --learner bc`) (method, finished_task, task, success vector): CW10 learned by
+- rows of the retired `bench/continual_bc.py`, now `ecd train --learner bc` (method,
+  finished_task, task, success vector): CW10 learned by
   behaviour cloning with each memory replayed. Its rows carry no seed: each file is one seed's
   run of the methods it holds (a method twice in one file is refused).
 
