@@ -479,6 +479,37 @@ def eval_cmd(
     console.print(f"written: {out}")
 
 
+@app.command()
+@handle_errors
+def release(
+    run: Annotated[Path, typer.Argument(help="a finished run directory")],
+    name: Annotated[str, typer.Option(help="the release's name: policies/NAME")],
+    out: Annotated[Path, typer.Option(help="where released policies live")] = Path("policies"),
+    episodes: Annotated[int, typer.Option(help="evaluation episodes per task")] = 10,
+    seed: Annotated[int, typer.Option(help="evaluation seed (one training never used)")] = 1000,
+    workers: Annotated[int, typer.Option(help="Meta-World evaluation processes")] = 2,
+    ur5e: Annotated[
+        bool, typer.Option(help="measure Table IV on the simulated UR5e (minutes per task)")
+    ] = True,
+) -> None:
+    """Release a finished run's policy as policies/NAME: the checkpoint, the run's records, and
+    a model card with its success measured afresh in Meta-World and (Table IV) on the simulated
+    UR5e, every failure with its cause."""
+    import shlex
+
+    from ecd_robot.release import check_release_target
+    from ecd_robot.release import release as release_policy
+
+    if episodes < 1 or workers < 0:
+        raise ConfigError("--episodes must be at least 1 and --workers at least 0")
+    check_release_target(run, name, out)  # refused before minutes of evaluation
+    command = "ecd release " + " ".join(shlex.quote(a) for a in sys.argv[2:])
+    target = release_policy(run, name, out, episodes=episodes, seed=seed, workers=workers,
+                            ur5e=ur5e, command=command, on_episode=_print_episode)  # fmt: skip
+    console.print((target / "README.md").read_text(), markup=False, highlight=False)
+    console.print(f"released: {target}")
+
+
 # --------------------------------------------------------------------------- sweep
 def _sweep_table(plans: list, rows: dict, states: dict) -> Table:
     from ecd_robot.envs import resolve_sequence

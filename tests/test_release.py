@@ -1,0 +1,65 @@
+"""Released policies: `ecd release` and every folder under policies/ (the shipped ones)."""
+
+import json
+from pathlib import Path
+
+import pytest
+from test_cli import TINY, assert_clean_error, invoke
+
+from ecd_robot.policy import load_policy, resolve_policy
+from ecd_robot.release import MAX_RELEASE_BYTES, sha256
+
+POLICIES = Path(__file__).parent.parent / "policies"
+RELEASED = sorted(p for p in POLICIES.glob("*") if (p / "policy.pt").is_file())
+
+
+def check_card_matches_checkpoint(folder: Path) -> dict:
+    card = json.loads((folder / "card.json").read_text())
+    policy = load_policy(folder / "policy.pt")
+    assert card["name"] == folder.name
+    assert tuple(card["tasks"]) == policy.tasks
+    assert card["obs_layout"] == policy.meta.obs_layout
+    assert card["action_scale_m"] == policy.meta.action_scale_m
+    assert card["policy_sha256"] == sha256(folder / "policy.pt")
+    assert [r["task"] for r in card["metaworld"]] == list(policy.tasks)
+    readme = (folder / "README.md").read_text()
+    for row in card["metaworld"]:
+        assert f"| {row['task']} | {row['success']:.2f} |" in readme
+    assert sum(p.stat().st_size for p in folder.iterdir()) <= MAX_RELEASE_BYTES
+    return card
+
+
+@pytest.mark.parametrize("folder", RELEASED, ids=[p.name for p in RELEASED])
+def test_every_released_policy_agrees_with_its_card(folder):
+    card = check_card_matches_checkpoint(folder)
+    assert card["trained_by"]["commit"] != "unknown"
+    assert resolve_policy(folder.name) == folder / "policy.pt" or (POLICIES / folder.name).is_dir()
+
+
+def test_release_measures_and_writes_a_card(tmp_path):
+    run = tmp_path / "run"
+    assert invoke("train", *TINY, "--out", str(run)).exit_code == 0
+    out = tmp_path / "policies"
+    args = ["release", str(run), "--name", "tiny", "--out", str(out), "--episodes", "1",
+            "--workers", "0"]  # fmt: skip
+    result = invoke(*args)
+    assert result.exit_code == 0, result.output
+    card = check_card_matches_checkpoint(out / "tiny")
+    assert card["ur5e_sim"] == []  # window-close and faucet-close have no UR5e scene
+    assert "None of its tasks has a UR5e scene" in (out / "tiny" / "README.md").read_text()
+    assert {p.name for p in (out / "tiny").iterdir()} == {
+        "policy.pt",
+        "card.json",
+        "README.md",
+        "config.json",
+        "metrics.jsonl",
+        "summary.json",
+    }
+    assert resolve_policy(out / "tiny") == out / "tiny" / "policy.pt"
+    assert_clean_error(invoke(*args), "exists; releases are never overwritten")
+    assert_clean_error(invoke("release", str(run), "--name", "Bad Name", "--out", str(out)),
+                       "release name")  # fmt: skip
+    (run / "summary.json").write_text(json.dumps({"finished": False}))
+    assert_clean_error(invoke("release", str(run), "--name", "x", "--out", str(out)),
+                       "has not finished")  # fmt: skip
+    assert not (out / "x").exists()
