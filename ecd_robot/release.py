@@ -168,8 +168,8 @@ def model_card(card: dict[str, Any]) -> str:
     lines = [
         f"# {card['name']}",
         "",
-        f"A `{t['method']}` continual policy with one head per task, learned by the `{t['learner']}`"
-        f" learner: {', '.join(card['tasks'])}.",
+        f"A `{t['method']}` continual policy with one head per task, learned by the "
+        f"`{t['learner']}` learner: {', '.join(card['tasks'])}.",
         "",
         "```bash",
         f"ecd eval policies/{card['name']} --episodes 10",
