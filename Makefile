@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed-stamp
 export MUJOCO_GL ?= egl
 
-.PHONY: setup demo test lint format bench clean browser
+.PHONY: setup demo demo-train test lint format bench clean browser
 
 $(STAMP): pyproject.toml requirements.lock
 	$(PYTHON) -m venv $(VENV)
@@ -15,12 +15,17 @@ $(STAMP): pyproject.toml requirements.lock
 
 setup: $(STAMP)
 
-# Quick start: a short 3-task continual run (a few minutes on 2 cores) that prints its results.
+# Quick start: the released continual policy (policies/cw10-ecd) on the simulated UR5e, push and
+# hammer, recorded to MCAP; prints the success table and the `ecd view` command (~3 min).
 demo: $(STAMP)
-	$(BIN)/ecd train --sequence window-close-v3,faucet-close-v3,handle-press-side-v3 \
-		--method finetune --steps-per-task 4000 --start-steps 1000 --update-after 1000 \
-		--eval-every 2000 --eval-episodes 5 --checkpoint-every 2000 --seed 0 \
-		--out runs/demo-$$(date +%Y%m%d-%H%M%S)
+	$(BIN)/ecd demo --policy cw10-ecd --tasks push-v3,hammer-v3 --episodes 2
+
+# Learning, shown: two tasks cloned from 10 scripted demonstrations each, success rising while the
+# first task is remembered through the policy-distillation KL (~3 min on 2 cores).
+demo-train: $(STAMP)
+	$(BIN)/ecd train --sequence window-close-v3,faucet-close-v3 --learner bc --demos 10 \
+		--method pd --memory-size 500 --steps-per-task 1500 --eval-every 500 --eval-episodes 5 \
+		--eval-workers 0 --seed 0 --out runs/demo-train-$$(date +%Y%m%d-%H%M%S)
 
 # The viewer's end-to-end test drives Debian's headless Chromium; install it where it is missing.
 browser:

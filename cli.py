@@ -946,6 +946,54 @@ def deploy(
         json_out.write_text(json.dumps(record, indent=2))
 
 
+@app.command()
+@handle_errors
+def demo(
+    policy: Annotated[str, typer.Option(help="a released policy (name or folder) or a run")] = (
+        "cw10-ecd"
+    ),
+    tasks: Annotated[str, typer.Option(help="comma-separated tasks with a UR5e scene")] = (
+        "push-v3,hammer-v3"
+    ),
+    episodes: Annotated[int, typer.Option(help="episodes per task")] = 2,
+    seed: Annotated[int, typer.Option(help="first episode seed")] = 2000,
+    max_steps: Annotated[int, typer.Option(help="policy steps per episode")] = 200,
+    record_dir: Annotated[
+        Optional[Path],  # noqa: UP045
+        typer.Option(help="where the MCAP recordings go (default recordings/<time>-demo/)"),
+    ] = None,
+) -> None:
+    """The product at work: a released continual policy on the simulated UR5e (rendered camera,
+    ArUco, IK, ruckig, safety), every episode recorded to MCAP, then the success table and the
+    `ecd view` command that opens the recordings."""
+    from ecd_robot.deploy import describe_policy, ur5e_sim_table
+    from ecd_robot.policy import resolve_policy
+
+    if episodes < 1 or max_steps < 1:
+        raise ConfigError("--episodes and --max-steps must be at least 1")
+    path = resolve_policy(policy)
+    chosen = [t.strip() for t in tasks.split(",") if t.strip()]
+    if not chosen:
+        raise ConfigError("--tasks is empty; give e.g. push-v3,hammer-v3")
+    acts = {task: _deploy_policy(str(path), task) for task in chosen}  # all checked first
+    cameras = {task: _deploy_camera(task, None, False) for task in chosen}
+    record_dir = record_dir or Path("recordings") / f"{time.strftime('%Y%m%d-%H%M%S')}-demo"
+    console.print(f"policy {path} on the simulated UR5e, {episodes} episode(s) per task")
+    summaries = []
+    for task in chosen:
+        console.print(f"[bold]{task}[/bold]")
+        record = ur5e_sim_table(
+            task, acts[task], list(range(seed, seed + episodes)), camera=cameras[task],
+            compare=False, max_steps=max_steps, on_episode=_print_episode,
+            record_dir=record_dir, policy_info=describe_policy(str(path)),
+        )  # fmt: skip
+        summaries.append(record["summary"])
+    _print_ur5e_table(summaries)
+    console.print(f"recordings: {record_dir}/")
+    ecd = sys.argv[0] if Path(sys.argv[0]).name == "ecd" else "ecd"  # e.g. .venv/bin/ecd
+    console.print(f"open them in a browser:  {ecd} view {record_dir}", highlight=False)
+
+
 def _deploy_hardware(
     task: str,
     policy: str,

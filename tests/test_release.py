@@ -63,3 +63,21 @@ def test_release_measures_and_writes_a_card(tmp_path):
     assert_clean_error(invoke("release", str(run), "--name", "x", "--out", str(out)),
                        "has not finished")  # fmt: skip
     assert not (out / "x").exists()
+
+
+def test_demo_deploys_a_policy_records_it_and_says_how_to_view_it(tmp_path):
+    from ecd_robot.recording.reader import load_episode
+
+    run = tmp_path / "run"
+    flags = [a for a in TINY]
+    flags[flags.index("--sequence") + 1] = "push-v3"
+    assert invoke("train", *flags, "--out", str(run)).exit_code == 0
+    rec = tmp_path / "rec"
+    result = invoke("demo", "--policy", str(run), "--tasks", "push-v3", "--episodes", "1",
+                    "--max-steps", "15", "--record-dir", str(rec))  # fmt: skip
+    assert result.exit_code == 0, result.output
+    assert f"view {rec}" in result.output and "UR5e (sim) success" in result.output
+    (recording,) = rec.glob("*.mcap")
+    episode = load_episode(recording)
+    assert episode.outcome["steps"] == 15 and not episode.problems
+    assert_clean_error(invoke("demo", "--policy", "no-such-policy"), "no policy 'no-such-policy'")
