@@ -305,6 +305,14 @@ def train(
 
 
 # --------------------------------------------------------------------------- eval
+def _results_dir(policy_path: Path | None) -> Path:
+    """Where an evaluation's JSON goes by default: next to a run's policy; the working
+    directory for the scripted expert or a released policy (whose folder stays as released)."""
+    if policy_path is None or (policy_path.parent / "card.json").is_file():
+        return Path.cwd()
+    return policy_path.parent
+
+
 def _eval_ur5e_sim(
     source: str,
     checkpoint: Path | None,
@@ -366,8 +374,7 @@ def _eval_ur5e_sim(
         "tasks": records,
     }
     if out is None:
-        base = Path.cwd() if path is None else path.parent
-        out = base / f"eval-ur5e-sim-{time.strftime('%Y%m%d-%H%M%S')}.json"
+        out = _results_dir(path) / f"eval-ur5e-sim-{time.strftime('%Y%m%d-%H%M%S')}.json"
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(record, indent=2) + "\n")
     console.print(f"written: {out}")
@@ -473,7 +480,7 @@ def eval_cmd(
         "tasks": [dataclasses.asdict(r) for r in results],
     }
     if out is None:
-        out = path.parent / f"eval-{time.strftime('%Y%m%d-%H%M%S')}.json"
+        out = _results_dir(path) / f"eval-{time.strftime('%Y%m%d-%H%M%S')}.json"
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(record, indent=2) + "\n")
     console.print(f"written: {out}")
