@@ -15,10 +15,10 @@ $(STAMP): pyproject.toml requirements.lock
 
 setup: $(STAMP)
 
-# Quick start: the released continual policy (policies/cw10-ecd) on the simulated UR5e, push and
-# hammer, recorded to MCAP; prints the success table and the `ecd view` command (~3 min).
+# Quick start: a released continual policy (policies/push-hammer-ecd) on the simulated UR5e, push
+# and hammer, recorded to MCAP; prints the success table and the `ecd view` command (~3 min).
 demo: $(STAMP)
-	$(BIN)/ecd demo --policy cw10-ecd --tasks push-v3,hammer-v3 --episodes 2
+	$(BIN)/ecd demo --tasks push-v3,hammer-v3 --episodes 2
 
 # Learning, shown: two tasks cloned from 10 scripted demonstrations each, success rising while the
 # first task is remembered through the policy-distillation KL (~3 min on 2 cores).

@@ -953,11 +953,14 @@ def deploy(
         json_out.write_text(json.dumps(record, indent=2))
 
 
+DEMO_POLICY = "push-hammer-ecd"  # the released policy `make demo` shows (policies/NAME)
+
+
 @app.command()
 @handle_errors
 def demo(
     policy: Annotated[str, typer.Option(help="a released policy (name or folder) or a run")] = (
-        "cw10-ecd"
+        DEMO_POLICY
     ),
     tasks: Annotated[str, typer.Option(help="comma-separated tasks with a UR5e scene")] = (
         "push-v3,hammer-v3"
