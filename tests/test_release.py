@@ -81,3 +81,25 @@ def test_demo_deploys_a_policy_records_it_and_says_how_to_view_it(tmp_path):
     episode = load_episode(recording)
     assert episode.outcome["steps"] == 15 and not episode.problems
     assert_clean_error(invoke("demo", "--policy", "no-such-policy"), "no policy 'no-such-policy'")
+
+
+def test_deployment_moves_by_the_checkpoints_action_scale(tmp_path):
+    import dataclasses
+
+    import numpy as np
+
+    from ecd_robot.deploy import checkpoint_policy
+    from ecd_robot.policy import PolicyMeta, identity_normalisation, save_policy
+    from ecd_robot.rl.networks import MultiHeadActor, NetworkSpec
+    from ecd_robot.robot.action_adapter import ActionAdapter
+
+    spec = NetworkSpec(12, 4, 1, hidden_size=16, hidden_layers=2)
+    mean, std = identity_normalisation(12)
+    meta = PolicyMeta(("push-v3",), "cw12", spec, mean, std, action_scale_m=0.02)
+    save_policy(tmp_path / "policy.pt", MultiHeadActor(spec), meta)
+    head = checkpoint_policy(tmp_path, "push-v3")  # a folder resolves to its policy.pt
+    assert head.action_scale_m == 0.02 and head(np.zeros(12)).shape == (4,)
+    goal = ActionAdapter(scale_m=head.action_scale_m)(np.array([1.0, 0, 0, 0]), np.zeros(3))
+    assert abs(np.linalg.norm(goal) - 0.02) < 1e-12  # a full action: the checkpoint's 2 cm
+    default = dataclasses.replace(meta, action_scale_m=0.01)
+    assert default.action_scale_m == ActionAdapter().scale_m
