@@ -33,7 +33,7 @@ def check_card_matches_checkpoint(folder: Path) -> dict:
 def test_every_released_policy_agrees_with_its_card(folder):
     card = check_card_matches_checkpoint(folder)
     assert card["trained_by"]["commit"] != "unknown"
-    assert resolve_policy(folder.name) == folder / "policy.pt" or (POLICIES / folder.name).is_dir()
+    assert resolve_policy(folder.name).resolve() == (folder / "policy.pt").resolve()  # by name
 
 
 def test_release_measures_and_writes_a_card(tmp_path):
