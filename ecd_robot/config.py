@@ -80,9 +80,8 @@ class DemoConfig:
     """
 
     demos: int = 0  # expert episodes per task (scripted expert unless demos_dir; 0 = none / all)
-    demos_dir: str | None = (
-        None  # `ecd collect` files, DIR/TASK*.npz (teleoperation in that format)
-    )
+    # `ecd collect` files, DIR/TASK.npz or DIR/TASK-*.npz (teleoperation in that format)
+    demos_dir: str | None = None
     demo_noise: float = 0.1  # std of the Gaussian action noise of scripted demonstrations
     demo_cache: str = "data/demos"  # scripted demonstrations are collected once and kept here
     bc_kl_weight: float = 1.0  # the KL's weight for the bc learner (its loss is O(0.1), not SAC's)
@@ -213,7 +212,7 @@ class TrainConfig:
 
     def _validate_demos(self, tasks: tuple[str, ...]) -> None:
         """The learner and its demonstrations; files are read now, before anything is written."""
-        from ecd_robot.envs.demos import demo_source, has_scripted_expert
+        from ecd_robot.envs.demos import demo_source, tasks_without_expert
         from ecd_robot.errors import UnknownNameError
 
         d = self.demo
@@ -244,7 +243,7 @@ class TrainConfig:
             return
         source.check(tasks)
         if self.learner == "dagger":
-            missing = [t for t in dict.fromkeys(tasks) if not has_scripted_expert(t)]
+            missing = tasks_without_expert(tasks)
             if missing:
                 raise ConfigError(
                     f"--learner dagger asks the scripted expert to label the policy's states; "

@@ -8,7 +8,7 @@ Two sources, one format (`ExpertDataset`, the `ecd collect` file):
   (several files are concatenated in name order, e.g. teleoperation sessions); `--demos N` then
   takes the first N episodes, 0 takes all.
 
-Everything a run will read is checked by `check_demo_sources` when its config is validated, so a
+Everything a run will read is checked by `DemoSource.check` when its config is validated, so a
 wrong file is refused with one line before anything trains or is written.
 """
 
@@ -32,6 +32,11 @@ def has_scripted_expert(task: str) -> bool:
     from metaworld.policies import ENV_POLICY_MAP
 
     return task in ENV_POLICY_MAP
+
+
+def tasks_without_expert(tasks: tuple[str, ...]) -> list[str]:
+    """The tasks (each once, in order) that Meta-World has no scripted expert for."""
+    return [t for t in dict.fromkeys(tasks) if not has_scripted_expert(t)]
 
 
 def demo_files(directory: Path, task: str) -> list[Path]:
@@ -143,7 +148,7 @@ class DemoSource:
                         f"{self.directory} holds ({have})"
                     )
             return
-        missing = [t for t in dict.fromkeys(tasks) if not has_scripted_expert(t)]
+        missing = tasks_without_expert(tasks)
         if missing:
             raise ConfigError(
                 f"no scripted expert for {', '.join(missing)}: --demos needs one; record "

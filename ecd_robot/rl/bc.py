@@ -62,7 +62,7 @@ class BehaviourCloning:
     """One gradient step at a time on the SAC object's actor, with its Adam.
 
     Method hooks receive this object where SAC's learner would pass itself: it offers the same
-    `actor`, `device`, `actor_params` and `loss_terms` (for A-GEM's reference gradient).
+    `actor`, `device`, `actor_params` and `loss_terms` (A-GEM's reference gradient).
     """
 
     def __init__(self, sac: SAC) -> None:
@@ -70,7 +70,6 @@ class BehaviourCloning:
         self.actor = sac.actor
         self.device = sac.device
         self.actor_params = sac.actor_params
-        self.critic_params: list[torch.nn.Parameter] = []
 
     def loss_terms(self, batch: Batch) -> list[tuple[torch.Tensor, list[torch.nn.Parameter]]]:
         mean_loss, spread_loss = bc_losses(self.sac, batch)
