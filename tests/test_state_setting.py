@@ -54,3 +54,32 @@ def test_unrealisable_states_fall_back_and_are_counted():
         complete_tuples("faucet-close-v3", np.zeros((2, 39)), np.zeros((2, 4)))
     with pytest.raises(ConfigError, match="finite"):
         StateSetter("push-v3", pool_size=5).realise(np.full(12, np.nan))
+
+
+@pytest.mark.parametrize("task", CW10)
+def test_a_restored_episode_start_behaves_as_the_reset_that_made_it(task):
+    """restore() must stand in for reset(): same observation, then the same steps and rewards."""
+    env = ContinualWorldEnv(task, seed=3, obs_layout="full39")
+    env.reset()
+    start = env.snapshot()
+    actions = np.random.default_rng(1).uniform(-1, 1, (15, 4))
+    reference = [env.step(a) for a in actions]
+    env.reset()  # another configuration in between: the restore must undo all of it
+    env.step(actions[0])
+    env.restore(start)
+    # (reset()'s own observation can be stale: window-close moves the window without a forward
+    # pass. restore() recomputes kinematics, so the first step is where the two must agree.)
+    assert env.steps == 0 and not env.episode_success
+    for action, ref in zip(actions, reference, strict=True):
+        step = env.step(action)
+        np.testing.assert_allclose(step.obs, ref.obs, atol=1e-9)
+        assert step.reward == pytest.approx(ref.reward, abs=1e-9)
+        assert step.success == ref.success
+
+
+def test_snapshot_is_refused_mid_episode():
+    env = ContinualWorldEnv("push-v3", seed=0)
+    env.reset()
+    env.step(np.zeros(4))
+    with pytest.raises(RuntimeError, match="right after reset"):
+        env.snapshot()

@@ -8,10 +8,12 @@ the goal is observable.
 
 from __future__ import annotations
 
+import copy
 import pickle
 from dataclasses import dataclass
 from typing import Any
 
+import mujoco
 import numpy as np
 
 from ecd_robot.envs.sequences import validate_task_name
@@ -51,6 +53,21 @@ class Step:
     success: bool
 
 
+# Model fields a Meta-World reset may move (goal sites, bodies of articulated objects).
+_RESET_MODEL_FIELDS = ("body_pos", "body_quat", "site_pos", "site_quat", "geom_pos", "geom_quat")
+_PLAIN_TYPES = (np.ndarray, np.generic, bool, int, float)
+
+
+@dataclass(frozen=True)
+class EpisodeStart:
+    """Everything a reset leaves behind: physics, the model fields it moves, the task's own
+    Python state (goal, initial object and hand positions the reward reads)."""
+
+    physics: np.ndarray
+    model_fields: dict[str, np.ndarray]
+    attributes: dict[str, Any]
+
+
 class ContinualWorldEnv:
     """A single Meta-World v3 task: seeded random resets, 200-step episodes, any-step success."""
 
@@ -86,6 +103,7 @@ class ContinualWorldEnv:
         self._steps = 0
         self._success = False
         self._needs_reset = True
+        self._data_arrays: list[np.ndarray] | None = None  # filled by the first snapshot()
 
     @property
     def raw(self) -> Any:
@@ -131,6 +149,54 @@ class ContinualWorldEnv:
             truncated=truncated,
             success=bool(info["success"]),
         )
+
+    def snapshot(self) -> EpisodeStart:
+        """Save the episode start the last reset() made, to restore() it without a reset.
+
+        A Meta-World reset runs ~100 physics steps (it walks the hand to its start); restoring
+        costs a copy. Only valid right after reset(), before any step.
+        """
+        if self._steps != 0 or self._needs_reset:
+            raise RuntimeError("snapshot() saves an episode start: call it right after reset()")
+        model, data = self._env.model, self._env.data
+        kind = mujoco.mjtState.mjSTATE_INTEGRATION
+        physics = np.empty(mujoco.mj_stateSize(model, kind))
+        mujoco.mj_getState(model, data, physics, kind)
+        fields = {name: getattr(model, name).copy() for name in _RESET_MODEL_FIELDS}
+        # Some tasks keep views into the simulator's arrays (e.g. init_left_pad =
+        # get_body_com(...)), which then move with the simulation. Those stay live views.
+        attributes = {
+            name: copy.copy(value)
+            for name, value in vars(self._env).items()
+            if isinstance(value, _PLAIN_TYPES) and not self._views_simulator(value)
+        }
+        return EpisodeStart(physics, fields, attributes)
+
+    def _views_simulator(self, value: Any) -> bool:
+        if not isinstance(value, np.ndarray) or value.base is None:
+            return False
+        if self._data_arrays is None:
+            data = self._env.data
+            self._data_arrays = [
+                a for a in (getattr(data, k, None) for k in dir(data) if not k.startswith("_"))
+                if isinstance(a, np.ndarray) and a.size
+            ]
+        return any(np.may_share_memory(value, array) for array in self._data_arrays)
+
+    def restore(self, start: EpisodeStart) -> None:
+        """Begin an episode exactly where the reset that `start` saved left off."""
+        model, data = self._env.model, self._env.data
+        for name, value in start.model_fields.items():
+            getattr(model, name)[:] = value
+        kind = mujoco.mjtState.mjSTATE_INTEGRATION
+        mujoco.mj_setState(model, data, start.physics, kind)
+        mujoco.mj_forward(model, data)  # positions, sites, contacts for the observation
+        mujoco.mj_setState(model, data, start.physics, kind)  # forward moved the warm start
+        for name, value in start.attributes.items():
+            setattr(self._env, name, copy.copy(value))
+        self._steps = 0
+        self._success = False
+        self._needs_reset = False
 
     def end_episode(self) -> None:
         """Force the episode to end (Continual World cuts the boundary episode at a task switch)."""

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from ecd_robot.envs.metaworld_env import OBS12_INDICES, ContinualWorldEnv, Step
+from ecd_robot.envs.metaworld_env import OBS12_INDICES, ContinualWorldEnv, EpisodeStart, Step
 from ecd_robot.errors import ConfigError
 
 ARM_QPOS = 9  # Sawyer arm (7) and gripper fingers (2) come first in every Meta-World model
@@ -60,7 +60,7 @@ class StateSetter:
             for j in range(self.model.njnt)
             if self.model.jnt_limited[j] and int(self.model.jnt_qposadr[j]) in dof_set
         }
-        self._pool_vecs, self._pool_obs = self._reset_pool(pool_size)
+        self._pool_starts, self._pool_obs = self._reset_pool(pool_size)
         self._search_weights = self._pool_search_weights()
 
     def _observe(self) -> np.ndarray:
@@ -68,13 +68,15 @@ class StateSetter:
         current = self.raw._get_curr_obs_combined_no_goal()
         return np.concatenate([current[0:3], current[4:7], current[11:14], self.raw._target_pos])
 
-    def _reset_pool(self, size: int) -> tuple[np.ndarray, np.ndarray]:
-        vecs, observations = [], []
+    def _reset_pool(self, size: int) -> tuple[list[EpisodeStart], np.ndarray]:
+        # Each valid reset is kept whole, so realising a state restores it instead of
+        # re-running the task's reset (half the cost of a realisation before).
+        starts, observations = [], []
         for _ in range(size):
             obs = self.env.reset()
-            vecs.append(np.array(self.raw._last_rand_vec, copy=True))
+            starts.append(self.env.snapshot())
             observations.append(obs[OBS12_INDICES])
-        return np.stack(vecs), np.stack(observations)
+        return starts, np.stack(observations)
 
     def _pool_search_weights(self) -> np.ndarray:
         """Weights of the 9 object+goal dims when choosing a pool reset.
@@ -100,16 +102,6 @@ class StateSetter:
             if np.linalg.matrix_rank(rows, tol=1e-3) == 3:
                 weights[3 * slot : 3 * slot + 3] = 0.0
         return weights
-
-    def _reset_to(self, vec: np.ndarray) -> None:
-        # A frozen vector from the pool passed the task's own rejection loops, so this
-        # reset cannot spin in them.
-        self.raw._freeze_rand_vec = True
-        self.raw._last_rand_vec = vec.copy()
-        try:
-            self.env.reset()
-        finally:
-            self.raw._freeze_rand_vec = False
 
     def _move_hand(self, target: np.ndarray, rounds: int = 2) -> None:
         mocap = self.model.body_mocapid[self.data.body("mocap").id]
@@ -151,7 +143,7 @@ class StateSetter:
         # nearest valid reset on objects and goal (the hand is placed separately)
         gap = (self._pool_obs[:, 3:] - target[3:]) * self._search_weights
         distance = np.linalg.norm(gap, axis=1)
-        self._reset_to(self._pool_vecs[int(np.argmin(distance))])
+        self.env.restore(self._pool_starts[int(np.argmin(distance))])
         self._move_hand(target[HAND])
         self._solve_objects(target)
         self.raw._prev_obs = self.raw._get_curr_obs_combined_no_goal()  # frame stack = now
