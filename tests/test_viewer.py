@@ -136,3 +136,57 @@ def test_a_metaworld_rollout_shows_its_camera_and_plots_without_a_ur5e(tmp_path)
         viewer.time.value = 1.0  # moves through its frames
     finally:
         viewer.close()
+
+
+def register_as_browser(ws) -> None:
+    """A browser counts as connected once it reports its camera; only then do its GUI
+    changes reach the server's callbacks."""
+    camera = {"type": "ViewerCameraMessage", "wxyz": [1, 0, 0, 0], "position": [1, 1, 1],
+              "fov": 1.0, "image_height": 480, "image_width": 640, "near": 0.01, "far": 100.0,
+              "look_at": [0, 0, 0], "up_direction": [0, 0, 1]}  # fmt: skip
+    ws.send(msgspec.msgpack.encode(camera))
+
+
+def send_gui_update(ws, uuid: str, updates: dict) -> None:
+    """What a browser sends when a GUI value changes (any value: viser does not check it)."""
+    ws.send(msgspec.msgpack.encode({"type": "GuiUpdateMessage", "uuid": uuid, "updates": updates}))
+
+
+def test_a_browser_can_only_open_the_recordings_it_was_offered(recordings, tmp_path):
+    """Red team: the episode picker's value comes from the client. A path outside the served
+    ones or a missing one must never reach the file system, and the
+    reply must not say whether a file exists."""
+    outside = tmp_path / "outside"
+    record_scripted_episode(outside, max_steps=5, seed=1)
+    secret = next(outside.glob("*.mcap"))
+    viewer = RolloutViewer([recordings], port=0)
+    served = str(viewer.current.path)
+    try:
+        with client(viewer) as ws:
+            first = messages(ws)
+            register_as_browser(ws)
+            picker = next(m for m in first if m["type"] == "GuiDropdownMessage"
+                          and m["props"]["label"] == "episode")  # fmt: skip
+            replies = []
+            for value in (str(secret), str(tmp_path / "missing.mcap"), "/etc/passwd"):
+                send_gui_update(ws, picker["uuid"], {"value": value})
+                deadline = time.time() + 5
+                while viewer.picker.value == served and time.time() < deadline:
+                    time.sleep(0.02)  # the forged value arrives, then is put back
+                deadline = time.time() + 5
+                while viewer.picker.value != served and time.time() < deadline:
+                    time.sleep(0.02)
+                replies.append(viewer.summary.content)
+                assert str(viewer.current.path) == served  # still the served episode
+                assert viewer.picker.value == served
+            assert str(secret) not in viewer.problems and len(set(replies)) == 1
+            assert "refused" in replies[0]
+            # the timeline's value comes from the client too: NaN and far past the end are safe
+            slider = next(m for m in first if m["type"] == "GuiSliderMessage"
+                          and m["props"]["label"] == "time (s)")  # fmt: skip
+            for bad in (float("nan"), 1e12, -5.0):
+                send_gui_update(ws, slider["uuid"], {"value": bad})
+            time.sleep(0.5)
+            viewer.show(viewer.time.value)  # no exception, and the scene still poses
+    finally:
+        viewer.close()

@@ -181,6 +181,7 @@ class RolloutViewer:
         self.scene: EpisodeScene | None = None
         self._lock = threading.RLock()
         self._opening, self._events = False, []  # setting a slider from here calls its on_update
+        self._event_labels: list[str] = []
         self._build_gui()
         for run in self.runs:
             self._add_run(run)
@@ -194,9 +195,12 @@ class RolloutViewer:
     # -- GUI ---------------------------------------------------------------------------------
     def _build_gui(self) -> None:
         gui = self.server.gui
-        names = [str(p) for p in self.recordings] or ["(no recordings)"]
+        # A browser can send any value (and any option list) for a dropdown: viser does not
+        # check them. Only what is listed here ever reaches the file system.
+        self._served = {str(p): p for p in self.recordings}
+        names = list(self._served) or ["(no recordings)"]
         self.picker = gui.add_dropdown("episode", names, initial_value=names[0])
-        self.picker.on_update(lambda _: self.open(Path(self.picker.value)))
+        self.picker.on_update(lambda _: self._pick(self.picker.value))
         self.time = gui.add_slider("time (s)", 0.0, 1.0, 0.01, 0.0)
         self.time.on_update(lambda _: self.show(self.time.value))
         self.play = gui.add_checkbox("playing", False)
@@ -218,6 +222,18 @@ class RolloutViewer:
             _line_plot(self.server, steps, curves, "success per task over training steps")
 
     # -- episodes and time ---------------------------------------------------------------------
+    def _pick(self, name: str) -> None:
+        """The picker's choice, accepted only if it names a served recording. The reply to
+        anything else is the same whether or not such a file exists."""
+        path = self._served.get(name)
+        if path is None:
+            self.summary.content = "**refused**: not one of the recordings this viewer serves"
+            if self.current is not None:
+                self.picker.value = str(self.current.path)  # back to what is shown
+            return
+        if self.current is None or path != self.current.path:
+            self.open(path)
+
     def open(self, path: Path) -> None:
         with self._lock:
             try:
@@ -251,9 +267,8 @@ class RolloutViewer:
             self.summary.content = "\n\n".join(lines)
             events = episode.episode.events()
             self._events = events
-            self.events.options = [
-                f"{e['time']:.2f} s {e['rule']} {e['action']}" for e in events
-            ] or ["(none)"]
+            self._event_labels = [f"{e['time']:.2f} s {e['rule']} {e['action']}" for e in events]
+            self.events.options = self._event_labels or ["(none)"]
             self._plot_actions(episode)
         self.show(0.0)
 
@@ -272,11 +287,13 @@ class RolloutViewer:
             self._actions_plot = _line_plot(self.server, times, series, "policy actions (s)")
 
     def show(self, t: float) -> None:
-        """Pose everything as it was at time t of the current episode."""
+        """Pose everything as it was at time t of the current episode (clamped to it: the
+        slider's value comes from the browser)."""
         with self._lock:
             episode, scene = self.current, self.scene
-            if episode is None:
+            if episode is None or not math.isfinite(t):
                 return
+            t = min(max(t, 0.0), episode.duration)
             index = episode.step_index(t)
             if scene is None:  # a Meta-World rollout: its frame only
                 if index < episode.episode.image_count:
@@ -301,7 +318,7 @@ class RolloutViewer:
     def _jump_to_event(self) -> None:
         if self._opening:
             return
-        for event, label in zip(self._events, self.events.options[1:], strict=False):
+        for event, label in zip(self._events, self._event_labels, strict=False):
             if label == self.events.value:
                 self.time.value = min(self.time.max, event["time"])
 
@@ -316,7 +333,9 @@ class RolloutViewer:
             time.sleep(frame)
             if self.current is None:
                 continue
-            t = self.time.value + frame * self.speed.value
+            speed = self.speed.value
+            speed = min(max(speed, 0.25), 4.0) if math.isfinite(speed) else 1.0
+            t = self.time.value + frame * speed
             if t > self.time.max:
                 t, self.play.value = self.time.max, False
                 self._playing.clear()
