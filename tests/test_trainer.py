@@ -168,3 +168,25 @@ def test_record_eval_records_every_evaluation_episode_under_the_run(tmp_path):
     assert len(recorded) == len(rows)  # one task, one stochastic episode per evaluation
     episode = load_episode(recorded[-1])
     assert episode.outcome["success"] == bool(rows[-1]["success"][0])
+
+
+def test_a_damaged_checkpoint_is_refused_and_never_overwritten(tmp_path, tiny):
+    """Red team (data loss): a resume must not take a damaged checkpoint for 'no checkpoint'
+    and restart at step 0 over it."""
+    run, trainer = start(tmp_path, "d", tiny)
+    with pytest.raises(TrainingInterrupted):
+        trainer.run(stop_after_step=1200)  # past task 0's end: a finished task on disk
+    (run.latest / "trainer.json").unlink()
+    before = {p: p.stat().st_mtime_ns for p in run.latest.iterdir()}
+    rows = len(run.read_metrics())
+    with pytest.raises(CheckpointError, match=r"damaged \(missing trainer\.json\)"):
+        Trainer.resume(run)
+    assert {p: p.stat().st_mtime_ns for p in run.latest.iterdir()} == before
+    assert len(run.read_metrics()) == rows
+    # The whole training state gone, with a finished task left: refused as well.
+    for p in run.latest.iterdir():
+        p.unlink()
+    run.latest.rmdir()
+    with pytest.raises(CheckpointError, match="finished tasks"):
+        Trainer.resume(run)
+    assert len(run.read_metrics()) == rows

@@ -16,6 +16,7 @@ import numpy as np
 import torch
 
 from ecd_robot.continual.methods import ContinualMethod
+from ecd_robot.continual.run_dir import CHECKPOINT_FILES
 from ecd_robot.errors import CheckpointError
 from ecd_robot.rl.replay import ReplayBuffer
 from ecd_robot.rl.sac import SAC
@@ -41,7 +42,7 @@ def load_training_state(
     directory: Path, sac: SAC, buffer: ReplayBuffer, method: ContinualMethod
 ) -> dict[str, Any]:
     """Restore into the given objects; returns the trainer state. Errors name the bad file."""
-    for name in ("state.pt", "buffer.npz", "method.npz", "trainer.json"):
+    for name in CHECKPOINT_FILES:
         if not (directory / name).is_file():
             raise CheckpointError(f"checkpoint file {directory / name} is missing")
     try:

@@ -23,6 +23,9 @@ from typing import Any
 from ecd_robot.config import TrainConfig, dumps, provenance
 from ecd_robot.errors import CheckpointError, RunDirectoryError
 
+# What a resumable training state consists of (checkpoint.save_training_state writes all four).
+CHECKPOINT_FILES = ("state.pt", "buffer.npz", "method.npz", "trainer.json")
+
 
 @contextlib.contextmanager
 def exclusive_lock(lock_file: Path, busy_message: str) -> Iterator[None]:
@@ -53,10 +56,27 @@ class RunDir:
         """The newest complete training state, or None before the first checkpoint.
 
         A kill between the two renames of `replace_dir` leaves only `latest.old`: use it.
+        A checkpoint that exists but is incomplete, or finished tasks with no training state,
+        is damage, not a fresh run: refused, because starting over would overwrite it.
         """
         for candidate in (self.latest, self.latest.with_name("latest.old")):
-            if (candidate / "trainer.json").is_file():
-                return candidate
+            if not candidate.is_dir():
+                continue
+            missing = [name for name in CHECKPOINT_FILES if not (candidate / name).is_file()]
+            if missing:
+                raise CheckpointError(
+                    f"checkpoint {candidate} is damaged (missing {', '.join(missing)}); "
+                    "refusing to resume, which would restart at step 0 and overwrite it. "
+                    "Restore the files, or train afresh into another --out"
+                )
+            return candidate
+        finished = sorted(self.checkpoints.glob("task-*")) if self.checkpoints.is_dir() else []
+        if finished:
+            raise CheckpointError(
+                f"{self.path} has finished tasks ({finished[-1].name}) but no training state "
+                f"in {self.latest}; refusing to resume from step 0 over them. Restore the "
+                "checkpoint, or train afresh into another --out"
+            )
         return None
 
     def exclusive(self) -> contextlib.AbstractContextManager[None]:
