@@ -30,6 +30,7 @@ from ecd_robot.robot.safety import SafetyEvent, SafetyLayer
 from ecd_robot.sim.scenes import (
     IMAGE_HEIGHT,
     IMAGE_WIDTH,
+    TaskScene,
     build_scene,
     place,
     sample_task_state,
@@ -169,6 +170,7 @@ class SimDeployment:
         camera = self.calibration if self.calibration is not None else self.camera_model()
         stack = ControlStack(self.driver, SafetyLayer(), ControlConfig(policy_hz=self.policy_hz))
         stack.start()
+        move_to_start(stack, self.scene)
         recorder = self._recorder(seed, state, camera)
         outcome: LoopOutcome | None = None
         try:
@@ -187,6 +189,26 @@ class SimDeployment:
             self.task, seed, outcome.succeeded, outcome.steps, final, outcome.ended_by,
             outcome.events, outcome.perception_ms, outcome.observations,
         )  # fmt: skip
+
+
+GRIPPER_OPEN_S = 2.5  # the slowest gripper setting opens its full travel within this
+
+
+def move_to_start(stack: ControlStack, scene: TaskScene) -> None:
+    """Start as every Meta-World episode of the task does: the hand at the task's start point,
+    the gripper open. Through the same guarded stack the policy drives. From the UR5e's home
+    pose (18 cm higher, fingers closed) a learned policy is outside all it was trained on."""
+    start = scene.start_tcp_base()
+    stack.driver.set_gripper(False)
+    stack.move_to(start, tolerance=0.003, timeout=20.0)
+    opened_by = stack.driver.now() + GRIPPER_OPEN_S
+    next_goal = stack.driver.now()
+    while stack.driver.now() < opened_by:  # the gripper may still be opening: hold the pose
+        if stack.driver.now() >= next_goal:  # fresh goals, as the safety watchdog expects
+            if stack.set_goal(start) is None:
+                raise SafetyStop(f"safety stop: {stack.safety.stop_reason}")
+            next_goal += 1.0 / stack.cfg.policy_hz
+        stack.cycle()
 
 
 @dataclass
@@ -451,6 +473,8 @@ class HardwareDeployment:
                 safety = SafetyLayer(SafetyConfig(dry_run=not self.live))
                 stack = ControlStack(self.driver, safety, ControlConfig(policy_hz=self.policy_hz))
                 stack.start()
+                if self.live:  # a dry run moves nothing: the arm stays where the operator put it
+                    move_to_start(stack, scene)
                 outcome = closed_loop(
                     stack, self.camera.read, self.calibration, detector, ObservationBuilder(scene),
                     self.policy, self.max_steps, self.policy_hz, recorder=recorder,

@@ -9,6 +9,7 @@ from ecd_robot.deploy import SimDeployment, scripted_policy
 from ecd_robot.perception.aruco import MarkerDetector
 from ecd_robot.perception.camera import SimCamera, sim_camera_truth
 from ecd_robot.perception.observation import ObservationBuilder
+from ecd_robot.robot import ur5e_description as desc
 from ecd_robot.robot.safety import WORKSPACE_HIGH, WORKSPACE_LOW
 from ecd_robot.sim.frames import base_to_mw, mw_to_base
 from ecd_robot.sim.scenes import (
@@ -143,10 +144,37 @@ def test_one_short_closed_loop_episode_of_the_scripted_expert():
     assert result.steps == 30 and result.ended_by == "steps"
     assert 0 < result.perception_ms < 50
     assert not [e for e in result.events if e.action == "stop"]
-    # The expert centres the hand over the puck, then lowers it: the pipeline carried that out.
+    # Each episode starts where Meta-World's do (the hand at hand_init_pos, gripper open) ...
     first, last = result.observations[0], result.observations[-1]
+    np.testing.assert_allclose(first[0:3], task_scene("push-v3").hand_start_mw, atol=0.005)
+    # ... then the expert centres the hand over the puck and lowers it: the pipeline did that.
     assert np.linalg.norm(last[0:2] - last[3:5]) < 0.02 < np.linalg.norm(first[0:2] - first[3:5])
-    assert last[2] < first[2] - 0.15
+    assert last[2] < first[2] - 0.1
+
+
+@pytest.mark.parametrize("task", ["hammer-v3", "push-v3", "push-wall-v3", "shelf-place-v3"])
+def test_every_episode_starts_where_meta_worlds_hand_starts(task):
+    """A learned policy never saw the UR5e's home pose: the start point must be Meta-World's
+    own hand_init_pos for the task, reached with the gripper open before the policy acts."""
+    from metaworld.env_dict import ALL_V3_ENVIRONMENTS
+
+    scene = task_scene(task)
+    hand_init = ALL_V3_ENVIRONMENTS[task]().init_config["hand_init_pos"]
+    np.testing.assert_allclose(scene.hand_start_mw, hand_init, atol=1e-9)
+    seen = []
+
+    def policy(obs):
+        seen.append((obs.copy(), deployment.driver.finger_opening()))
+        return np.zeros(4)
+
+    deployment = SimDeployment(task, policy, max_steps=1)
+    try:
+        deployment.run_episode(seed=3)
+    finally:
+        deployment.close()
+    (obs, opening), = seen
+    np.testing.assert_allclose(obs[0:3], hand_init, atol=0.005)
+    assert opening > desc.FINGER_TRAVEL - 0.002  # fully open, as Meta-World resets it
 
 
 def test_deploy_cli_refuses_without_calibration_and_runs_a_short_episode(tmp_path):

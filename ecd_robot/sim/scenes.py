@@ -115,6 +115,14 @@ class TaskScene:
     # Where Meta-World's hand point lies on our gripper for this task: this far above the TCP
     # (the tool points down in every task); the policy sees the hand there. 0: at the TCP.
     hand_above_tcp: float = 0.0
+    # Meta-World's `hand_init_pos`: every training episode starts with the hand here, so every
+    # deployment episode moves it here first (policies never saw the UR5e's home pose).
+    hand_start_mw: tuple[float, float, float] = (0.0, 0.6, 0.2)
+
+    def start_tcp_base(self) -> np.ndarray:
+        """Where the TCP goes before a policy runs: the hand at Meta-World's start point."""
+        hand = np.asarray(self.hand_start_mw, float) - np.array([0.0, 0.0, self.hand_above_tcp])
+        return mw_to_base(hand)
 
     def marker_sides(self) -> dict[int, float]:
         """Every marker's black-square side (m), goal included: what the detector looks for."""
@@ -207,6 +215,7 @@ TASKS: dict[str, TaskScene] = {
         success_joint="nail_joint", success_joint_min=0.09, statics=_nail_box(),
         goal_marker_offset_mw=(0.0, 0.11, 0.11), goal_marker_surface_z=0.22, goal_plate=0.07,
         camera=HAMMER_CAMERA, grip_force=400.0, hand_above_tcp=0.008,
+        hand_start_mw=(0.0, 0.4, 0.2),
     ),
 }  # fmt: skip
 
