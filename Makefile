@@ -15,7 +15,7 @@ $(STAMP): pyproject.toml requirements.lock
 
 setup: $(STAMP)
 
-# Quick start: a released continual policy (policies/push-hammer-ecd) on the simulated UR5e, push
+# Quick start: the released CW10 continual policy (policies/cw10-ecd) on the simulated UR5e, push
 # and hammer, recorded to MCAP; prints the success table and the `ecd view` command (~3 min).
 demo: $(STAMP)
 	$(BIN)/ecd demo --tasks push-v3,hammer-v3 --episodes 2

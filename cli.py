@@ -953,7 +953,7 @@ def deploy(
         json_out.write_text(json.dumps(record, indent=2))
 
 
-DEMO_POLICY = "push-hammer-ecd"  # the released policy `make demo` shows (policies/NAME)
+DEMO_POLICY = "cw10-ecd"  # the released policy `make demo` shows (policies/NAME)
 
 
 @app.command()
