@@ -33,6 +33,14 @@ RUN_RECORDS = ("config.json", "metrics.jsonl", "summary.json")
 NAME = re.compile(r"^[a-z0-9][a-z0-9._-]*$")
 
 
+def _code_commit() -> str:
+    """The commit the measurements ran at (marked when the tree had uncommitted changes)."""
+    from ecd_robot.config import provenance
+
+    info = provenance()
+    return info["git_commit"] + (" (with uncommitted changes)" if info["git_dirty"] else "")
+
+
 def sha256(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
@@ -134,6 +142,7 @@ def release(
             "summary": _summary_figures(run),
         },
         "released_by": command,
+        "measured_at": _code_commit(),
         "evaluation": {"episodes": episodes, "deterministic_episodes": 1, "seed": seed},
         "metaworld": metaworld_rows(run, episodes, seed, workers),
         "ur5e_sim": ur5e_rows(run, episodes, seed, on_episode) if ur5e else None,
@@ -186,7 +195,8 @@ def model_card(card: dict[str, Any]) -> str:
         f"{t['summary'].get('average_performance', float('nan')):.2f}, forgetting "
         f"{t['summary'].get('forgetting', float('nan')):.2f}, "
         f"{t['summary'].get('mean_buffer_size_per_task', 0):.0f} transitions kept per task",
-        f"- released with: `{card['released_by']}`",
+        f"- released with: `{card['released_by']}`, measured at commit "
+        f"`{card.get('measured_at', 'unknown')}`",
         "",
         f"Checkpoint: `policy.pt`, SHA-256 `{card['policy_sha256']}`; observation layout "
         f"`{card['obs_layout']}`, {card['action_scale_m'] * 100:g} cm per step at full action.",

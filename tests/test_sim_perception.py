@@ -172,7 +172,7 @@ def test_every_episode_starts_where_meta_worlds_hand_starts(task):
         deployment.run_episode(seed=3)
     finally:
         deployment.close()
-    (obs, opening), = seen
+    ((obs, opening),) = seen
     np.testing.assert_allclose(obs[0:3], hand_init, atol=0.005)
     assert opening > desc.FINGER_TRAVEL - 0.002  # fully open, as Meta-World resets it
 

@@ -178,7 +178,8 @@ class ContinualWorldEnv:
         if self._data_arrays is None:
             data = self._env.data
             self._data_arrays = [
-                a for a in (getattr(data, k, None) for k in dir(data) if not k.startswith("_"))
+                a
+                for a in (getattr(data, k, None) for k in dir(data) if not k.startswith("_"))
                 if isinstance(a, np.ndarray) and a.size
             ]
         return any(np.may_share_memory(value, array) for array in self._data_arrays)
