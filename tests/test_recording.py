@@ -26,7 +26,9 @@ def test_round_trip_gives_back_what_the_loop_saw(recorded):
     assert not episode.problems
     times, observations = episode.observations()
     np.testing.assert_allclose(observations, np.array(result.observations), atol=1e-6)
-    assert np.all(np.diff(times) > 0) and times[-1] == pytest.approx(1.1, abs=0.01)  # 10 Hz
+    assert np.all(np.diff(times) > 0) and times[-1] - times[0] == pytest.approx(
+        1.1, abs=0.01
+    )  # 10 Hz
     joint_times, q = episode.joint_positions()
     assert q.shape == (12 * 50, 6) and np.allclose(np.diff(joint_times), 0.002, atol=1e-6)
     _, commands = episode.joint_commands()
