@@ -201,14 +201,7 @@ def move_to_start(stack: ControlStack, scene: TaskScene) -> None:
     start = scene.start_tcp_base()
     stack.driver.set_gripper(False)
     stack.move_to(start, tolerance=0.003, timeout=20.0)
-    opened_by = stack.driver.now() + GRIPPER_OPEN_S
-    next_goal = stack.driver.now()
-    while stack.driver.now() < opened_by:  # the gripper may still be opening: hold the pose
-        if stack.driver.now() >= next_goal:  # fresh goals, as the safety watchdog expects
-            if stack.set_goal(start) is None:
-                raise SafetyStop(f"safety stop: {stack.safety.stop_reason}")
-            next_goal += 1.0 / stack.cfg.policy_hz
-        stack.cycle()
+    stack.hold(start, GRIPPER_OPEN_S)  # the gripper may still be opening
 
 
 @dataclass

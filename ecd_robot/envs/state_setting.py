@@ -2,9 +2,9 @@
 into MDP tuples (paper Algorithm 1, line 9).
 
 Generic over tasks, in three stages:
-1. reset with the frozen random vector, from a pool of the task's own valid resets, whose
-   object/goal positions are nearest the target (this places goals and object bases, including
-   the bodies of articulated objects, exactly as the task's own reset does);
+1. restore, from a pool of the task's own resets (saved whole by `ContinualWorldEnv.snapshot`),
+   the one whose object/goal positions are nearest the target (this places goals and object
+   bases, including the bodies of articulated objects, exactly as the task's own reset does);
 2. move the hand there through the mocap, as Meta-World's own hand reset does;
 3. solve for the object joints (free-joint translations, hinges, slides) by damped Gauss-Newton
    on the reported object positions.

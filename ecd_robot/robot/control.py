@@ -235,11 +235,7 @@ class ControlStack:
         p_target = np.asarray(p_target, dtype=float)
         next_goal = self.driver.now()
         while True:
-            if self.driver.now() >= next_goal:  # goals at the policy rate, each step-capped
-                if self.set_goal(p_target) is None:
-                    raise SafetyStop(f"safety stop: {self.safety.stop_reason}")
-                next_goal += 1.0 / self.cfg.policy_hz
-            state = self.cycle()
+            state, next_goal = self._paced_cycle(p_target, next_goal)
             at_goal = np.allclose(self.goal, self.safety.clip_to_workspace(p_target))
             if (
                 at_goal
@@ -252,3 +248,21 @@ class ControlStack:
                     f"TCP did not reach {np.round(p_target, 4)} within {timeout} s "
                     f"(now at {np.round(state.tcp_position, 4)})"
                 )
+
+    def hold(self, p_target: np.ndarray, seconds: float) -> RobotState:
+        """Keep the TCP at p_target for `seconds` (e.g. while the gripper moves), with the
+        fresh goals the safety watchdog expects; raises SafetyStop."""
+        p_target = np.asarray(p_target, dtype=float)
+        until, next_goal = self.driver.now() + seconds, self.driver.now()
+        state = self.state
+        while self.driver.now() < until:
+            state, next_goal = self._paced_cycle(p_target, next_goal)
+        return state
+
+    def _paced_cycle(self, p_target: np.ndarray, next_goal: float) -> tuple[RobotState, float]:
+        """One servo cycle, with a new goal when the policy period is due (each step-capped)."""
+        if self.driver.now() >= next_goal:
+            if self.set_goal(p_target) is None:
+                raise SafetyStop(f"safety stop: {self.safety.stop_reason}")
+            next_goal += 1.0 / self.cfg.policy_hz
+        return self.cycle(), next_goal
