@@ -2,7 +2,6 @@
 end to end in a real headless Chromium, which must draw the scene."""
 
 import shutil
-import subprocess
 import time
 from collections import Counter
 from pathlib import Path
@@ -14,6 +13,7 @@ import pytest
 import viser
 import zstandard
 from conftest import record_scripted_episode
+from headless_chromium import HeadlessChromium
 from websockets.sync.client import connect
 
 from ecd_robot.viewer.app import RolloutViewer
@@ -102,25 +102,22 @@ def test_a_damaged_recording_opens_with_what_is_readable(recordings, tmp_path):
 def test_a_real_browser_draws_the_viewer(recordings):
     chromium = shutil.which("chromium") or shutil.which("chromium-browser")
     assert chromium, "the browser test needs Debian's chromium (make test installs it)"
+
+    def drawn(image: np.ndarray) -> bool:
+        canvas = image[200:700, 100:900]  # the 3-D view, left of the GUI panel
+        # Not blank: the arm, the grid and the workspace box give it structure and colour.
+        return canvas.std() > 15 and len(np.unique(canvas.reshape(-1, 3), axis=0)) > 200
+
     viewer = RolloutViewer([recordings], port=0)
-    ARTIFACTS.mkdir(exist_ok=True)
-    shot = ARTIFACTS / "viewer.png"
-    shot.unlink(missing_ok=True)
     try:
-        subprocess.run(
-            [chromium, "--headless", "--no-sandbox", "--use-angle=swiftshader",
-             "--enable-unsafe-swiftshader", "--window-size=1280,800",
-             "--virtual-time-budget=20000", f"--screenshot={shot}",
-             f"http://127.0.0.1:{viewer.port}"],
-            capture_output=True, timeout=180, check=True,
-        )  # fmt: skip
+        with HeadlessChromium(chromium, f"http://127.0.0.1:{viewer.port}") as browser:
+            # Software WebGL on a loaded 2-core machine can take a minute to draw the first frame.
+            image = browser.screenshot_until(drawn, timeout_s=180)
     finally:
         viewer.close()
-    image = cv2.imread(str(shot))
-    assert image is not None
-    canvas = image[200:700, 100:900]  # the 3-D view, left of the GUI panel
-    # Not blank: the arm, the grid and the workspace box give it structure and colour.
-    assert canvas.std() > 15 and len(np.unique(canvas.reshape(-1, 3), axis=0)) > 200
+    ARTIFACTS.mkdir(exist_ok=True)
+    cv2.imwrite(str(ARTIFACTS / "viewer.png"), image)  # kept for a person to look at
+    assert drawn(image), "the page stayed blank: see test-artifacts/viewer.png"
 
 
 def test_a_metaworld_rollout_shows_its_camera_and_plots_without_a_ur5e(tmp_path):
