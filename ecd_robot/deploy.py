@@ -199,7 +199,7 @@ def move_to_start(stack: ControlStack, scene: TaskScene) -> None:
     the gripper open. Through the same guarded stack the policy drives. From the UR5e's home
     pose (18 cm higher, fingers closed) a learned policy is outside all it was trained on."""
     start = scene.start_tcp_base()
-    stack.driver.set_gripper(False)
+    stack.set_gripper(False)
     stack.move_to(start, tolerance=0.003, timeout=20.0)
     stack.hold(start, GRIPPER_OPEN_S)  # the gripper may still be opening
 
@@ -278,9 +278,8 @@ def closed_loop(
             driver.stop()
             ended_by = "safety"
             break
+        stack.set_gripper(adapter.gripper_closed)  # first: a close holds this step's lift
         stack.set_goal(goal)
-        if not stack.safety.cfg.dry_run:
-            driver.set_gripper(adapter.gripper_closed)
         if recorder is not None:
             recorder.camera(now, image, camera)
             seconds = (perceived - started, decided - perceived)

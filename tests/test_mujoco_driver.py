@@ -234,6 +234,60 @@ def test_the_gripper_closes_at_its_speed_squeezes_with_its_force_and_holds_a_mov
     assert np.linalg.norm(puck_in_hand() - start) < 0.003
 
 
+def _grasp_then_lift(cfg: ControlConfig, gripper_speed: float = 0.02, beside: float = 0.0):
+    """Close on a resting puck (or `beside` m away from it, on nothing) and ask for a 5 cm lift
+    at once, every policy step: per cycle, (gripper closing, TCP z, puck z), and the stack."""
+    from ecd_robot.sim.frames import base_to_mw
+    from ecd_robot.sim.scenes import TaskState, build_scene, object_position_mw, place, task_scene
+
+    scene = task_scene("push-v3")
+    driver = MujocoUR5eDriver(model=build_scene("push-v3"), gripper_speed=gripper_speed)
+    driver.connect()
+    puck = np.array([-0.15, 0.45, 0.02])
+    place(driver.model, driver.data, scene, TaskState(base_to_mw(puck), np.array([0, 0.9, 0.02])))
+    stack = ControlStack(driver, SafetyLayer(), cfg)
+    stack.start()
+    stack.set_gripper(False)
+    grasp = puck + np.array([0, beside, 0.035])
+    stack.move_to(grasp + np.array([0, 0, 0.1]), tolerance=2e-3)
+    stack.move_to(grasp, tolerance=2e-3)
+    stack.hold(grasp, 2.5)  # the fingers fully open
+    stack.set_gripper(True)
+    trace = []
+    for cycle in range(2000):  # 4 s
+        if cycle % 50 == 0:  # 10 Hz, like a policy
+            stack.set_goal(stack.goal + np.array([0, 0, 0.05]))
+        state = stack.cycle()
+        puck_z = object_position_mw(driver.model, driver.data, scene)[2]
+        trace.append((state.gripper_closing, state.tcp_position[2], puck_z))
+    return np.array(trace), grasp[2], stack
+
+
+def test_a_lift_waits_until_the_gripper_holds_the_object():
+    trace, grasp_z, stack = _grasp_then_lift(ControlConfig())
+    closing, tcp_z, puck_z = trace[:, 0].astype(bool), trace[:, 1], trace[:, 2]
+    assert closing[:100].all() and not closing[-1]  # closes (about a second), then holds
+    assert tcp_z[closing].max() < grasp_z + 0.001  # no lift while the fingers still move
+    assert tcp_z[-1] > grasp_z + 0.1  # then the lift goes on...
+    assert puck_z[-1] - puck_z[0] > 0.1  # ...with the puck in the grasp
+    rules = [(e.rule, e.action) for e in stack.safety.events if e.rule == "grasp_settle"]
+    assert rules == [("grasp_settle", "hold")]
+
+    # Without the rule the same commands lift while the fingers are still closing.
+    trace, grasp_z, _ = _grasp_then_lift(ControlConfig(hold_lift_while_closing=False))
+    assert trace[trace[:, 0].astype(bool), 1].max() > grasp_z + 0.02
+
+
+def test_a_gripper_that_never_finishes_closing_holds_the_lift_only_so_long():
+    # 2 mm/s on nothing: the fingers take 20 s to close; the lift goes on after max_grasp_hold.
+    cfg = ControlConfig(max_grasp_hold=1.0)
+    trace, grasp_z, stack = _grasp_then_lift(cfg, gripper_speed=0.002, beside=0.1)
+    assert trace[:, 0].astype(bool).all()  # closing throughout the 4 s
+    assert trace[400, 1] < grasp_z + 0.001 and trace[-1, 1] > grasp_z + 0.05
+    actions = [e.action for e in stack.safety.events if e.rule == "grasp_settle"]
+    assert actions == ["hold", "release"]
+
+
 def _hammer_pitch_deg(driver) -> float:
     """How far the hammer's handle (its body y axis) points up from horizontal."""
     rotation = driver.data.xmat[driver.model.body("hammer").id].reshape(3, 3)

@@ -392,6 +392,28 @@ def test_gripper(robot: FakeController, driver: RtdeUR5eDriver) -> None:
     assert "io.disconnect" in robot.names()
 
 
+def test_a_digital_output_gripper_counts_as_closing_for_its_rated_time(robot) -> None:
+    driver = make_driver(robot, gripper_close_time=0.4)
+    driver.connect()
+    try:
+        assert not driver.read_state().gripper_closing
+        driver.set_gripper(True)
+        assert driver.read_state().gripper_closing  # it reports nothing: the rated time counts
+        robot.advance(0.3)
+        driver.set_gripper(True)  # the same command again does not restart the clock
+        assert driver.read_state().gripper_closing
+        robot.advance(0.15)
+        state = driver.read_state()
+        assert state.gripper_closed and not state.gripper_closing
+        driver.set_gripper(False)
+        assert not driver.read_state().gripper_closing  # opening never holds the arm
+    finally:
+        driver.stop()
+        driver.disconnect()
+    with pytest.raises(DriverError, match="gripper_close_time"):
+        make_driver(robot, gripper_close_time=float("nan"))
+
+
 def test_gripper_output_choice(robot: FakeController) -> None:
     with make_driver(robot, gripper_output=3) as d:
         d.set_gripper(True)

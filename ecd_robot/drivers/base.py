@@ -53,6 +53,9 @@ class RobotState:
     qd: np.ndarray
     tcp_pose: np.ndarray
     gripper_closed: bool = False
+    # Told to close and not done yet: the fingers still travel (not yet stopped on an object or
+    # shut). A gripper that reports nothing counts as closing for its rated closing time.
+    gripper_closing: bool = False
     protective_stop: bool = False
     emergency_stop: bool = False
     program_running: bool = True  # the controller is executing our servo commands

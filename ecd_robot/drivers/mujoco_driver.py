@@ -181,6 +181,7 @@ class MujocoUR5eDriver:
             qd=self.data.qvel[self._dadr].copy(),
             tcp_pose=pose,
             gripper_closed=self._gripper_closed,
+            gripper_closing=self._gripper_closed and not self._grip_settled(),
             protective_stop=self.protective_stop,
             extra={"protective_stop_reason": self.protective_stop_reason},
         )
@@ -329,6 +330,12 @@ class MujocoUR5eDriver:
         behind = self.finger_opening() - self._finger_target > GRIP_STALL_LAG
         speed = abs(float(self.data.qvel[self._finger_dof]))
         return behind and speed < GRIP_STALL_SPEED
+
+    def _grip_settled(self) -> bool:
+        """Closing is over: the target has reached its end (shut, or full force on an object
+        after a stall) and the fingers have stopped, as a 2F-85 reports "object detected"."""
+        at_rest = abs(float(self.data.qvel[self._finger_dof])) < GRIP_STALL_SPEED
+        return self._finger_target == self._finger_goal and at_rest
 
     def finger_opening(self) -> float:
         """The driven finger's opening (m, 0 = closed): what a gripper reports as its position."""

@@ -162,6 +162,7 @@ class RtdeUR5eDriver:
         watchdog_hz: float = 20.0,
         connect_timeout: float = 2.0,
         gripper_output: int | None = 0,
+        gripper_close_time: float = 0.5,
         program_check_every: int = 50,
         probe: bool | None = None,
         control_flags: int = FLAG_UPLOAD_SCRIPT,
@@ -174,6 +175,11 @@ class RtdeUR5eDriver:
         probes only when the real library is used (no factory injected)."""
         if not watchdog_hz > 0:
             raise DriverError(f"watchdog_hz must be positive, got {watchdog_hz}")
+        if not (math.isfinite(gripper_close_time) and gripper_close_time >= 0):
+            raise DriverError(
+                f"gripper_close_time must be a non-negative number of seconds, got "
+                f"{gripper_close_time}"
+            )
         if program_check_every < 1:
             raise DriverError(f"program_check_every must be >= 1, got {program_check_every}")
         self.host = host
@@ -182,6 +188,9 @@ class RtdeUR5eDriver:
         self.watchdog_hz = watchdog_hz
         self.connect_timeout = connect_timeout
         self.gripper_output = gripper_output
+        # A digital-output gripper reports nothing back, so it counts as closing for this long
+        # after the close command (its rated closing time; measure yours).
+        self.gripper_close_time = gripper_close_time
         self.program_check_every = program_check_every
         self.control_flags = control_flags
         injected = control_factory or receive_factory or io_factory
@@ -196,6 +205,7 @@ class RtdeUR5eDriver:
         self._program_running = False
         self._servoing = False
         self._gripper_closed = False
+        self._gripper_closed_at = -math.inf  # host time of the last close command
 
     # -- connection -------------------------------------------------------------------------
 
@@ -339,6 +349,8 @@ class RtdeUR5eDriver:
             qd=self._six(qd, "joint velocities"),
             tcp_pose=pose_to_matrix(pose),
             gripper_closed=self._gripper_closed,
+            gripper_closing=self._gripper_closed
+            and self.now() - self._gripper_closed_at < self.gripper_close_time,
             protective_stop=bool(p_stop),
             emergency_stop=bool(e_stop),
             program_running=self._program_running,
@@ -515,6 +527,8 @@ class RtdeUR5eDriver:
             raise DriverError(
                 f"robot at {self.host} refused to set digital output {self.gripper_output}"
             )
+        if closed and not self._gripper_closed:
+            self._gripper_closed_at = self.now()
         self._gripper_closed = bool(closed)
 
     # -- shutdown ---------------------------------------------------------------------------

@@ -74,9 +74,13 @@ class ControlConfig:
     tcp_speed: float = 0.2
     policy_hz: float = 10.0  # how often move_to issues a goal, like a policy would
     max_tcp_disagreement: float = 0.005  # m, measured TCP vs model FK at start
+    # While the gripper closes, goals may not rise (see `ControlStack.set_goal`); for at most
+    # `max_grasp_hold` s per close, in case a gripper never reports that it is done.
+    hold_lift_while_closing: bool = True
+    max_grasp_hold: float = 3.0
 
     def __post_init__(self) -> None:
-        for name in ("tcp_speed", "policy_hz", "max_tcp_disagreement"):
+        for name in ("tcp_speed", "policy_hz", "max_tcp_disagreement", "max_grasp_hold"):
             if not getattr(self, name) > 0:
                 raise ConfigError(f"control {name} must be positive, got {getattr(self, name)}")
 
@@ -100,6 +104,9 @@ class ControlStack:
         self.timing = LoopTiming()
         self.q_sent: np.ndarray | None = None
         self.state: RobotState | None = None
+        self.gripper_command: bool | None = None  # the last one sent through set_gripper
+        self._closing_since: float | None = None  # when the current close began
+        self._grasp_hold = "idle"  # idle | holding | released (after max_grasp_hold)
 
     def start(self) -> RobotState:
         """Synchronise every stage to the measured state; the goal is where the TCP is.
@@ -131,17 +138,62 @@ class ControlStack:
         self.ik_target = model_tcp.copy()
         self._next_ik = now
         self._last_cycle = None
+        self._closing_since, self._grasp_hold = None, "idle"
         self.q_sent, self.state = state.q.copy(), state
         self.resyncs = 0
         return state
 
     def set_goal(self, p_target: np.ndarray) -> np.ndarray | None:
-        """A new TCP goal (base frame) from the policy; returns the goal the safety layer allows."""
+        """A new TCP goal (base frame) from the policy; returns the goal the safety layer allows.
+
+        While the gripper closes, the goal does not rise (`ControlConfig.hold_lift_while_closing`):
+        a blocking grasp, as deployments of a real gripper wait for it. Meta-World's experts lift
+        as soon as the hand is low enough, not when the fingers hold; a lift that starts while the
+        fingers still close leaves the object behind, and the policy then pushes the half-held
+        object into the table (the hammer's protective stops, results/deploy-sim/README.md)."""
         now = self.driver.now()
+        p_target = self._hold_lift_while_closing(p_target, now)
         safe = self.safety.guard_target(p_target, self.goal, now)
         if safe is not None:
             self.goal = safe
         return safe
+
+    def set_gripper(self, closed: bool) -> None:
+        """Open or close the gripper; in dry-run (shadow) mode it is logged, never sent."""
+        if not self.safety.cfg.dry_run:
+            self.driver.set_gripper(closed)
+        self.gripper_command = bool(closed)
+
+    def _gripper_closing(self) -> bool:
+        """Closing, as the driver reports it, or just commanded and not yet in the state read."""
+        state = self.state
+        if state is None:
+            return False
+        just_commanded = self.gripper_command is True and not state.gripper_closed
+        return state.gripper_closing or just_commanded
+
+    def _hold_lift_while_closing(self, p_target: np.ndarray, now: float) -> np.ndarray:
+        closing = self._gripper_closing()
+        if not (self.cfg.hold_lift_while_closing and closing):
+            self._closing_since, self._grasp_hold = None, "idle"
+            return p_target
+        if self._closing_since is None:
+            self._closing_since = now
+        p = np.asarray(p_target, dtype=float)
+        rises = p.shape == (3,) and p[2] > self.goal[2]  # malformed goals go on to the guard
+        if not rises or self._grasp_hold == "released":
+            return p_target
+        if now - self._closing_since > self.cfg.max_grasp_hold:
+            self._grasp_hold = "released"  # for the rest of this close
+            self.safety.note(
+                now, "grasp_settle", "release",
+                f"gripper still closing after {self.cfg.max_grasp_hold} s: lifting anyway",
+            )  # fmt: skip
+            return p_target
+        if self._grasp_hold == "idle":
+            self.safety.note(now, "grasp_settle", "hold", "goal kept from rising while closing")
+            self._grasp_hold = "holding"
+        return np.array([p[0], p[1], self.goal[2]])
 
     def cycle(self) -> RobotState:
         """One servo period: read, check, (IK when due), sample, guard, send.
