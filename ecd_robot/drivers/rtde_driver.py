@@ -336,6 +336,7 @@ class RtdeUR5eDriver:
         except LIBRARY_ERRORS as exc:
             raise DriverError(f"{self._lost_link_message()} ({exc})") from exc
         self._reads += 1
+        host_time = self.now()
         # isProgramRunning goes through the control interface (an RPC), so only every N reads.
         if self._reads % self.program_check_every == 0:
             self._program_running = bool(
@@ -350,13 +351,13 @@ class RtdeUR5eDriver:
             tcp_pose=pose_to_matrix(pose),
             gripper_closed=self._gripper_closed,
             gripper_closing=self._gripper_closed
-            and self.now() - self._gripper_closed_at < self.gripper_close_time,
+            and host_time - self._gripper_closed_at < self.gripper_close_time,
             protective_stop=bool(p_stop),
             emergency_stop=bool(e_stop),
             program_running=self._program_running,
             fault=self._fault(int(safety_mode), int(robot_mode)),
             extra={
-                "host_time": self.now(),
+                "host_time": host_time,
                 "safety_mode": int(safety_mode),
                 "robot_mode": int(robot_mode),
             },

@@ -105,8 +105,7 @@ class ControlStack:
         self.q_sent: np.ndarray | None = None
         self.state: RobotState | None = None
         self.gripper_command: bool | None = None  # the last one sent through set_gripper
-        self._closing_since: float | None = None  # when the current close began
-        self._grasp_hold = "idle"  # idle | holding | released (after max_grasp_hold)
+        self._end_grasp_hold()
 
     def start(self) -> RobotState:
         """Synchronise every stage to the measured state; the goal is where the TCP is.
@@ -138,7 +137,7 @@ class ControlStack:
         self.ik_target = model_tcp.copy()
         self._next_ik = now
         self._last_cycle = None
-        self._closing_since, self._grasp_hold = None, "idle"
+        self._end_grasp_hold()
         self.q_sent, self.state = state.q.copy(), state
         self.resyncs = 0
         return state
@@ -172,10 +171,14 @@ class ControlStack:
         just_commanded = self.gripper_command is True and not state.gripper_closed
         return state.gripper_closing or just_commanded
 
+    def _end_grasp_hold(self) -> None:
+        self._closing_since: float | None = None  # when the current close began
+        self._grasp_hold = "idle"  # idle | holding | released (after max_grasp_hold)
+
     def _hold_lift_while_closing(self, p_target: np.ndarray, now: float) -> np.ndarray:
         closing = self._gripper_closing()
         if not (self.cfg.hold_lift_while_closing and closing):
-            self._closing_since, self._grasp_hold = None, "idle"
+            self._end_grasp_hold()
             return p_target
         if self._closing_since is None:
             self._closing_since = now
