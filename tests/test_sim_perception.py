@@ -313,3 +313,56 @@ def test_the_policy_sees_the_hand_where_the_task_puts_meta_worlds_hand_point():
         builder.update({i: MarkerPose(i, np.eye(4), 0.1) for i in scene.marker_sides()}, now=0.0)
         hand = builder.observation(tcp)[0:3]
         np.testing.assert_allclose(hand, base_to_mw(tcp) + np.array([0.0, 0.0, above]), atol=1e-6)
+
+
+def _plate_corners(model: mujoco.MjModel, data: mujoco.MjData, geom: str) -> list[np.ndarray]:
+    plate = model.geom(geom)
+    centre, rotation = data.geom_xpos[plate.id], data.geom_xmat[plate.id].reshape(3, 3)
+    half = plate.size[0]
+    return [centre + rotation @ np.array([sx * half, sy * half, 0.0])
+            for sx in (-1, 1) for sy in (-1, 1)]  # fmt: skip
+
+
+def _pixels_inside(camera, points: list[np.ndarray]) -> float:
+    """How far the nearest of `points` projects inside the image border (negative: outside)."""
+    to_cam = np.linalg.inv(camera.T_base_cam)
+    margins = []
+    for p in points:
+        q = to_cam[:3, :3] @ p + to_cam[:3, 3]
+        u, v = (camera.K @ (q / q[2]))[:2]
+        margins.append(min(u, camera.width - u, v, camera.height - v))
+    return min(margins)
+
+
+@pytest.mark.parametrize("task", sorted(TASKS))
+def test_the_camera_frames_every_marker_wherever_the_task_puts_it(task):
+    """Each rig keeps every marker plate whole inside its frame at every corner of the object's
+    and the goal's placement ranges, the objects at rest and lifted 10 cm (the hammer is lifted
+    that much to the nail). The first hammer rig put the head at the frame's edge at one corner
+    and lost it from view when it was lifted (a tenth of Table IV's hammer episodes)."""
+    import itertools
+
+    scene = task_scene(task)
+    model = build_scene(task)
+    data = mujoco.MjData(model)
+    mujoco.mj_resetDataKeyframe(model, data, model.key("home").id)
+    free = scene.objects[0]
+    lift_adr = model.joint(f"{free.name}_joint").qposadr[0] + 2
+    worst = {}
+    ranges = zip(scene.obj_low, scene.obj_high, strict=True)
+    goals = zip(scene.goal_low, scene.goal_high, strict=True)
+    for corner, goal, lift in itertools.product(
+        itertools.product(*ranges), itertools.product(*goals), (0.0, 0.1)
+    ):
+        obj = np.array(corner, float)
+        obj[2] = free.resting_z
+        place(model, data, scene, TaskState(obj, np.array(goal, float)))
+        data.qpos[lift_adr] += lift
+        mujoco.mj_forward(model, data)
+        camera = sim_camera_truth(model, data, "scene_camera", IMAGE_WIDTH, IMAGE_HEIGHT)
+        plates = ["goal_marker"] + [f"{o.name}_marker_{m.marker_id}" for o in scene.objects
+                                    for m in o.markers]  # fmt: skip
+        for plate in plates:
+            inside = _pixels_inside(camera, _plate_corners(model, data, plate))
+            worst[plate] = min(worst.get(plate, np.inf), inside)
+    assert min(worst.values()) > 20, worst

@@ -65,8 +65,12 @@ class CameraRig:
 TABLE_CAMERA = CameraRig("scene_camera", (-0.15, 1.0, 0.55), (-0.15, 0.46, 0.12), 40.0)
 # Hammer: higher and steeper, to see the hammer's head (0.16 m nearer the camera than its
 # handle) and the nail in front of its box. Too far for the puck's markers (lost in half the
-# scenes), fine for the hammer's larger ones and the nail's, which is nearer.
-HAMMER_CAMERA = CameraRig("hammer_camera", (-0.15, 1.0, 0.70), (-0.15, 0.46, 0.06), 40.0)
+# scenes), fine for the hammer's larger ones and the nail's, which is nearer. Centred on the
+# middle of what it must see, from the head at the hammer's range corner (Meta-World x 0.26,
+# y 0.4, lifted 0.1 m) to the goal marker on the nail box: every head marker's centre stays
+# 46 px or more inside the frame (the first hammer rig, aimed 7 cm to the side, put the head
+# at the frame's edge in a tenth of the scenes and lost it when lifted).
+HAMMER_CAMERA = CameraRig("hammer_camera", (-0.08, 1.0, 0.70), (-0.08, 0.50, 0.06), 42.0)
 
 
 QUAT_RZ_90 = [math.cos(math.pi / 4), 0.0, 0.0, math.sin(math.pi / 4)]  # Meta-World x -> base y
