@@ -234,9 +234,15 @@ def test_the_gripper_closes_at_its_speed_squeezes_with_its_force_and_holds_a_mov
     assert np.linalg.norm(puck_in_hand() - start) < 0.003
 
 
-def _grasp_then_lift(cfg: ControlConfig, gripper_speed: float = 0.02, beside: float = 0.0):
-    """Close on a resting puck (or `beside` m away from it, on nothing) and ask for a 5 cm lift
-    at once, every policy step: per cycle, (gripper closing, TCP z, puck z), and the stack."""
+def _grasp_then_lift(
+    cfg: ControlConfig,
+    gripper_speed: float = 0.02,
+    beside: float = 0.0,
+    step: tuple[float, float, float] = (0.0, 0.0, 0.05),
+):
+    """Close on a resting puck (or `beside` m away from it, on nothing) and ask for the goal to
+    move by `step` (a 5 cm lift) at once, every policy step: per cycle, (gripper closing, TCP z,
+    puck z, TCP x, TCP y), and the stack."""
     from ecd_robot.sim.frames import base_to_mw
     from ecd_robot.sim.scenes import TaskState, build_scene, object_position_mw, place, task_scene
 
@@ -256,10 +262,11 @@ def _grasp_then_lift(cfg: ControlConfig, gripper_speed: float = 0.02, beside: fl
     trace = []
     for cycle in range(2000):  # 4 s
         if cycle % 50 == 0:  # 10 Hz, like a policy
-            stack.set_goal(stack.goal + np.array([0, 0, 0.05]))
+            stack.set_goal(stack.goal + np.array(step))
         state = stack.cycle()
         puck_z = object_position_mw(driver.model, driver.data, scene)[2]
-        trace.append((state.gripper_closing, state.tcp_position[2], puck_z))
+        x, y, z = state.tcp_position
+        trace.append((state.gripper_closing, z, puck_z, x, y))
     return np.array(trace), grasp[2], stack
 
 
@@ -276,6 +283,23 @@ def test_a_lift_waits_until_the_gripper_holds_the_object():
     # Without the rule the same commands lift while the fingers are still closing.
     trace, grasp_z, _ = _grasp_then_lift(ControlConfig(hold_lift_while_closing=False))
     assert trace[trace[:, 0].astype(bool), 1].max() > grasp_z + 0.02
+
+
+def test_a_lift_that_also_carries_sideways_waits_whole_but_a_descent_still_centres():
+    # Meta-World's hammer expert lifts and carries towards the nail in one move: holding back
+    # only the rise let the hand slide along the handle while the fingers closed on it.
+    trace, _, _ = _grasp_then_lift(ControlConfig(), step=(0.0, 0.02, 0.05))
+    closing, xy = trace[:, 0].astype(bool), trace[:, 3:5]
+    assert np.abs(xy[closing] - xy[0]).max() < 0.001  # held in every axis while closing
+    assert np.linalg.norm(xy[-1] - xy[0]) > 0.05  # then it goes, with the grasp
+    # A goal that descends while closing (the expert centring its hand on the way down) passes.
+    trace, grasp_z, _ = _grasp_then_lift(
+        ControlConfig(), gripper_speed=0.002, beside=0.1, step=(0.002, 0.0, -0.001)
+    )
+    closing = trace[:, 0].astype(bool)
+    assert closing.all()
+    assert trace[-1, 3] - trace[0, 3] > 0.05  # x moved on while the fingers closed
+    assert trace[-1, 1] < grasp_z - 0.004  # and it went down (to the workspace floor, 5 cm)
 
 
 def test_a_gripper_that_never_finishes_closing_holds_the_lift_only_so_long():

@@ -74,7 +74,8 @@ class ControlConfig:
     tcp_speed: float = 0.2
     policy_hz: float = 10.0  # how often move_to issues a goal, like a policy would
     max_tcp_disagreement: float = 0.005  # m, measured TCP vs model FK at start
-    # While the gripper closes, goals may not rise (see `ControlStack.set_goal`); for at most
+    # While the gripper closes, a goal that rises is held back whole (see `ControlStack.set_goal`);
+    # for at most
     # `max_grasp_hold` s per close, in case a gripper never reports that it is done.
     hold_lift_while_closing: bool = True
     max_grasp_hold: float = 3.0
@@ -145,11 +146,15 @@ class ControlStack:
     def set_goal(self, p_target: np.ndarray) -> np.ndarray | None:
         """A new TCP goal (base frame) from the policy; returns the goal the safety layer allows.
 
-        While the gripper closes, the goal does not rise (`ControlConfig.hold_lift_while_closing`):
-        a blocking grasp, as deployments of a real gripper wait for it. Meta-World's experts lift
-        as soon as the hand is low enough, not when the fingers hold; a lift that starts while the
-        fingers still close leaves the object behind, and the policy then pushes the half-held
-        object into the table (the hammer's protective stops, results/deploy-sim/README.md)."""
+        While the gripper closes, a goal that rises is not taken: the goal stays where it was, in
+        all three axes (`ControlConfig.hold_lift_while_closing`). A blocking grasp, as deployments
+        of a real gripper wait for it. Meta-World's experts lift as soon as the hand is low
+        enough, not when the fingers hold; a lift that starts while the fingers still close leaves
+        the object behind, and the policy then pushes the half-held object into the table. The
+        hammer's expert also carries the hand towards the nail in the same move: with only the
+        rise held back, the hand slid 27 mm along the handle while the fingers closed on it and
+        dragged the hammer into a 150 N protective stop (results/deploy-sim/README.md). Goals
+        that descend or stay level pass, so the descent still centres the hand while it closes."""
         now = self.driver.now()
         p_target = self._hold_lift_while_closing(p_target, now)
         safe = self.safety.guard_target(p_target, self.goal, now)
@@ -194,9 +199,9 @@ class ControlStack:
             )  # fmt: skip
             return p_target
         if self._grasp_hold == "idle":
-            self.safety.note(now, "grasp_settle", "hold", "goal kept from rising while closing")
+            self.safety.note(now, "grasp_settle", "hold", "goal held while the gripper closes")
             self._grasp_hold = "holding"
-        return np.array([p[0], p[1], self.goal[2]])
+        return self.goal.copy()
 
     def cycle(self) -> RobotState:
         """One servo period: read, check, (IK when due), sample, guard, send.
