@@ -258,7 +258,7 @@ def closed_loop(
         image = grab_frame()
         started = time.perf_counter()
         detections = detector.detect(image, camera)
-        builder.update(detections, now)
+        builder.update(detections, now, camera)
         status, missing = builder.status(now)
         if status == "stop":
             stack.safety.note(now, "perception", "stop", f"markers {missing} not seen")

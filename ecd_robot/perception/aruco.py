@@ -24,6 +24,9 @@ class MarkerPose:
     marker_id: int
     T_base_marker: np.ndarray  # 4x4; marker frame: x right, y up, z out of the marker
     reprojection_px: float
+    # The refined image corners (4x2, in `marker_object_points` order): what a PnP over all of
+    # an object's markers uses. None where a pose was made without an image.
+    corners: np.ndarray | None = None
 
 
 def marker_object_points(side: float) -> np.ndarray:
@@ -70,7 +73,7 @@ class MarkerDetector:
         for marker_id, quad in self._refined_corners(gray).items():
             pose = self._pose(quad, self.sides[marker_id], camera, self.normals.get(marker_id))
             if pose is not None:
-                found[marker_id] = MarkerPose(marker_id, *pose)
+                found[marker_id] = MarkerPose(marker_id, *pose, corners=quad)
         return found
 
     def _refined_corners(self, gray: np.ndarray, pad: float = 0.6) -> dict[int, np.ndarray]:
@@ -128,3 +131,24 @@ class MarkerDetector:
     @staticmethod
     def _normal_base(rvec: np.ndarray, camera: CameraModel) -> np.ndarray:
         return camera.T_base_cam[:3, :3] @ cv2.Rodrigues(rvec)[0][:, 2]
+
+
+def rigid_pose(
+    object_points: np.ndarray, image_points: np.ndarray, camera: CameraModel
+) -> tuple[np.ndarray, float] | None:
+    """T_base_object from points known in an object's frame (N x 3, N >= 4, not all on one line)
+    and where the camera sees them (N x 2): SQPnP (global, no initial guess) polished by
+    Levenberg-Marquardt. Returns (pose, RMS reprojection error in px), or None if it fails."""
+    obj = np.ascontiguousarray(object_points, dtype=np.float64).reshape(-1, 1, 3)
+    img = np.ascontiguousarray(image_points, dtype=np.float64).reshape(-1, 1, 2)
+    ok, rvec, tvec = cv2.solvePnP(obj, img, camera.K, camera.dist, flags=cv2.SOLVEPNP_SQPNP)
+    if not ok:
+        return None
+    rvec, tvec = cv2.solvePnPRefineLM(obj, img, camera.K, camera.dist, rvec, tvec)
+    projected, _ = cv2.projectPoints(obj, rvec, tvec, camera.K, camera.dist)
+    rms = float(np.sqrt(np.mean(np.sum((projected - img) ** 2, axis=2))))
+    t_cam_object = np.eye(4)
+    t_cam_object[:3, :3] = cv2.Rodrigues(rvec)[0]
+    t_cam_object[:3, 3] = np.asarray(tvec).ravel()
+    return camera.T_base_cam @ t_cam_object, rms
+

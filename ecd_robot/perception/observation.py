@@ -2,10 +2,19 @@
 
 Layout (Continual World's cw12): hand (the TCP, or the task's `hand_above_tcp` above it),
 object 1, object 2, goal, each xyz in Meta-World coordinates. Objects and goal come from their
-markers (marker pose + marker-to-object offset), smoothed by an exponential filter; object 2 is
-zeros where the task has none, as in Meta-World. Each object carries several markers; each
-detected one votes for the object's origin (the marker's pose applied to the origin's fixed
-offset in the marker's frame, `sim.objects`).
+markers, smoothed by an exponential filter; object 2 is zeros where the task has none, as in
+Meta-World. Each object carries several markers at known places on it (`sim.objects`):
+- an object that `fit_markers_together` (the hammer), seen by two or more, is located by one
+  PnP over all their corners (the markers as one rigid pattern), which needs the camera model
+  (`update(..., camera)`);
+- otherwise each detected marker votes for the origin (its pose applied to the origin's fixed
+  offset in its frame) and the votes are averaged.
+A single small marker's pose is weakest in its tilt, and its vote carries that tilt to the
+origin: the hammer's head markers, 16 cm from its origin, put the origin's height off by up to
+9 mm at rest. One fit over markers spread along the object measures the tilt over their spread
+instead (hammer, 30 scenes at rest, calibrated camera: height error 1.3 mm std, against 2.6 for
+the votes of the same three markers). For the puck's two small markers beside its origin the
+votes are better, so objects choose.
 
 A thing not seen keeps its last position ("hold") for up to `stop_after` seconds, then the
 builder reports "stop": a policy is never fed a position older than that. Things that move
@@ -20,9 +29,19 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ecd_robot.perception.aruco import MarkerPose
+from ecd_robot.perception.aruco import MarkerPose, marker_object_points, rigid_pose
+from ecd_robot.perception.camera import CameraModel
 from ecd_robot.sim.frames import base_to_mw, hand_point_mw
+from ecd_robot.sim.markers import marker_side
+from ecd_robot.sim.objects import FACE_QUAT, MarkerMount, SceneObject, quat_matrix
 from ecd_robot.sim.scenes import TaskScene
+
+
+def marker_corners_on_object(obj: SceneObject, mount: MarkerMount) -> np.ndarray:
+    """A marker's four corners (4x3, in `marker_object_points` order) in the object's frame."""
+    rotation = quat_matrix(FACE_QUAT[mount.face])
+    corners = marker_object_points(marker_side(mount.plate))
+    return obj.marker_centre(mount) + corners @ rotation.T
 
 
 @dataclass
@@ -37,35 +56,68 @@ class ObservationBuilder:
     smoothing: float = 0.5  # weight of a new measurement in the exponential filter
     stop_after: float = 1.0  # s without seeing any of a thing's markers before refusing
     goal_stop_after: float = 5.0  # s for the goal marker (static; hidden on arrival)
+    # A joint fit that reprojects worse than this (a misread marker among them) is not used;
+    # the votes are. Good fits here reproject within 0.1-0.5 px.
+    max_rigid_rms_px: float = 2.0
     tracks: dict[str, Track] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         # Each marker votes for the origin of what it is stuck on, at a fixed offset in its frame.
         self._mounts: dict[int, tuple[str, np.ndarray]] = {}
         self._holds: dict[str, float] = {"goal": self.goal_stop_after}
+        self._corners: dict[int, np.ndarray] = {}  # marker id -> its corners, object frame
         for obj in self.scene.objects:
             for mount in obj.markers:
                 self._mounts[mount.marker_id] = (obj.name, obj.marker_offset(mount))
+                if obj.fit_markers_together:
+                    self._corners[mount.marker_id] = marker_corners_on_object(obj, mount)
             self._holds[obj.name] = obj.hold_s if obj.hold_s is not None else self.stop_after
         self._mounts[self.scene.goal_marker_id] = ("goal", np.zeros(3))
         self.tracks = {name: Track() for name, _ in self._mounts.values()}
 
-    def update(self, detections: dict[int, MarkerPose], now: float) -> None:
-        """Fold one frame's detections into the tracks (the mean of an object's markers)."""
-        votes: dict[str, list[np.ndarray]] = {}
+    def update(
+        self, detections: dict[int, MarkerPose], now: float, camera: CameraModel | None = None
+    ) -> None:
+        """Fold one frame's detections into the tracks. With the `camera` the frame was taken
+        by, an object seen by two or more markers is located by one fit over all their corners;
+        without it (or with one marker), by the mean of its markers' votes."""
+        seen: dict[str, list[MarkerPose]] = {}
         for marker_id, pose in detections.items():
-            if marker_id not in self._mounts:
-                continue
-            name, offset = self._mounts[marker_id]
-            t = pose.T_base_marker
-            votes.setdefault(name, []).append(t[:3, 3] + t[:3, :3] @ offset)
-        for name, measured in votes.items():
-            track, position = self.tracks[name], np.mean(measured, axis=0)
+            if marker_id in self._mounts:
+                seen.setdefault(self._mounts[marker_id][0], []).append(pose)
+        for name, poses in seen.items():
+            position = self._rigid_origin(poses, camera)
+            if position is None:
+                position = np.mean([self._vote(pose) for pose in poses], axis=0)
+            track = self.tracks[name]
             if track.position is None:
                 track.position = position
             else:
                 track.position = (1 - self.smoothing) * track.position + self.smoothing * position
             track.seen_at = now
+
+    def _vote(self, pose: MarkerPose) -> np.ndarray:
+        """Where one marker puts the origin of what it is stuck on."""
+        t = pose.T_base_marker
+        return t[:3, 3] + t[:3, :3] @ self._mounts[pose.marker_id][1]
+
+    def _rigid_origin(
+        self, poses: list[MarkerPose], camera: CameraModel | None
+    ) -> np.ndarray | None:
+        """The object's origin from one PnP over the corners of its detected markers; None for
+        an object located by votes, with fewer than two markers, no camera, or a fit that does
+        not reproject well."""
+        usable = [p for p in poses if p.corners is not None and p.marker_id in self._corners]
+        if camera is None or len(usable) < 2:
+            return None
+        fit = rigid_pose(
+            np.concatenate([self._corners[p.marker_id] for p in usable]),
+            np.concatenate([p.corners for p in usable]),
+            camera,
+        )
+        if fit is None or fit[1] > self.max_rigid_rms_px:
+            return None
+        return fit[0][:3, 3]
 
     def status(self, now: float) -> tuple[str, list[str]]:
         """("ok" | "hold" | "stop", the objects not seen at `now`)."""

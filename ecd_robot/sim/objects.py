@@ -90,6 +90,11 @@ class SceneObject:
     rest_z: float | None = None  # None: the first part's half height
     rest_quat: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
     slide: SlideMount | None = None  # None: a free body
+    # Locate it by one PnP over all its seen markers' corners rather than by their averaged
+    # votes (`perception.observation`): better where the markers lie far from the origin and
+    # from each other (the hammer), worse for two small markers beside it (the puck: position
+    # error std 2.7 mm against 1.3 for the votes, 30 push-wall scenes).
+    fit_markers_together: bool = False
     # Seconds it may go unseen before the observation refuses; None: the builder's default.
     # A fixture that moves only when struck (the nail) is held longer than a carried object.
     hold_s: float | None = None
@@ -142,6 +147,7 @@ def block(name: str = "obj") -> SceneObject:
 # handle's end (2 cm): tilted by asin(0.018 / 0.30) about x, origin 2.84 cm up.
 HAMMER_TILT = math.asin(0.018 / 0.30)
 HAMMER_HEAD_Y = 0.16
+HANDLE_MARKER_Y = 0.07
 
 
 def hammer() -> SceneObject:
@@ -157,13 +163,18 @@ def hammer() -> SceneObject:
             Part("cylinder", (0.038, 0.016), 0.3, (0.056, head, 0.0), axis="x"),
             # Ours: a mount on top of the head that carries the top marker, between the discs.
             Part("box", (0.025, 0.025, 0.0065), 0.01, (0.0, head, 0.0325)),
+            # Ours: a mount on the handle, HANDLE_MARKER_Y from the origin (between the grasp,
+            # 4 cm behind the origin, and the head), for a marker near the reference point.
+            Part("box", (0.02, 0.02, 0.0035), 0.005, (0.0, HANDLE_MARKER_Y, 0.0205)),
         ),
         markers=(
             MarkerMount(1, "top", 0.05, (0.0, head, 0.039 + STICKER_THICKNESS)),
             MarkerMount(2, "front", 0.045, (0.0, head + 0.025 + STICKER_THICKNESS, 0.0)),
+            MarkerMount(4, "top", 0.04, (0.0, HANDLE_MARKER_Y, 0.024 + STICKER_THICKNESS)),
         ),
         friction=(1.0, 0.005, 0.0001),
         rgba=(0.75, 0.2, 0.15, 1.0),
+        fit_markers_together=True,
         rest_z=0.02 + 0.14 * math.sin(HAMMER_TILT),
         rest_quat=(math.cos(HAMMER_TILT / 2), math.sin(HAMMER_TILT / 2), 0.0, 0.0),
     )
