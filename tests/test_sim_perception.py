@@ -366,3 +366,57 @@ def test_the_camera_frames_every_marker_wherever_the_task_puts_it(task):
             inside = _pixels_inside(camera, _plate_corners(model, data, plate))
             worst[plate] = min(worst.get(plate, np.inf), inside)
     assert min(worst.values()) > 20, worst
+
+
+def test_rigid_pose_recovers_a_pose_from_points_spread_over_an_object():
+    import cv2
+
+    from ecd_robot.perception.aruco import rigid_pose
+    from ecd_robot.perception.camera import CameraModel
+
+    K = np.array([[660.0, 0, 320], [0, 660.0, 240], [0, 0, 1]])
+    camera = CameraModel(K, np.zeros(5), 640, 480, np.eye(4))
+    rotation, _ = cv2.Rodrigues(np.array([0.3, -0.2, 0.1]))
+    truth = np.eye(4)
+    truth[:3, :3], truth[:3, 3] = rotation, [0.05, -0.02, 0.7]
+    points = np.random.default_rng(0).uniform(-0.1, 0.1, (12, 3))
+    in_cam = points @ rotation.T + truth[:3, 3]
+    pixels = (in_cam / in_cam[:, 2:]) @ K.T
+    pose, rms = rigid_pose(points, pixels[:, :2], camera)
+    np.testing.assert_allclose(pose, truth, atol=1e-6)
+    assert rms < 1e-6
+
+
+def test_the_hammer_is_located_by_one_fit_over_its_markers_and_a_misread_one_falls_back():
+    """The hammer's three markers (head top, head front, handle) are fitted as one pattern; a
+    fit that does not reproject (one marker's corners misread) is refused for the votes."""
+    import dataclasses
+
+    scene = task_scene("hammer-v3")
+    model = build_scene("hammer-v3")
+    data = mujoco.MjData(model)
+    mujoco.mj_resetDataKeyframe(model, data, model.key("home").id)
+    place(model, data, scene, sample_task_state(scene, np.random.default_rng(5002)))
+    mujoco.mj_forward(model, data)
+    camera = SimCamera(model, "scene_camera", IMAGE_WIDTH, IMAGE_HEIGHT)
+    try:
+        cam = sim_camera_truth(model, data, "scene_camera", IMAGE_WIDTH, IMAGE_HEIGHT)
+        seen = MarkerDetector(scene.marker_sides(), scene.marker_normals()).detect(
+            camera.render(data), cam
+        )
+    finally:
+        camera.close()
+    assert {1, 2, 4} <= set(seen)
+    truth = data.body("hammer").xpos
+
+    def located(detections, with_camera=True) -> np.ndarray:
+        builder = ObservationBuilder(scene)
+        builder.update(detections, 0.0, cam if with_camera else None)
+        return builder.tracks["hammer"].position
+
+    fitted, votes = located(seen), located(seen, with_camera=False)
+    assert np.linalg.norm(fitted - truth) < 0.003
+    assert np.linalg.norm(fitted - votes) > 1e-4  # a different estimate, not the votes again
+    misread = dict(seen)
+    misread[4] = dataclasses.replace(seen[4], corners=seen[4].corners + np.array([15.0, 0.0]))
+    np.testing.assert_allclose(located(misread), located(misread, with_camera=False))

@@ -151,4 +151,3 @@ def rigid_pose(
     t_cam_object[:3, :3] = cv2.Rodrigues(rvec)[0]
     t_cam_object[:3, 3] = np.asarray(tvec).ravel()
     return camera.T_base_cam @ t_cam_object, rms
-
