@@ -64,7 +64,7 @@ def measure(task: str, scenes: int) -> list[dict]:
         for image, obj, goal in frames:
             builder = ObservationBuilder(scene)
             t = time.perf_counter()
-            builder.update(detector.detect(image, cam), now=0.0)
+            builder.update(detector.detect(image, cam), now=0.0, camera=cam)
             if builder.status(0.0)[0] == "stop":
                 times.append(time.perf_counter() - t)
                 continue

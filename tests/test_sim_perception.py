@@ -420,3 +420,30 @@ def test_the_hammer_is_located_by_one_fit_over_its_markers_and_a_misread_one_fal
     misread = dict(seen)
     misread[4] = dataclasses.replace(seen[4], corners=seen[4].corners + np.array([15.0, 0.0]))
     np.testing.assert_allclose(located(misread), located(misread, with_camera=False))
+
+
+def test_small_far_markers_are_refined_at_twice_the_size(monkeypatch):
+    """Push-wall, seed 5000, at the start pose: the puck's two markers (about 22 px a side) are
+    found by the coarse pass but AprilTag's refinement at their own size confirms neither; the
+    episode stopped at its first step. Refined in a crop resized twice, both are read."""
+    from ecd_robot.deploy import move_to_start
+    from ecd_robot.perception import aruco
+    from ecd_robot.robot.control import ControlConfig, ControlStack
+    from ecd_robot.robot.safety import SafetyLayer
+
+    deployment = SimDeployment("push-wall-v3", scripted_policy("push-wall-v3"))
+    try:
+        deployment.driver.connect()
+        state = sample_task_state(deployment.scene, np.random.default_rng(5000))
+        place(deployment.model, deployment.driver.data, deployment.scene, state)
+        stack = ControlStack(deployment.driver, SafetyLayer(), ControlConfig())
+        stack.start()
+        move_to_start(stack, deployment.scene)
+        image, camera = deployment.camera.render(deployment.driver.data), deployment.camera_model()
+    finally:
+        deployment.close()
+    scene = task_scene("push-wall-v3")
+    puck = {m.marker_id for m in scene.objects[0].markers}
+    assert puck <= set(MarkerDetector(scene.marker_sides()).detect(image, camera))
+    monkeypatch.setattr(aruco, "UPSCALE", 1)  # refined at their own size only
+    assert not puck & set(MarkerDetector(scene.marker_sides()).detect(image, camera))
