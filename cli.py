@@ -23,6 +23,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 from ecd_robot.config import SECTIONS, TrainConfig, apply_overrides, load_config_file
 from ecd_robot.errors import ConfigError, EcdError
+from ecd_robot.outputs import output_dir, output_file, write_text_safely
 
 app = typer.Typer(
     add_completion=False,
@@ -350,6 +351,11 @@ def _eval_ur5e_sim(
         if task not in policy_tasks:
             raise ConfigError(f"policy {path} has no head for {task}; its tasks: "
                               f"{', '.join(policy_tasks)}")  # fmt: skip
+    if out is None:
+        out = _results_dir(path) / f"eval-ur5e-sim-{time.strftime('%Y%m%d-%H%M%S')}.json"
+    out = output_file(out)  # before any episode: a late refusal would lose them all
+    if record is not None:
+        output_dir(record, "--record")
     seeds = list(range(seed, seed + episodes))
     records = []
     for task in chosen:
@@ -373,10 +379,7 @@ def _eval_ur5e_sim(
         "seeds": seeds,
         "tasks": records,
     }
-    if out is None:
-        out = _results_dir(path) / f"eval-ur5e-sim-{time.strftime('%Y%m%d-%H%M%S')}.json"
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(record, indent=2) + "\n")
+    write_text_safely(out, json.dumps(record, indent=2) + "\n")
     console.print(f"written: {out}")
 
 
@@ -453,6 +456,9 @@ def eval_cmd(
     indices = list(range(len(policy.tasks)))
     if tasks:
         indices = [policy.head_index(name.strip()) for name in tasks.split(",")]
+    out = output_file(out or _results_dir(path) / f"eval-{time.strftime('%Y%m%d-%H%M%S')}.json")
+    if record is not None:
+        output_dir(record, "--record")
     evaluator = Evaluator(
         policy.tasks, policy.meta.obs_layout, episodes, deterministic_episodes, workers
     )
@@ -479,10 +485,7 @@ def eval_cmd(
         "mean_success": mean,
         "tasks": [dataclasses.asdict(r) for r in results],
     }
-    if out is None:
-        out = _results_dir(path) / f"eval-{time.strftime('%Y%m%d-%H%M%S')}.json"
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(record, indent=2) + "\n")
+    write_text_safely(out, json.dumps(record, indent=2) + "\n")
     console.print(f"written: {out}")
 
 
@@ -649,6 +652,7 @@ def sweep(
     if address is not None:
         check_address(address)  # before anything is written or started
     out = (out or Path(spec.out or Path("runs") / "sweeps" / spec.name)).resolve()
+    output_dir(out, "sweep directory", create=not dry_run)
     runs = expand(spec)
     check_devices(spec, runs)
     plans = plan_sweep(spec, runs, out)
@@ -716,6 +720,7 @@ def report(
     rows_files = [p for p in paths if p.suffix == ".jsonl"]
     if rows_files and len(rows_files) != len(paths):
         raise ConfigError("give either run/sweep directories or benchmark .jsonl rows, not both")
+    output_dir(out)
     if rows_files:
         files = build_bench_report(rows_files, out)
     else:
@@ -775,9 +780,8 @@ def plot(
         raise ConfigError(f"{run_path} has no evaluations yet (metrics.jsonl is empty)")
     config = record["config"]
     title = f"{config['method']} · {config['sequence']} · seed {config['seed']}"
-    path = plot_success_curves(
-        rows, record["tasks"], config["steps_per_task"], out or run.path / "success.png", title
-    )
+    out = output_file(out or run.path / "success.png", suffix=".png")
+    path = plot_success_curves(rows, record["tasks"], config["steps_per_task"], out, title)
     console.print(f"written: {path}")
 
 
@@ -802,6 +806,7 @@ def collect(
     path = out or Path("data") / f"{task}-s{seed}.npz"
     if path.exists():
         raise ConfigError(f"{path} exists; choose another --out (datasets are never overwritten)")
+    output_file(path)
     started = time.perf_counter()
     data = collect_expert_data(task, episodes, noise, seed, obs_layout)
     data.save(path)
@@ -833,6 +838,7 @@ def distill(
 
     if out.exists():
         raise ConfigError(f"{out} exists; choose another --out")
+    output_file(out)
     obs, action, described = load_source(source, task_index)
     cfg = DistillConfig(
         size=size, frechet_weight=frechet_weight, iterations=iterations, seed=seed, init=init
@@ -933,6 +939,10 @@ def deploy(
     if episodes < 1 or max_steps < 1:
         raise EcdError("--episodes and --max-steps must be at least 1")
     record_dir = None if no_record else record_dir or default_record_dir(task)
+    if json_out is not None:
+        output_file(json_out, "--json")
+    if record_dir is not None:
+        output_dir(record_dir, "--record-dir")
     if hardware:
         _deploy_hardware(task, policy, robot_ip, camera_source, calibration, rig, live, yes,
                          episodes, max_steps, policy_hz, json_out, record_dir)  # fmt: skip
@@ -950,7 +960,7 @@ def deploy(
     record["summary"]["policy"] = policy
     _print_ur5e_table([record["summary"]])
     if json_out is not None:
-        json_out.write_text(json.dumps(record, indent=2))
+        write_text_safely(json_out, json.dumps(record, indent=2))
 
 
 DEMO_POLICY = "cw10-ecd"  # the released policy `make demo` shows (policies/NAME)
@@ -988,6 +998,7 @@ def demo(
     acts = {task: _deploy_policy(str(path), task) for task in chosen}  # all checked first
     cameras = {task: _deploy_camera(task, None, False) for task in chosen}
     record_dir = record_dir or Path("recordings") / f"{time.strftime('%Y%m%d-%H%M%S')}-demo"
+    output_dir(record_dir, "--record-dir")
     console.print(f"policy {path} on the simulated UR5e, {episodes} episode(s) per task")
     summaries = []
     for task in chosen:
@@ -1060,7 +1071,7 @@ def _deploy_hardware(
         )
     if json_out is not None:
         record = {"task": task, "policy": policy, "robot_ip": robot_ip, "episodes": rows}
-        json_out.write_text(json.dumps(record, indent=2))
+        write_text_safely(json_out, json.dumps(record, indent=2))
 
 
 def _deploy_camera(task: str, calibration: Path | None, ground_truth: bool):
@@ -1137,8 +1148,8 @@ def calibrate(
     if hardware:
         from ecd_robot.hardware import HARDWARE_CALIBRATION
 
+        out = output_file(out or HARDWARE_CALIBRATION)  # before the operator takes any view
         result = _calibrate_hardware(robot_ip, camera_source, views, rig, yes)
-        out = out or HARDWARE_CALIBRATION
         console.print(
             f"{result.views_used}/{views} views used; reprojection RMS "
             f"{result.reprojection_rms_px:.3f} px"
@@ -1152,7 +1163,7 @@ def calibrate(
     from ecd_robot.sim.scenes import task_scene
 
     rig_spec = task_scene(task).camera
-    out = out or rig_spec.calibration_path
+    out = output_file(out or rig_spec.calibration_path)
     images, truth = simulated_views(task, views, seed)
     result = calibrate_from_views(images, "scene_camera", rig_spec.describe())
     position, rotation = extrinsic_error(result.camera, truth)
@@ -1236,6 +1247,7 @@ def markers(
 
     if dpi < 100:
         raise ConfigError(f"--dpi must be at least 100, got {dpi}")
+    output_dir(out)
     for printed in write_marker_sheets(task, out, dpi):
         console.print(
             f"id {printed.marker_id}: {printed.path} (square {printed.square_mm:.1f} mm) — "
@@ -1268,6 +1280,8 @@ def robot_check(
     from ecd_robot.robot.check import ik_round_trip, model_summary, tracking_run
     from ecd_robot.robot.kinematics import cross_check
 
+    if json_out is not None:
+        output_file(json_out, "--json")
     summary = model_summary()
     console.print(f"[bold]model[/bold] {summary['model']}: {summary['bodies']} bodies, "
                   f"arm {summary['arm_mass_kg']} kg, TCP {summary['tcp_offset_m']} m past tool0, "
@@ -1297,7 +1311,7 @@ def robot_check(
     )
     report = {"model": summary, "fk": dataclasses.asdict(fk), "ik": ik, "loop": loop}
     if json_out is not None:
-        json_out.write_text(json.dumps(report, indent=2))
+        write_text_safely(json_out, json.dumps(report, indent=2))
     if not (ok_fk and ok_ik):
         raise EcdError(
             "robot check failed: " + ("FK cross-check" if not ok_fk else "IK round trip")

@@ -5,13 +5,18 @@ Prints one JSON line per task and camera model (the simulated camera's truth, an
 calibration): median / p90 / max object-centre and goal errors over fresh random scenes, the
 share of scenes with everything seen, and per-frame time of detection + pose + observation.
 
-Usage: python bench/perception.py [--scenes 40]   (each task's rig calibration, calibration/*.yaml)
+Usage: python bench/perception.py [--scenes 40] [--busy 1]   (each task's rig calibration,
+calibration/*.yaml). `--busy N` keeps N other cores busy (a spinning process each) while it
+measures, as a deployment shares the machine with the policy, recording and the viewer; each row
+states the per-frame bound (`frame_bound_ms`, the 10 Hz loop's 10 ms perception budget) and
+whether its p99 keeps it.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import multiprocessing
 import os
 import time
 
@@ -35,6 +40,14 @@ from ecd_robot.sim.scenes import (
     task_scene,
 )
 
+FRAME_BOUND_MS = 10.0  # perception + observation per frame, within the 10 Hz loop's 100 ms
+
+
+def spin() -> None:
+    """Burn one core until terminated (the load beside the measurement)."""
+    while True:
+        pass
+
 
 def millimetres(errors: list[float]) -> dict[str, float]:
     values = 1000 * np.asarray(errors)
@@ -45,7 +58,7 @@ def millimetres(errors: list[float]) -> dict[str, float]:
     }
 
 
-def measure(task: str, scenes: int) -> list[dict]:
+def measure(task: str, scenes: int, busy: int = 0) -> list[dict]:
     scene, model = task_scene(task), build_scene(task)
     data = mujoco.MjData(model)
     camera = SimCamera(model, "scene_camera", IMAGE_WIDTH, IMAGE_HEIGHT)
@@ -83,6 +96,9 @@ def measure(task: str, scenes: int) -> list[dict]:
                 "goal_error_mm": millimetres(goal_err),
                 "frame_ms": {"median": round(float(np.median(ms)), 2),
                              "p99": round(float(np.percentile(ms, 99)), 2)},
+                "frame_bound_ms": FRAME_BOUND_MS,
+                "p99_within_bound": bool(np.percentile(ms, 99) <= FRAME_BOUND_MS),
+                "busy_cores": busy,
             }
         )  # fmt: skip
     return rows
@@ -91,10 +107,18 @@ def measure(task: str, scenes: int) -> list[dict]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scenes", type=int, default=40)
+    parser.add_argument("--busy", type=int, default=0, help="other cores to keep busy")
     args = parser.parse_args()
-    for task in sorted(TASKS):
-        for row in measure(task, args.scenes):
-            print(json.dumps(row))
+    spinners = [multiprocessing.Process(target=spin, daemon=True) for _ in range(args.busy)]
+    for process in spinners:
+        process.start()
+    try:
+        for task in sorted(TASKS):
+            for row in measure(task, args.scenes, args.busy):
+                print(json.dumps(row), flush=True)
+    finally:
+        for process in spinners:
+            process.terminate()
 
 
 if __name__ == "__main__":

@@ -26,6 +26,7 @@ from typing import Any
 
 from ecd_robot.continual.run_dir import RunDir
 from ecd_robot.errors import ConfigError, RunDirectoryError
+from ecd_robot.outputs import output_dir
 from ecd_robot.policy import POLICY_FILE, load_policy
 
 MAX_RELEASE_BYTES = 5 * 1024 * 1024
@@ -57,9 +58,8 @@ def check_release_target(run: Path, name: str, out_root: Path) -> Path:
     target = out_root / name
     if target.exists():
         raise RunDirectoryError(f"{target} exists; releases are never overwritten")
-    if out_root.exists() and not out_root.is_dir():
-        raise RunDirectoryError(f"{out_root} is not a directory")
     load_policy(record.policy_path)  # a corrupt checkpoint fails here, naming itself
+    output_dir(out_root)  # a file, a path under a file or an unwritable one: refused now
     return target
 
 

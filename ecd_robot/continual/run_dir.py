@@ -22,6 +22,7 @@ from typing import Any
 
 from ecd_robot.config import TrainConfig, dumps, provenance
 from ecd_robot.errors import CheckpointError, RunDirectoryError
+from ecd_robot.outputs import output_dir
 
 # What a resumable training state consists of (checkpoint.save_training_state writes all four).
 CHECKPOINT_FILES = ("state.pt", "buffer.npz", "method.npz", "trainer.json")
@@ -96,12 +97,12 @@ class RunDir:
     def create(path: Path, config: TrainConfig, tasks: tuple[str, ...]) -> RunDir:
         """Make a new run directory; an existing non-empty one is never overwritten."""
         run = RunDir(path)
-        if run.path.exists() and any(run.path.iterdir()):
+        if run.path.is_dir() and any(run.path.iterdir()):
             raise RunDirectoryError(
                 f"run directory {run.path} already exists and is not empty; choose another --out "
                 f"or continue it with `ecd train --resume {run.path}`"
             )
-        run.path.mkdir(parents=True, exist_ok=True)
+        output_dir(run.path)  # a file there, or a path under a file: refused before anything
         record = {"config": config.to_dict(), "tasks": list(tasks), **provenance()}
         run.config_path.write_text(dumps(record))
         return run

@@ -1,0 +1,77 @@
+"""Output paths, checked before the work, and results that outlive a late write failure.
+
+Every command that writes goes through `output_file` or `output_dir` before it starts: an
+evaluation or an episode that runs for minutes must not end in a traceback because `--out` was
+a directory, lay under a file or could not be written. The check creates missing parent
+directories (the path is then known to be usable) and writes nothing else.
+
+`write_text_safely` covers what a check cannot foresee (the disk fills, the directory is removed
+meanwhile): the text goes to a rescue file in the temporary directory, and the error names it.
+"""
+
+from __future__ import annotations
+
+import tempfile
+import time
+from pathlib import Path
+
+from ecd_robot.errors import ConfigError
+
+
+class OutputPathError(ConfigError):
+    """An output path that cannot be written as asked."""
+
+
+def output_file(path: Path | str, what: str = "--out", suffix: str | None = None) -> Path:
+    """`path` as a file to be written: not a directory, under a writable directory (created if
+    missing), ending in `suffix` where the writer needs one."""
+    path = Path(path)
+    if path.is_dir():
+        raise OutputPathError(f"{what} {path} is a directory; give a file path")
+    if suffix is not None and path.suffix != suffix:
+        raise OutputPathError(f"{what} {path} must end in {suffix}")
+    _usable_directory(path.parent, what, path)
+    return path
+
+
+def output_dir(path: Path | str, what: str = "--out", create: bool = True) -> Path:
+    """`path` as a directory to write into: not a file, writable, created if missing (with
+    `create=False`, only checked: for a dry run, which writes nothing)."""
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise OutputPathError(f"{what} {path} is a file; give a directory")
+    _usable_directory(path, what, path, create)
+    return path
+
+
+def _usable_directory(directory: Path, what: str, path: Path, create: bool = True) -> None:
+    existing = directory
+    while not existing.exists() and existing != existing.parent:
+        existing = existing.parent
+    if not existing.is_dir():
+        raise OutputPathError(f"{what} {path} lies under {existing}, which is a file")
+    try:
+        if create:
+            directory.mkdir(parents=True, exist_ok=True)
+        # Permission bits say little (root ignores them; a read-only mount does not show in
+        # them): creating a file is the test that holds.
+        with tempfile.TemporaryFile(dir=directory if create else existing):
+            pass
+    except OSError as exc:
+        raise OutputPathError(
+            f"{what} {path} cannot be written: {directory} ({exc.strerror or exc})"
+        ) from exc
+
+
+def write_text_safely(path: Path, text: str, what: str = "results") -> Path:
+    """Write `text` to `path`; if that fails, keep it in a rescue file and say where."""
+    try:
+        path.write_text(text)
+        return path
+    except OSError as exc:
+        stamp = time.strftime("%Y%m%d-%H%M%S")
+        rescue = Path(tempfile.gettempdir()) / f"ecd-rescued-{stamp}-{path.name or 'output'}"
+        rescue.write_text(text)
+        raise OutputPathError(
+            f"could not write {what} to {path} ({exc.strerror or exc}); they are saved in {rescue}"
+        ) from exc
