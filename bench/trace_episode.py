@@ -1,0 +1,115 @@
+"""Trace simulated UR5e episodes step by step: what the policy saw against the simulator's truth.
+
+One JSON line per policy step: the markers detected, the observation's hand and first object
+and the object's true position (all Meta-World frame), its true orientation (wxyz, base frame),
+the action, the finger opening and the largest net contact force on the gripper since the last
+step; then one line per episode with its outcome and the driver's protective-stop reason. It is
+how every hammer failure in results/deploy-sim/README.md was traced (a grasp stop: the force
+climbs while the hand moves; a perception stop: the markers drop out; a height swing: obs z
+against truth z).
+
+Usage: python bench/trace_episode.py --task hammer-v3 --seeds 5002,5016 [--policy scripted]
+       [--ground-truth-calibration]   (default: the rig's calibration, as `ecd eval` uses it)
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import mujoco
+import numpy as np
+
+from ecd_robot.deploy import SimDeployment, calibrated_camera, checkpoint_policy, scripted_policy
+from ecd_robot.drivers.mujoco_driver import MujocoUR5eDriver
+from ecd_robot.sim.frames import base_to_mw
+
+
+class ForceProbe(MujocoUR5eDriver):
+    """The simulated driver, also keeping the largest net contact force on the gripper (the
+    quantity its 150 N protective stop tests) since `peak` was last reset."""
+
+    peak = 0.0
+
+    def _check_collision(self) -> None:
+        force, net = np.zeros(6), np.zeros(3)
+        for i in range(self.data.ncon):
+            contact = self.data.contact[i]
+            body1 = self.model.geom_bodyid[contact.geom1]
+            body2 = self.model.geom_bodyid[contact.geom2]
+            if not {body1, body2} & self._robot_bodies or contact.dist > 0:
+                continue
+            mujoco.mj_contactForce(self.model, self.data, i, force)
+            on_geom2 = contact.frame.reshape(3, 3).T @ force[:3]
+            net += on_geom2 if body2 in self._robot_bodies else -on_geom2
+        self.peak = max(self.peak, float(np.linalg.norm(net)))
+        super()._check_collision()
+
+
+def rounded(values, digits: int = 4) -> list[float]:
+    return [round(float(v), digits) for v in values]
+
+
+def trace(task: str, seeds: list[int], policy: str, ground_truth: bool) -> None:
+    act = scripted_policy(task) if policy == "scripted" else checkpoint_policy(policy, task)
+    camera = None if ground_truth else calibrated_camera(task)
+    deployment = SimDeployment(task, act, calibration=camera)
+    deployment._new_driver = lambda: ForceProbe(
+        model=deployment.model, gripper_speed=deployment.gripper_speed,
+        grip_force=deployment.scene.grip_force,
+    )  # fmt: skip
+    thing = deployment.scene.objects[0].name
+    detect, steps = deployment.detector.detect, []
+
+    def traced_detect(image, cam):
+        found = detect(image, cam)
+        data, driver = deployment.driver.data, deployment.driver
+        truth = base_to_mw(data.body(thing).xpos)
+        steps.append({"seen": sorted(found), "truth": rounded(truth),
+                      "truth_quat": rounded(data.body(thing).xquat),
+                      "opening_mm": round(1000 * driver.finger_opening(), 1),
+                      "peak_force_n": round(driver.peak, 1)})  # fmt: skip
+        driver.peak = 0.0
+        return found
+
+    def traced_policy(obs):
+        action = act(obs)
+        steps[-1].update(hand=rounded(obs[0:3]), obj=rounded(obs[3:6]), action=rounded(action, 3))
+        return action
+
+    deployment.detector.detect = traced_detect
+    deployment.policy = traced_policy
+    try:
+        for seed in seeds:
+            steps.clear()
+            result = deployment.run_episode(seed)
+            for i, step in enumerate(steps):
+                print(json.dumps({"seed": seed, "step": i, **step}))
+            end = {
+                "seed": seed,
+                "success": result.success,
+                "ended_by": result.ended_by,
+                "steps": result.steps,
+                "stop_reason": deployment.driver.protective_stop_reason,
+            }
+            print(json.dumps(end))
+    finally:
+        deployment.close()
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--task", required=True)
+    parser.add_argument("--seeds", required=True, help="comma-separated episode seeds")
+    parser.add_argument("--policy", default="scripted", help="'scripted' or a policy reference")
+    parser.add_argument("--ground-truth-calibration", action="store_true")
+    args = parser.parse_args()
+    seeds = [int(s) for s in args.seeds.split(",")]
+    trace(args.task, seeds, args.policy, args.ground_truth_calibration)
+
+
+if __name__ == "__main__":
+    main()
