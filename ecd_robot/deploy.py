@@ -259,6 +259,9 @@ def closed_loop(
         started = time.perf_counter()
         detections = detector.detect(image, camera)
         builder.update(detections, now, camera)
+        # Closed, not "closed and done closing": a held puck knocked against the wall moves the
+        # fingers and reads as closing again, just as it goes out of sight.
+        builder.follow_grasp(stack.state.tcp_position, stack.state.gripper_closed, now)
         status, missing = builder.status(now)
         if status == "stop":
             stack.safety.note(now, "perception", "stop", f"markers {missing} not seen")

@@ -447,3 +447,52 @@ def test_small_far_markers_are_refined_at_twice_the_size(monkeypatch):
     assert puck <= set(MarkerDetector(scene.marker_sides()).detect(image, camera))
     monkeypatch.setattr(aruco, "UPSCALE", 1)  # refined at their own size only
     assert not puck & set(MarkerDetector(scene.marker_sides()).detect(image, camera))
+
+
+def test_a_held_object_moves_with_the_hand_while_unseen_and_only_while_held():
+    """The fingers cover the puck's top marker and the push-wall's wall hides the other while
+    the puck is carried past it: held, it follows the hand (5 s at most); released, or never
+    near the hand, it keeps the normal 1 s hold."""
+    from ecd_robot.perception.aruco import MarkerPose
+
+    scene = task_scene("push-wall-v3")
+    puck = scene.objects[0]
+    top = puck.markers[0]
+
+    def seen_at(origin: np.ndarray) -> dict:
+        pose = np.eye(4)
+        pose[:3, 3] = origin - puck.marker_offset(top)  # a marker that votes for `origin`
+        goal = np.eye(4)
+        goal[:3, 3] = [-0.2, 0.8, 0.0]
+        return {top.marker_id: MarkerPose(top.marker_id, pose, 0.1),
+                scene.goal_marker_id: MarkerPose(scene.goal_marker_id, goal, 0.1)}  # fmt: skip
+
+    goal_only = lambda frame: {scene.goal_marker_id: frame[scene.goal_marker_id]}  # noqa: E731
+    obj, tcp = np.array([-0.1, 0.5, 0.02]), np.array([-0.1, 0.5, 0.055])
+    held = ObservationBuilder(scene)
+    held.update(seen_at(obj), 0.0)
+    held.follow_grasp(tcp, holding=True, now=0.0)
+    for step in range(1, 31):  # 3 s carried 0.15 m along -x, the puck unseen throughout
+        now, hand = 0.1 * step, tcp + np.array([-0.005 * step, 0.0, 0.0])
+        held.update(goal_only(seen_at(obj)), now)
+        held.follow_grasp(hand, holding=True, now=now)
+        assert held.status(now)[0] == "hold"
+    np.testing.assert_allclose(held.tracks["obj"].position, obj + [-0.15, 0.0, 0.0], atol=1e-9)
+    held.update(goal_only(seen_at(obj)), 5.1)
+    held.follow_grasp(hand, holding=True, now=5.1)
+    assert held.status(5.1)[0] == "stop"  # never fed an estimate older than 5 s
+
+    released = ObservationBuilder(scene)
+    released.update(seen_at(obj), 0.0)
+    released.follow_grasp(tcp, holding=True, now=0.0)
+    released.update(goal_only(seen_at(obj)), 1.5)
+    released.follow_grasp(tcp + [0.1, 0.0, 0.0], holding=False, now=1.5)
+    assert released.status(1.5)[0] == "stop"
+    np.testing.assert_allclose(released.tracks["obj"].position, obj)
+
+    far = ObservationBuilder(scene)  # closed 20 cm away: not this object's grasp
+    far.update(seen_at(obj), 0.0)
+    far.follow_grasp(tcp + [0.2, 0.0, 0.0], holding=True, now=0.0)
+    far.update(goal_only(seen_at(obj)), 1.5)
+    far.follow_grasp(tcp + [0.3, 0.0, 0.0], holding=True, now=1.5)
+    assert far.status(1.5)[0] == "stop"

@@ -17,7 +17,10 @@ the votes of the same three markers). For the puck's two small markers beside it
 votes are better, so objects choose.
 
 A thing not seen keeps its last position ("hold") for up to `stop_after` seconds, then the
-builder reports "stop": a policy is never fed a position older than that. Things that move
+builder reports "stop": a policy is never fed a position older than that. An object the gripper
+holds (`follow_grasp`) moves with the hand while it is unseen, for up to `carried_stop_after`:
+the fingers cover its top marker and, carried past the push-wall's wall, the wall hides the
+rest (3 of 30 push-wall episodes stopped so, with the puck in the grasp). Things that move
 only when the arm reaches them are held longer: the goal (`goal_stop_after`; fixed for the
 episode, covered on arrival) and objects with their own `hold_s` (the nail, covered by the
 hammer that strikes it).
@@ -59,6 +62,9 @@ class ObservationBuilder:
     # A joint fit that reprojects worse than this (a misread marker among them) is not used;
     # the votes are. Good fits here reproject within 0.1-0.5 px.
     max_rigid_rms_px: float = 2.0
+    # A free object within this of the TCP when a grasp holds is taken to be in it.
+    grasp_radius: float = 0.08  # m (the hammer's origin lies ~6 cm from the TCP that holds it)
+    carried_stop_after: float = 5.0  # s a held object may stay unseen, following the hand
     tracks: dict[str, Track] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -74,6 +80,8 @@ class ObservationBuilder:
             self._holds[obj.name] = obj.hold_s if obj.hold_s is not None else self.stop_after
         self._mounts[self.scene.goal_marker_id] = ("goal", np.zeros(3))
         self.tracks = {name: Track() for name, _ in self._mounts.values()}
+        self._free = [obj.name for obj in self.scene.objects if obj.slide is None]
+        self._held: dict[str, np.ndarray] = {}  # held object -> its offset from the TCP
 
     def update(
         self, detections: dict[int, MarkerPose], now: float, camera: CameraModel | None = None
@@ -130,8 +138,31 @@ class ObservationBuilder:
             return "stop", missing
         return ("hold" if missing else "ok"), missing
 
+    def follow_grasp(self, tcp_base: np.ndarray, holding: bool, now: float) -> None:
+        """After `update`: while the gripper is closed (`holding`), a free object that was seen
+        near the TCP moves with the hand whenever it is unseen, at the offset it was last seen
+        at. Opening the gripper ends it; a grasp that missed is found out when the object is
+        seen again (its measurement replaces the estimate at once)."""
+        if not holding:
+            self._held.clear()
+            return
+        tcp = np.asarray(tcp_base, dtype=float)
+        for name in self._free:
+            track = self.tracks[name]
+            if track.position is None or track.seen_at is None:
+                continue
+            seen_now = track.seen_at >= now
+            if name not in self._held:
+                recent = now - track.seen_at <= self._holds[name]
+                if recent and np.linalg.norm(track.position - tcp) <= self.grasp_radius:
+                    self._held[name] = track.position - tcp
+            elif seen_now:
+                self._held[name] = track.position - tcp  # the grasp may have slipped
+            else:
+                track.position = tcp + self._held[name]
+
     def _limit(self, name: str) -> float:
-        return self._holds[name]
+        return self.carried_stop_after if name in self._held else self._holds[name]
 
     def observation(self, tcp_base: np.ndarray) -> np.ndarray:
         """The 12-D observation; call only when `status` is not "stop"."""
