@@ -477,7 +477,7 @@ def test_a_held_object_moves_with_the_hand_while_unseen_and_only_while_held():
         held.update(goal_only(seen_at(obj)), now)
         held.follow_grasp(hand, holding=True, now=now)
         assert held.status(now)[0] == "hold"
-    np.testing.assert_allclose(held.tracks["obj"].position, obj + [-0.15, 0.0, 0.0], atol=1e-9)
+    np.testing.assert_allclose(held.tracks["obj"].position, obj + np.array([-0.15, 0, 0]), atol=1e-9)
     held.update(goal_only(seen_at(obj)), 5.1)
     held.follow_grasp(hand, holding=True, now=5.1)
     assert held.status(5.1)[0] == "stop"  # never fed an estimate older than 5 s
@@ -486,13 +486,13 @@ def test_a_held_object_moves_with_the_hand_while_unseen_and_only_while_held():
     released.update(seen_at(obj), 0.0)
     released.follow_grasp(tcp, holding=True, now=0.0)
     released.update(goal_only(seen_at(obj)), 1.5)
-    released.follow_grasp(tcp + [0.1, 0.0, 0.0], holding=False, now=1.5)
+    released.follow_grasp(tcp + np.array([0.1, 0.0, 0.0]), holding=False, now=1.5)
     assert released.status(1.5)[0] == "stop"
     np.testing.assert_allclose(released.tracks["obj"].position, obj)
 
     far = ObservationBuilder(scene)  # closed 20 cm away: not this object's grasp
     far.update(seen_at(obj), 0.0)
-    far.follow_grasp(tcp + [0.2, 0.0, 0.0], holding=True, now=0.0)
+    far.follow_grasp(tcp + np.array([0.2, 0.0, 0.0]), holding=True, now=0.0)
     far.update(goal_only(seen_at(obj)), 1.5)
-    far.follow_grasp(tcp + [0.3, 0.0, 0.0], holding=True, now=1.5)
+    far.follow_grasp(tcp + np.array([0.3, 0.0, 0.0]), holding=True, now=1.5)
     assert far.status(1.5)[0] == "stop"
