@@ -477,7 +477,8 @@ def test_a_held_object_moves_with_the_hand_while_unseen_and_only_while_held():
         held.update(goal_only(seen_at(obj)), now)
         held.follow_grasp(hand, holding=True, now=now)
         assert held.status(now)[0] == "hold"
-    np.testing.assert_allclose(held.tracks["obj"].position, obj + np.array([-0.15, 0, 0]), atol=1e-9)
+    carried = obj + np.array([-0.15, 0.0, 0.0])
+    np.testing.assert_allclose(held.tracks["obj"].position, carried, atol=1e-9)
     held.update(goal_only(seen_at(obj)), 5.1)
     held.follow_grasp(hand, holding=True, now=5.1)
     assert held.status(5.1)[0] == "stop"  # never fed an estimate older than 5 s
