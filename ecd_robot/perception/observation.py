@@ -11,10 +11,12 @@ Meta-World. Each object carries several markers at known places on it (`sim.obje
   offset in its frame) and the votes are averaged.
 A single small marker's pose is weakest in its tilt, and its vote carries that tilt to the
 origin: the hammer's head markers, 16 cm from its origin, put the origin's height off by up to
-9 mm at rest. One fit over markers spread along the object measures the tilt over their spread
-instead (hammer, 30 scenes at rest, calibrated camera: height error 1.3 mm std, against 2.6 for
-the votes of the same three markers). For the puck's two small markers beside its origin the
-votes are better, so objects choose.
+10 mm at rest. One fit over markers spread along the object measures the tilt over their spread
+instead. Measured on the hammer at rest (calibrated camera), seeds 5000-5029: height error std
+1.3 mm against 2.6 for the votes of the same three markers; on seeds 0-39 the two were alike
+(2.0 and 1.7 mm). In closed loop (seeds 6000-6029) the fit gave 30/30 episodes, the votes 29/30.
+For the puck's two small markers beside its origin the votes are better (std 1.3 against
+2.7 mm), so objects choose.
 
 A thing not seen keeps its last position ("hold") for up to `stop_after` seconds, then the
 builder reports "stop": a policy is never fed a position older than that. An object the gripper
@@ -60,7 +62,7 @@ class ObservationBuilder:
     stop_after: float = 1.0  # s without seeing any of a thing's markers before refusing
     goal_stop_after: float = 5.0  # s for the goal marker (static; hidden on arrival)
     # A joint fit that reprojects worse than this (a misread marker among them) is not used;
-    # the votes are. Good fits here reproject within 0.1-0.5 px.
+    # the votes are. Good fits reproject within 0.4 px (30 hammer scenes: median 0.25).
     max_rigid_rms_px: float = 2.0
     # A free object within this of the TCP when a grasp holds is taken to be in it.
     grasp_radius: float = 0.08  # m (the hammer's origin lies ~6 cm from the TCP that holds it)
