@@ -23,6 +23,7 @@ from ecd_robot.errors import ConfigError
 from ecd_robot.perception.camera import CameraModel, sim_camera_truth
 from ecd_robot.robot.ik import TcpIk
 from ecd_robot.robot.kinematics import HOME_Q, rotation_angle_deg
+from ecd_robot.robot.safety import WORKSPACE_HIGH, WORKSPACE_LOW
 from ecd_robot.sim.markers import add_image_material
 
 # A board of a different dictionary from the scene markers, so the two never confuse each other.
@@ -66,6 +67,9 @@ class Calibration:
     rig: str = ""  # what the camera was mounted as when calibrated; a change makes it stale
 
     def save(self, path: Path) -> None:
+        problem = implausible_camera(self.camera)
+        if problem is not None:  # never saved, so never loaded into a deployment
+            raise ConfigError(f"calibration not saved to {path}: {problem}")
         path.parent.mkdir(parents=True, exist_ok=True)
         data = {
             "format": CALIBRATION_FORMAT,
@@ -82,6 +86,51 @@ class Calibration:
         path.write_text(yaml.safe_dump(data, sort_keys=False))
 
 
+MAX_CAMERA_DISTANCE_M = 3.0  # a camera that sees the 640x480 markers is within this of the base
+
+
+def implausible_camera(camera: CameraModel) -> str | None:
+    """What makes a camera model unusable, in words, or None. Checked at load and before a
+    calibration is saved: finite, positive intrinsics with the principal point in the image; a
+    rigid camera pose (orthonormal rotation, det +1) within MAX_CAMERA_DISTANCE_M of the base;
+    the safety workspace's centre in front of the camera and near its view. A pose 5 m off
+    was accepted once and put the puck 4.5 m away, every step clipped at the workspace box."""
+    K, dist, T = (np.asarray(a, dtype=float) for a in (camera.K, camera.dist, camera.T_base_cam))
+    if (
+        K.shape != (3, 3)
+        or T.shape != (4, 4)
+        or dist.ndim != 1
+        or dist.size not in (4, 5, 8, 12, 14)
+    ):
+        return f"shapes K {K.shape}, T_base_cam {T.shape}, dist {dist.shape} are not a camera's"
+    if not (np.isfinite(K).all() and np.isfinite(dist).all() and np.isfinite(T).all()):
+        return "it holds NaN or infinite values"
+    fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
+    if not (fx > 0 and fy > 0 and 0.5 < fx / fy < 2.0):
+        return f"focal lengths fx {fx:g}, fy {fy:g} px are not positive and alike"
+    if not (0 < cx < camera.width and 0 < cy < camera.height):
+        size = f"{camera.width}x{camera.height}"
+        return f"principal point ({cx:g}, {cy:g}) px lies outside the {size} image"
+    rotation, position = T[:3, :3], T[:3, 3]
+    if np.abs(rotation.T @ rotation - np.eye(3)).max() > 1e-4 or np.linalg.det(rotation) < 0:
+        return "T_base_cam's rotation is not a rotation (not orthonormal with det +1)"
+    if np.abs(T[3] - [0.0, 0.0, 0.0, 1.0]).max() > 1e-9:
+        return "T_base_cam's last row is not 0 0 0 1"
+    if np.linalg.norm(position) > MAX_CAMERA_DISTANCE_M:
+        return (f"the camera is {np.linalg.norm(position):.1f} m from the robot base (at most "
+                f"{MAX_CAMERA_DISTANCE_M:g} m for a camera that reads the markers)")  # fmt: skip
+    centre = (np.array(WORKSPACE_LOW) + np.array(WORKSPACE_HIGH)) / 2
+    in_camera = rotation.T @ (centre - position)
+    if in_camera[2] <= 0:
+        return "the workspace lies behind the camera"
+    u, v = fx * in_camera[0] / in_camera[2] + cx, fy * in_camera[1] / in_camera[2] + cy
+    if not (
+        -camera.width / 2 < u < 1.5 * camera.width and -camera.height / 2 < v < 1.5 * camera.height
+    ):
+        return f"the workspace's centre projects to ({u:.0f}, {v:.0f}) px, far outside the image"
+    return None
+
+
 def load_calibration(
     path: Path, camera_name: str, image_size: tuple[int, int], rig: str = ""
 ) -> Calibration:
@@ -90,6 +139,8 @@ def load_calibration(
     how = "make one with `ecd calibrate --sim --task TASK` (or pass --ground-truth-calibration)"
     if not path.exists():
         raise ConfigError(f"no camera calibration at {path}; {how}")
+    if path.is_dir():
+        raise ConfigError(f"calibration {path} is a directory; give the calibration YAML file")
     try:
         data = yaml.safe_load(path.read_text())
         if data.get("format") != CALIBRATION_FORMAT:
@@ -98,10 +149,13 @@ def load_calibration(
             np.array(data["K"], float), np.array(data["dist"], float), *data["image_size"],
             np.array(data["T_base_cam"], float),
         )  # fmt: skip
-    except (ValueError, KeyError, TypeError, AttributeError, yaml.YAMLError) as exc:
+    except (OSError, ValueError, KeyError, TypeError, AttributeError, yaml.YAMLError) as exc:
         raise ConfigError(
             f"calibration {path} is not a valid calibration file ({exc}); {how}"
         ) from exc
+    problem = implausible_camera(camera)
+    if problem is not None:
+        raise ConfigError(f"calibration {path} is implausible: {problem}; {how}")
     if data["camera"] != camera_name or tuple(data["image_size"]) != tuple(image_size):
         raise ConfigError(
             f"calibration {path} is for camera {data['camera']!r} at {data['image_size']}, not "

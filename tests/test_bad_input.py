@@ -114,3 +114,40 @@ def test_a_late_write_failure_keeps_the_results_and_says_where(tmp_path):
     rescued = Path(str(refused.value).rsplit("saved in ", 1)[1])
     assert rescued.read_text() == '{"success": 1.0}\n'
     rescued.unlink()
+
+
+# Class 5, calibration sanity: a camera model no deployment can use is refused at load, naming
+# what is wrong, before any episode.
+def _calibration_with(tmp_path: Path, name: str, change) -> Path:
+    import yaml
+
+    data = yaml.safe_load((ROOT / "calibration" / "scene_camera.yaml").read_text())
+    change(data)
+    path = tmp_path / f"{name}.yaml"
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    return path
+
+
+def _set(data: dict, key: str, row: int, col: int, value: float) -> None:
+    data[key][row][col] = value
+
+
+@pytest.mark.parametrize(
+    ("name", "change", "needle"),
+    [
+        ("nan-fx", lambda d: _set(d, "K", 0, 0, float("nan")), "NaN"),
+        ("zero-focal", lambda d: (_set(d, "K", 0, 0, 0.0), _set(d, "K", 1, 1, 0.0)), "focal"),
+        ("far", lambda d: _set(d, "T_base_cam", 0, 3, 5.0), "from the robot base"),
+        ("not-rigid", lambda d: _set(d, "T_base_cam", 0, 0, 2.0), "not a rotation"),
+        ("centre-off", lambda d: _set(d, "K", 0, 2, 9000.0), "principal point"),
+    ],
+)
+def test_an_implausible_calibration_is_refused_before_any_episode(places, name, change, needle):
+    bad = _calibration_with(places["root"], name, change)
+    args = ["deploy", "--sim", "--task", "push-v3", "--policy", "scripted", "--no-record"]
+    _refused([*args, "--calibration", str(bad)], places["root"], "implausible", needle)
+
+
+def test_a_directory_given_as_the_calibration_is_refused(places):
+    args = ["deploy", "--sim", "--task", "push-v3", "--policy", "scripted", "--no-record"]
+    _refused([*args, "--calibration", str(places["dir"])], places["root"], "is a directory")
