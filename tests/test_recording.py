@@ -87,6 +87,36 @@ def test_corrupt_bytes_are_caught_by_the_crcs(recorded, tmp_path):
     assert episode.problems
 
 
+@pytest.mark.parametrize(
+    "tear",
+    ["last 10 bytes missing", "4 KiB inverted mid-file"],
+)
+def test_a_torn_file_gives_what_it_can_with_its_problems(recorded, tmp_path, tear):
+    """Issue 16's tears: each raised a struct or zstd error from inside the libraries. (Damage
+    inside the first 256 KiB chunk leaves nothing to read: refused, as below.)"""
+    path, _ = recorded
+    data = bytearray(path.read_bytes())
+    if tear == "last 10 bytes missing":
+        data = data[:-10]
+    else:
+        middle = len(data) // 2
+        data[middle : middle + 4096] = bytes(255 - b for b in data[middle : middle + 4096])
+    torn = tmp_path / "torn.mcap"
+    torn.write_bytes(bytes(data))
+    episode = load_episode(torn)
+    assert episode.problems
+    assert 0 < len(episode.observations()[0]) <= 12
+
+
+def test_a_file_torn_before_its_first_record_is_refused_in_one_line(recorded, tmp_path):
+    path, _ = recorded
+    torn = tmp_path / "first-100-bytes.mcap"
+    torn.write_bytes(path.read_bytes()[:100])
+    with pytest.raises(RecordingError, match="not a readable MCAP") as refused:
+        load_episode(torn)
+    assert "\n" not in str(refused.value)
+
+
 def test_not_mcap_another_version_and_a_missing_file_are_refused(tmp_path):
     with pytest.raises(RecordingError, match="no recording"):
         load_episode(tmp_path / "missing.mcap")

@@ -14,7 +14,6 @@ from typing import Any
 
 import cv2
 import numpy as np
-from mcap.exceptions import McapError
 from mcap.records import Channel, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 
@@ -129,7 +128,9 @@ def load_episode(path: Path | str) -> Episode:
                     topic = channels[record.channel_id].topic
                     raw.setdefault(topic, []).append((record.log_time, record.data))
                     count += 1
-        except (McapError, EOFError, ValueError, OSError) as exc:
+        # Damaged bytes fail in whichever library meets them first (mcap's records, struct
+        # unpacking of a cut header, the zstd or lz4 chunk decoder): all mean "read no further".
+        except Exception as exc:
             if not schemas and not channels and count == 0:
                 raise RecordingError(
                     f"{path} is not a readable MCAP file ({type(exc).__name__}: {exc})"
