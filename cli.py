@@ -652,7 +652,7 @@ def sweep(
     if address is not None:
         check_address(address)  # before anything is written or started
     out = (out or Path(spec.out or Path("runs") / "sweeps" / spec.name)).resolve()
-    output_dir(out, "sweep directory", create=not dry_run)
+    output_dir(out, "sweep directory")
     runs = expand(spec)
     check_devices(spec, runs)
     plans = plan_sweep(spec, runs, out)

@@ -2,8 +2,9 @@
 
 Every command that writes goes through `output_file` or `output_dir` before it starts: an
 evaluation or an episode that runs for minutes must not end in a traceback because `--out` was
-a directory, lay under a file or could not be written. The check creates missing parent
-directories (the path is then known to be usable) and writes nothing else.
+a directory, lay under a file or could not be written. The checks write nothing (a command
+refused later, for another reason, leaves no empty directory behind); the writers create the
+directories they need when they write.
 
 `write_text_safely` covers what a check cannot foresee (the disk fills, the directory is removed
 meanwhile): the text goes to a rescue file in the temporary directory, and the error names it.
@@ -23,20 +24,20 @@ class OutputPathError(ConfigError):
 
 
 def output_file(path: Path | str, what: str = "--out", suffix: str | None = None) -> Path:
-    """`path` as a file to be written: not a directory, under a writable directory (created if
-    missing), ending in `suffix` where the writer needs one."""
+    """`path` as a file to be written: not a directory, in a directory that exists and is
+    writable or can be created, ending in `suffix` where the writer needs one."""
     path = Path(path)
     if path.is_dir():
         raise OutputPathError(f"{what} {path} is a directory; give a file path")
     if suffix is not None and path.suffix != suffix:
         raise OutputPathError(f"{what} {path} must end in {suffix}")
-    _usable_directory(path.parent, what, path)
+    _usable_directory(path.parent, what, path, create=False)
     return path
 
 
-def output_dir(path: Path | str, what: str = "--out", create: bool = True) -> Path:
-    """`path` as a directory to write into: not a file, writable, created if missing (with
-    `create=False`, only checked: for a dry run, which writes nothing)."""
+def output_dir(path: Path | str, what: str = "--out", create: bool = False) -> Path:
+    """`path` as a directory to write into: not a file, writable or creatable; made now only
+    with `create`."""
     path = Path(path)
     if path.exists() and not path.is_dir():
         raise OutputPathError(f"{what} {path} is a file; give a directory")
@@ -44,7 +45,7 @@ def output_dir(path: Path | str, what: str = "--out", create: bool = True) -> Pa
     return path
 
 
-def _usable_directory(directory: Path, what: str, path: Path, create: bool = True) -> None:
+def _usable_directory(directory: Path, what: str, path: Path, create: bool) -> None:
     existing = directory
     while not existing.exists() and existing != existing.parent:
         existing = existing.parent
@@ -66,6 +67,7 @@ def _usable_directory(directory: Path, what: str, path: Path, create: bool = Tru
 def write_text_safely(path: Path, text: str, what: str = "results") -> Path:
     """Write `text` to `path`; if that fails, keep it in a rescue file and say where."""
     try:
+        path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(text)
         return path
     except OSError as exc:

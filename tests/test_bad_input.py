@@ -108,9 +108,11 @@ def test_release_and_sweep_refuse_a_file_for_their_directory(places):
 
 
 def test_a_late_write_failure_keeps_the_results_and_says_where(tmp_path):
-    gone = tmp_path / "removed-meanwhile" / "table.json"
+    # The directory checked before the work was replaced by a file meanwhile.
+    blocker = tmp_path / "replaced-meanwhile"
+    blocker.write_text("")
     with pytest.raises(OutputPathError) as refused:
-        write_text_safely(gone, '{"success": 1.0}\n', "the evaluation")
+        write_text_safely(blocker / "table.json", '{"success": 1.0}\n', "the evaluation")
     rescued = Path(str(refused.value).rsplit("saved in ", 1)[1])
     assert rescued.read_text() == '{"success": 1.0}\n'
     rescued.unlink()

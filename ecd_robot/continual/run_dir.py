@@ -102,7 +102,7 @@ class RunDir:
                 f"run directory {run.path} already exists and is not empty; choose another --out "
                 f"or continue it with `ecd train --resume {run.path}`"
             )
-        output_dir(run.path)  # a file there, or a path under a file: refused before anything
+        output_dir(run.path, create=True)  # a file there, or under a file: refused first
         record = {"config": config.to_dict(), "tasks": list(tasks), **provenance()}
         run.config_path.write_text(dumps(record))
         return run
