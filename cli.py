@@ -297,8 +297,12 @@ def train(
             out = Path("runs") / f"{config.method}-s{config.seed}-{time.strftime('%Y%m%d-%H%M%S')}"
         refs = reference_aucs(reference, tasks, config.steps_per_task)
         run = RunDir.create(out, config, tasks)
+        try:
+            trainer = Trainer(config, run, progress=view, reference_aucs=refs)
+        except BaseException:
+            run.discard_unstarted()
+            raise
         console.print(f"run directory: {run.path}")
-        trainer = Trainer(config, run, progress=view, reference_aucs=refs)
     with view.bar:
         summary = trainer.run()
     _print_summary(summary)
@@ -1280,6 +1284,8 @@ def robot_check(
     from ecd_robot.robot.check import ik_round_trip, model_summary, tracking_run
     from ecd_robot.robot.kinematics import cross_check
 
+    if samples < 1 or ik_targets < 1:
+        raise ConfigError("--samples and --ik-targets must be at least 1")
     if json_out is not None:
         output_file(json_out, "--json")
     summary = model_summary()

@@ -30,3 +30,13 @@ class RunDirectoryError(EcdError):
 
 class NonFiniteLossError(EcdError):
     """A loss became NaN or inf during training; the run was checkpointed before stopping."""
+
+
+def one_line(exc: BaseException, limit: int = 200) -> str:
+    """A library's error message as one line: whitespace collapsed, the middle of an overlong
+    one cut (torch's weights-only refusal runs over several lines of advice)."""
+    text = " ".join(str(exc).split()) or type(exc).__name__
+    marker = "WeightsUnpickler error:"
+    if marker in text:  # the part that says what is wrong; the rest is torch's boilerplate
+        text = "weights-only unpickler: " + text.split(marker, 1)[1].split(" Check the ")[0].strip()
+    return text if len(text) <= limit else text[: limit - 1] + "…"

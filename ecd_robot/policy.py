@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ecd_robot.errors import CheckpointError, ConfigError, UnknownNameError
+from ecd_robot.errors import CheckpointError, ConfigError, UnknownNameError, one_line
 from ecd_robot.rl.networks import MultiHeadActor, NetworkSpec
 
 FORMAT = "ecd-policy"
@@ -174,7 +174,7 @@ def load_policy(path: Path) -> Policy:
         blob = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # torch raises many types for truncated/corrupt files
         raise CheckpointError(
-            f"policy checkpoint {path} is corrupt or not a checkpoint: {exc}"
+            f"policy checkpoint {path} is corrupt or not a checkpoint: {one_line(exc)}"
         ) from exc
     if not isinstance(blob, dict) or blob.get("format") != FORMAT:
         raise CheckpointError(f"{path} is not an ecd policy checkpoint")

@@ -153,3 +153,27 @@ def test_an_implausible_calibration_is_refused_before_any_episode(places, name, 
 def test_a_directory_given_as_the_calibration_is_refused(places):
     args = ["deploy", "--sim", "--task", "push-v3", "--policy", "scripted", "--no-record"]
     _refused([*args, "--calibration", str(places["dir"])], places["root"], "is a directory")
+
+
+# Class 7, smaller cases.
+@pytest.mark.skipif(__import__("torch").cuda.is_available(), reason="needs a machine without CUDA")
+def test_train_on_a_missing_cuda_device_leaves_no_run_directory(places):
+    out = places["root"] / "run"
+    args = ["train", "--sequence", "push-v3", "--device", "cuda", "--out", str(out)]
+    _refused(args, places["root"], "CUDA")
+    assert not out.exists()  # so the same --out works once the device is there
+
+
+def test_robot_check_refuses_a_negative_sample_count(places):
+    _refused(["robot", "check", "--samples", "-1"], places["root"], "--samples")
+
+
+def test_a_malformed_robot_address_is_named_in_one_line(places):
+    jog = ["robot", "jog", "--x", "0", "--y", "0", "--z", "0", "--relative"]
+    _refused([*jog, "--host", "not..a..host"], places["root"], "not an IP address or host name")
+
+
+def test_a_file_that_is_not_a_checkpoint_is_refused_in_one_line(places):
+    fake = places["root"] / "policy.pt"
+    fake.write_text("not a checkpoint")
+    _refused(["eval", str(fake)], places["root"], "corrupt or not a checkpoint")

@@ -17,7 +17,7 @@ import torch
 
 from ecd_robot.continual.methods import ContinualMethod
 from ecd_robot.continual.run_dir import CHECKPOINT_FILES
-from ecd_robot.errors import CheckpointError
+from ecd_robot.errors import CheckpointError, one_line
 from ecd_robot.rl.replay import ReplayBuffer
 from ecd_robot.rl.sac import SAC
 
@@ -53,7 +53,7 @@ def load_training_state(
             torch.cuda.set_rng_state(blob["cuda_rng"].cpu(), sac.device)
     except Exception as exc:  # corrupt zip, wrong keys or shapes: all mean a bad checkpoint
         raise CheckpointError(
-            f"checkpoint file {directory / 'state.pt'} is corrupt: {exc}"
+            f"checkpoint file {directory / 'state.pt'} is corrupt: {one_line(exc)}"
         ) from exc
     buffer.load(directory / "buffer.npz")
     try:

@@ -45,6 +45,7 @@ def exclusive_lock(lock_file: Path, busy_message: str) -> Iterator[None]:
 class RunDir:
     def __init__(self, path: Path) -> None:
         self.path = Path(path)
+        self.made_here = False  # `create` made the directory itself (so may remove it again)
 
     config_path = property(lambda self: self.path / "config.json")
     metrics_path = property(lambda self: self.path / "metrics.jsonl")
@@ -97,6 +98,7 @@ class RunDir:
     def create(path: Path, config: TrainConfig, tasks: tuple[str, ...]) -> RunDir:
         """Make a new run directory; an existing non-empty one is never overwritten."""
         run = RunDir(path)
+        run.made_here = not run.path.exists()
         if run.path.is_dir() and any(run.path.iterdir()):
             raise RunDirectoryError(
                 f"run directory {run.path} already exists and is not empty; choose another --out "
@@ -106,6 +108,18 @@ class RunDir:
         record = {"config": config.to_dict(), "tasks": list(tasks), **provenance()}
         run.config_path.write_text(dumps(record))
         return run
+
+    def discard_unstarted(self) -> None:
+        """Undo `create` for a run that failed before it started (a device torch does not have,
+        a network too large for memory): a refused run leaves nothing behind, so the same
+        --out works once the cause is fixed."""
+        self.config_path.unlink(missing_ok=True)
+        if (
+            getattr(self, "made_here", False)
+            and self.path.is_dir()
+            and not any(self.path.iterdir())
+        ):
+            self.path.rmdir()
 
     @staticmethod
     def open(path: Path) -> RunDir:

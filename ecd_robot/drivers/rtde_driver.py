@@ -102,6 +102,8 @@ def probe_rtde(host: str, port: int = RTDE_PORT, timeout: float = 2.0) -> None:
         ) from exc
     except OSError as exc:
         raise DriverError(f"cannot reach the robot at {where} ({exc}); {CHECK_NETWORK}") from exc
+    except ValueError as exc:  # a name the resolver cannot even encode ("not..a..host")
+        raise DriverError(f"{host!r} is not an IP address or host name ({exc})") from exc
 
 
 class RtdePoseReader:
