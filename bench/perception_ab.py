@@ -1,0 +1,108 @@
+"""Interleaved timing of the detector with and without the small-marker upscaling, on the same
+frames in one process: what the upscaling costs, as a ratio that holds on a machine whose speed
+drifts (issue 22; bench/perception.py times one setting per run).
+
+For every task, 40 scenes at the home pose; each frame is detected and folded into a fresh
+observation builder (with the camera: the hammer's fit included) with UPSCALE=2 and UPSCALE=1
+in turn, `--rounds` times. Prints one JSON line per task: median and p99 per setting, the
+median of the per-frame ratios, and the 10 ms bound.
+
+Usage: python bench/perception_ab.py [--scenes 40] [--rounds 3] [--busy 1]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import multiprocessing
+import os
+import time
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import mujoco
+import numpy as np
+
+from ecd_robot.perception import aruco
+from ecd_robot.perception.aruco import MarkerDetector
+from ecd_robot.perception.camera import SimCamera, sim_camera_truth
+from ecd_robot.perception.observation import ObservationBuilder
+from ecd_robot.sim.scenes import (
+    IMAGE_HEIGHT,
+    IMAGE_WIDTH,
+    TASKS,
+    build_scene,
+    place,
+    sample_task_state,
+    task_scene,
+)
+
+FRAME_BOUND_MS = 10.0
+
+
+def spin() -> None:
+    while True:
+        pass
+
+
+def frame_ms(detector, builder_scene, image, camera, upscale: int) -> float:
+    aruco.UPSCALE = upscale
+    started = time.perf_counter()
+    builder = ObservationBuilder(builder_scene)
+    builder.update(detector.detect(image, camera), 0.0, camera)
+    return 1000 * (time.perf_counter() - started)
+
+
+def measure(task: str, scenes: int, rounds: int, busy: int) -> dict:
+    scene, model = task_scene(task), build_scene(task)
+    data = mujoco.MjData(model)
+    renderer = SimCamera(model, "scene_camera", IMAGE_WIDTH, IMAGE_HEIGHT)
+    frames = []
+    for seed in range(scenes):
+        mujoco.mj_resetDataKeyframe(model, data, model.key("home").id)
+        place(model, data, scene, sample_task_state(scene, np.random.default_rng(seed)))
+        frames.append(renderer.render(data))
+    renderer.close()
+    camera = sim_camera_truth(model, data, "scene_camera", IMAGE_WIDTH, IMAGE_HEIGHT)
+    detector = MarkerDetector(scene.marker_sides(), scene.marker_normals())
+    times = {2: [], 1: []}
+    ratios = []
+    for _ in range(rounds):
+        for image in frames:
+            upscaled = frame_ms(detector, scene, image, camera, 2)
+            native = frame_ms(detector, scene, image, camera, 1)
+            times[2].append(upscaled)
+            times[1].append(native)
+            ratios.append(upscaled / native)
+    aruco.UPSCALE = 2
+
+    def summary(values: list[float]) -> dict[str, float]:
+        return {"median": round(float(np.median(values)), 2),
+                "p99": round(float(np.percentile(values, 99)), 2)}  # fmt: skip
+
+    return {
+        "bench": "perception_ab", "task": task, "scenes": scenes, "rounds": rounds,
+        "busy_cores": busy, "upscaled_ms": summary(times[2]), "native_ms": summary(times[1]),
+        "ratio_median": round(float(np.median(ratios)), 3), "frame_bound_ms": FRAME_BOUND_MS,
+    }  # fmt: skip
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--scenes", type=int, default=40)
+    parser.add_argument("--rounds", type=int, default=3)
+    parser.add_argument("--busy", type=int, default=0, help="other cores to keep busy")
+    args = parser.parse_args()
+    spinners = [multiprocessing.Process(target=spin, daemon=True) for _ in range(args.busy)]
+    for process in spinners:
+        process.start()
+    try:
+        for task in sorted(TASKS):
+            print(json.dumps(measure(task, args.scenes, args.rounds, args.busy)), flush=True)
+    finally:
+        for process in spinners:
+            process.terminate()
+
+
+if __name__ == "__main__":
+    main()
