@@ -15,10 +15,12 @@ whether its p99 keeps it.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import multiprocessing
 import os
 import time
+from collections.abc import Iterator
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
@@ -49,6 +51,36 @@ def spin() -> None:
         pass
 
 
+@contextlib.contextmanager
+def busy_cores(count: int) -> Iterator[None]:
+    """`count` spinning processes for the duration: other cores kept busy."""
+    spinners = [multiprocessing.Process(target=spin, daemon=True) for _ in range(count)]
+    for process in spinners:
+        process.start()
+    try:
+        yield
+    finally:
+        for process in spinners:
+            process.terminate()
+
+
+def render_scenes(task: str, scenes: int):
+    """The task's scene, its camera's true model, and `scenes` random scenes at the home pose:
+    (image, object position, goal) each, seeds 0..scenes-1."""
+    scene, model = task_scene(task), build_scene(task)
+    data = mujoco.MjData(model)
+    camera = SimCamera(model, "scene_camera", IMAGE_WIDTH, IMAGE_HEIGHT)
+    frames = []
+    for seed in range(scenes):
+        mujoco.mj_resetDataKeyframe(model, data, model.key("home").id)
+        state = sample_task_state(scene, np.random.default_rng(seed))
+        place(model, data, scene, state)
+        frames.append((camera.render(data), object_position_mw(model, data, scene), state.goal))
+    camera.close()
+    truth = sim_camera_truth(model, data, "scene_camera", IMAGE_WIDTH, IMAGE_HEIGHT)
+    return scene, truth, frames
+
+
 def millimetres(errors: list[float]) -> dict[str, float]:
     values = 1000 * np.asarray(errors)
     return {
@@ -59,18 +91,8 @@ def millimetres(errors: list[float]) -> dict[str, float]:
 
 
 def measure(task: str, scenes: int, busy: int = 0) -> list[dict]:
-    scene, model = task_scene(task), build_scene(task)
-    data = mujoco.MjData(model)
-    camera = SimCamera(model, "scene_camera", IMAGE_WIDTH, IMAGE_HEIGHT)
+    scene, truth, frames = render_scenes(task, scenes)
     detector = MarkerDetector(scene.marker_sides(), scene.marker_normals())
-    frames = []
-    for seed in range(scenes):
-        mujoco.mj_resetDataKeyframe(model, data, model.key("home").id)
-        state = sample_task_state(scene, np.random.default_rng(seed))
-        place(model, data, scene, state)
-        frames.append((camera.render(data), object_position_mw(model, data, scene), state.goal))
-    camera.close()
-    truth = sim_camera_truth(model, data, "scene_camera", IMAGE_WIDTH, IMAGE_HEIGHT)
     rows = []
     for name, cam in (("ground_truth", truth), ("calibrated", calibrated_camera(task))):
         obj_err, goal_err, times, complete = [], [], [], 0
@@ -109,16 +131,10 @@ def main() -> None:
     parser.add_argument("--scenes", type=int, default=40)
     parser.add_argument("--busy", type=int, default=0, help="other cores to keep busy")
     args = parser.parse_args()
-    spinners = [multiprocessing.Process(target=spin, daemon=True) for _ in range(args.busy)]
-    for process in spinners:
-        process.start()
-    try:
+    with busy_cores(args.busy):
         for task in sorted(TASKS):
             for row in measure(task, args.scenes, args.busy):
                 print(json.dumps(row), flush=True)
-    finally:
-        for process in spinners:
-            process.terminate()
 
 
 if __name__ == "__main__":

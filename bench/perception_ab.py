@@ -14,35 +14,21 @@ from __future__ import annotations
 
 import argparse
 import json
-import multiprocessing
 import os
 import time
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-import mujoco
 import numpy as np
+
+# bench/ is on the path when this runs as `python bench/perception_ab.py`: the sibling bench's
+# load and scenes, so both time the same frames under the same load.
+from perception import FRAME_BOUND_MS, busy_cores, render_scenes
 
 from ecd_robot.perception import aruco
 from ecd_robot.perception.aruco import MarkerDetector
-from ecd_robot.perception.camera import SimCamera, sim_camera_truth
 from ecd_robot.perception.observation import ObservationBuilder
-from ecd_robot.sim.scenes import (
-    IMAGE_HEIGHT,
-    IMAGE_WIDTH,
-    TASKS,
-    build_scene,
-    place,
-    sample_task_state,
-    task_scene,
-)
-
-FRAME_BOUND_MS = 10.0
-
-
-def spin() -> None:
-    while True:
-        pass
+from ecd_robot.sim.scenes import TASKS
 
 
 def frame_ms(detector, builder_scene, image, camera, upscale: int) -> float:
@@ -54,27 +40,22 @@ def frame_ms(detector, builder_scene, image, camera, upscale: int) -> float:
 
 
 def measure(task: str, scenes: int, rounds: int, busy: int) -> dict:
-    scene, model = task_scene(task), build_scene(task)
-    data = mujoco.MjData(model)
-    renderer = SimCamera(model, "scene_camera", IMAGE_WIDTH, IMAGE_HEIGHT)
-    frames = []
-    for seed in range(scenes):
-        mujoco.mj_resetDataKeyframe(model, data, model.key("home").id)
-        place(model, data, scene, sample_task_state(scene, np.random.default_rng(seed)))
-        frames.append(renderer.render(data))
-    renderer.close()
-    camera = sim_camera_truth(model, data, "scene_camera", IMAGE_WIDTH, IMAGE_HEIGHT)
+    scene, camera, scenes_rendered = render_scenes(task, scenes)
+    frames = [image for image, _, _ in scenes_rendered]
     detector = MarkerDetector(scene.marker_sides(), scene.marker_normals())
-    times = {2: [], 1: []}
+    shipped = aruco.UPSCALE
+    times = {shipped: [], 1: []}
     ratios = []
-    for _ in range(rounds):
-        for image in frames:
-            upscaled = frame_ms(detector, scene, image, camera, 2)
-            native = frame_ms(detector, scene, image, camera, 1)
-            times[2].append(upscaled)
-            times[1].append(native)
-            ratios.append(upscaled / native)
-    aruco.UPSCALE = 2
+    try:
+        for _ in range(rounds):
+            for image in frames:
+                upscaled = frame_ms(detector, scene, image, camera, shipped)
+                native = frame_ms(detector, scene, image, camera, 1)
+                times[shipped].append(upscaled)
+                times[1].append(native)
+                ratios.append(upscaled / native)
+    finally:
+        aruco.UPSCALE = shipped
 
     def summary(values: list[float]) -> dict[str, float]:
         return {"median": round(float(np.median(values)), 2),
@@ -82,7 +63,7 @@ def measure(task: str, scenes: int, rounds: int, busy: int) -> dict:
 
     return {
         "bench": "perception_ab", "task": task, "scenes": scenes, "rounds": rounds,
-        "busy_cores": busy, "upscaled_ms": summary(times[2]), "native_ms": summary(times[1]),
+        "busy_cores": busy, "upscaled_ms": summary(times[shipped]), "native_ms": summary(times[1]),
         "ratio_median": round(float(np.median(ratios)), 3), "frame_bound_ms": FRAME_BOUND_MS,
     }  # fmt: skip
 
@@ -93,15 +74,9 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=3)
     parser.add_argument("--busy", type=int, default=0, help="other cores to keep busy")
     args = parser.parse_args()
-    spinners = [multiprocessing.Process(target=spin, daemon=True) for _ in range(args.busy)]
-    for process in spinners:
-        process.start()
-    try:
+    with busy_cores(args.busy):
         for task in sorted(TASKS):
             print(json.dumps(measure(task, args.scenes, args.rounds, args.busy)), flush=True)
-    finally:
-        for process in spinners:
-            process.terminate()
 
 
 if __name__ == "__main__":

@@ -20,7 +20,6 @@ import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-import mujoco
 import numpy as np
 
 from ecd_robot.deploy import SimDeployment, calibrated_camera, checkpoint_policy, scripted_policy
@@ -29,24 +28,15 @@ from ecd_robot.sim.frames import base_to_mw
 
 
 class ForceProbe(MujocoUR5eDriver):
-    """The simulated driver, also keeping the largest net contact force on the gripper (the
-    quantity its 150 N protective stop tests) since `peak` was last reset."""
+    """The simulated driver, also keeping the largest net contact force on the gripper (what
+    its 150 N protective stop tests) since `peak` was last reset."""
 
     peak = 0.0
 
-    def _check_collision(self) -> None:
-        force, net = np.zeros(6), np.zeros(3)
-        for i in range(self.data.ncon):
-            contact = self.data.contact[i]
-            body1 = self.model.geom_bodyid[contact.geom1]
-            body2 = self.model.geom_bodyid[contact.geom2]
-            if not {body1, body2} & self._robot_bodies or contact.dist > 0:
-                continue
-            mujoco.mj_contactForce(self.model, self.data, i, force)
-            on_geom2 = contact.frame.reshape(3, 3).T @ force[:3]
-            net += on_geom2 if body2 in self._robot_bodies else -on_geom2
-        self.peak = max(self.peak, float(np.linalg.norm(net)))
-        super()._check_collision()
+    def contact_load(self) -> tuple[np.ndarray, str, str | None]:
+        load = super().contact_load()
+        self.peak = max(self.peak, float(np.linalg.norm(load[0])))
+        return load
 
 
 def rounded(values, digits: int = 4) -> list[float]:

@@ -21,7 +21,7 @@ RELEASED = ROOT / "policies" / "push-hammer-ecd"
 
 
 def _tree(path: Path) -> set[Path]:
-    return {p for p in path.rglob("*")}
+    return set(path.rglob("*"))
 
 
 def _refused(args: list[str], workdir: Path, *needles: str) -> str:

@@ -255,9 +255,18 @@ class MujocoUR5eDriver:
 
     def _check_collision(self) -> None:
         """An arm link touching anything, or a net external force on the gripper above the
-        limit. Net, like the controller's estimate of the external wrench: a grasp's squeeze is
-        internal and cancels; pressing on the table does not (and spreads over several
-        contacts, none of which alone need exceed the limit)."""
+        limit: the controller's protective stop."""
+        net, where, arm_contact = self.contact_load()
+        if arm_contact is not None:
+            self._trip(f"arm collision (contact {arm_contact})")
+        elif np.linalg.norm(net) > self.max_contact_force:
+            self._trip(f"contact force {np.linalg.norm(net):.0f} N at {where}")
+
+    def contact_load(self) -> tuple[np.ndarray, str, str | None]:
+        """(net external force on the gripper in N, where it first touches, an arm link's
+        contact or None) at this physics step. Net, like the controller's estimate of the
+        external wrench: a grasp's squeeze is internal and cancels; pressing on the table does
+        not (and spreads over several contacts, none of which alone need exceed the limit)."""
         force, net, where = np.zeros(6), np.zeros(3), ""
         for i in range(self.data.ncon):
             contact = self.data.contact[i]
@@ -266,15 +275,13 @@ class MujocoUR5eDriver:
             if not {body1, body2} & self._robot_bodies or contact.dist > 0:
                 continue
             if {body1, body2} & self._arm_bodies:
-                self._trip(f"arm collision (contact {self._contact_names(contact)})")
-                return
+                return net, where, self._contact_names(contact)
             mujoco.mj_contactForce(self.model, self.data, i, force)
             # mj_contactForce is in the contact frame (rows of `frame`), acting on geom2.
             on_geom2 = contact.frame.reshape(3, 3).T @ force[:3]
             net += on_geom2 if body2 in self._robot_bodies else -on_geom2
             where = where or self._contact_names(contact)
-        if np.linalg.norm(net) > self.max_contact_force:
-            self._trip(f"contact force {np.linalg.norm(net):.0f} N at {where}")
+        return net, where, None
 
     def _check_deviation(self) -> None:
         """The arm far from where its servo wants it (blocked, overloaded): protective stop."""
