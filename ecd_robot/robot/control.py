@@ -74,9 +74,8 @@ class ControlConfig:
     tcp_speed: float = 0.2
     policy_hz: float = 10.0  # how often move_to issues a goal, like a policy would
     max_tcp_disagreement: float = 0.005  # m, measured TCP vs model FK at start
-    # While the gripper closes, a goal that rises is held back whole (see `ControlStack.set_goal`);
-    # for at most
-    # `max_grasp_hold` s per close, in case a gripper never reports that it is done.
+    # While the gripper closes, a goal that rises is held back whole (`ControlStack.set_goal`),
+    # for at most `max_grasp_hold` s per close, in case a gripper never reports that it is done.
     hold_lift_while_closing: bool = True
     max_grasp_hold: float = 3.0
 
