@@ -21,7 +21,6 @@ from ecd_robot.errors import ConfigError, EcdError
 from ecd_robot.perception.aruco import MarkerDetector
 from ecd_robot.perception.camera import CameraModel, SimCamera, sim_camera_truth
 from ecd_robot.perception.observation import ObservationBuilder
-from ecd_robot.perception.tracking import MarkerTracker
 from ecd_robot.policy import METAWORLD_ACTION_SCALE_M
 from ecd_robot.recording.topics import CALIBRATION_METADATA, EPISODE_METADATA
 from ecd_robot.recording.writer import EpisodeRecorder
@@ -123,9 +122,7 @@ class SimDeployment:
         self.model = build_scene(self.task)
         self.driver = self._new_driver()
         self.camera = SimCamera(self.model, "scene_camera", IMAGE_WIDTH, IMAGE_HEIGHT)
-        self.detector = MarkerTracker(
-            MarkerDetector(self.scene.marker_sides(), self.scene.marker_normals())
-        )
+        self.detector = MarkerDetector(self.scene.marker_sides(), self.scene.marker_normals())
 
     def _new_driver(self) -> MujocoUR5eDriver:
         return MujocoUR5eDriver(
@@ -234,7 +231,7 @@ def closed_loop(
     stack: ControlStack,
     grab_frame: Callable[[], np.ndarray],
     camera: CameraModel,
-    detector: MarkerTracker,
+    detector: MarkerDetector,
     builder: ObservationBuilder,
     policy: Policy,
     max_steps: int,
@@ -254,7 +251,6 @@ def closed_loop(
     adapter = ActionAdapter(scale_m=getattr(policy, "action_scale_m", METAWORLD_ACTION_SCALE_M))
     cycles = round(1.0 / (policy_hz * driver.settings.period))
     timings, seen, ended_by, steps, success = [], [], "steps", 0, False
-    detector.reset()  # a new scene: nothing tracked from the last episode
     events_recorded = 0
     for _ in range(max_steps):
         steps += 1
@@ -455,7 +451,7 @@ class HardwareDeployment:
         from ecd_robot.robot.safety import SafetyConfig
 
         scene = task_scene(self.task)
-        detector = MarkerTracker(MarkerDetector(scene.marker_sides(), scene.marker_normals()))
+        detector = MarkerDetector(scene.marker_sides(), scene.marker_normals())
         recorder = None
         if self.record_path is not None:
             info = {

@@ -19,7 +19,7 @@ from ecd_robot.perception.camera import CameraModel
 from ecd_robot.sim.markers import dictionary
 
 # Markers whose shortest side in the image is under SMALL_MARKER_PX are refined in a crop
-# resized UPSCALE times (see `MarkerDetector.refine`).
+# resized UPSCALE times (see `MarkerDetector._refined_corners`).
 SMALL_MARKER_PX = 30.0
 UPSCALE = 2
 
@@ -73,43 +73,17 @@ class MarkerDetector:
         cv2.setNumThreads(1)
 
     def detect(self, rgb: np.ndarray, camera: CameraModel) -> dict[int, MarkerPose]:
-        """Every known marker in the frame, found anew (no memory of earlier frames)."""
         gray = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
-        refined: dict[int, np.ndarray] = {}
-        for marker_id, quad in self.coarse_quads(gray).items():
-            fine = self.refine(gray, quad, marker_id)
-            if fine is not None:
-                refined[marker_id] = fine
-        return self.poses(refined, camera)
-
-    def poses(self, quads: dict[int, np.ndarray], camera: CameraModel) -> dict[int, MarkerPose]:
-        """Each refined quad's pose in `base` (a quad with no pose is left out)."""
         found: dict[int, MarkerPose] = {}
-        for marker_id, quad in quads.items():
+        for marker_id, quad in self._refined_corners(gray).items():
             pose = self._pose(quad, self.sides[marker_id], camera, self.normals.get(marker_id))
             if pose is not None:
                 found[marker_id] = MarkerPose(marker_id, *pose, corners=quad)
         return found
 
-    def coarse_quads(
-        self, gray: np.ndarray, box: tuple[int, int, int, int] | None = None
-    ) -> dict[int, np.ndarray]:
-        """The coarse pass over the frame, or over the window `box` (x0, y0, x1, y1): the
-        unrefined corners (4x2, frame pixels) of each known marker found."""
-        x0, y0, x1, y1 = (0, 0, gray.shape[1], gray.shape[0]) if box is None else box
-        corners, ids, _ = self.coarse.detectMarkers(np.ascontiguousarray(gray[y0:y1, x0:x1]))
-        if ids is None:
-            return {}
-        offset = np.array([x0, y0], float)
-        return {
-            int(marker_id): quad.reshape(4, 2).astype(np.float64) + offset
-            for quad, marker_id in zip(corners, ids.ravel(), strict=True)
-            if int(marker_id) in self.sides
-        }
-
-    def refine(self, gray: np.ndarray, quad: np.ndarray, marker_id: int, pad: float = 0.6):
-        """AprilTag-refined corners of `marker_id`, looked for in a crop around `quad` (padded by
-        `pad` of its size, then three times that), or None where no crop confirms it.
+    def _refined_corners(self, gray: np.ndarray, pad: float = 0.6) -> dict[int, np.ndarray]:
+        """Coarse detection on the frame, then AprilTag refinement in a crop around each known
+        marker (padded by `pad` of its size); a marker the crops do not confirm is left out.
 
         AprilTag's quad fit often fails on a marker under ~30 px a side (the puck's, far from the
         camera): the coarse pass found both puck markers and the refinement neither, and the
@@ -117,22 +91,31 @@ class MarkerDetector:
         interpolation), and so is any crop that did not confirm its marker at its own size.
         Over 30 scenes at the start pose (push-wall, ground-truth camera) that found 60 of 60
         puck markers instead of 56, with median position error 1.1 mm instead of 1.8."""
-        side_px = float(np.linalg.norm(np.roll(quad, 1, axis=0) - quad, axis=1).min())
-        scales = (UPSCALE,) if side_px < SMALL_MARKER_PX else (1, UPSCALE)
-        # An upscaled crop has four times the pixels to search, so it gets half the margin:
-        # 0.3 of the marker still holds its white quiet zone (1/6 of its side), and over the
-        # perception bench's 4 x 40 scenes it found every marker with the same errors, the
-        # hammer's frame in 8.7 instead of 12.0 ms.
-        attempts = [
-            (scale, margin if scale == 1 else margin / 2)
-            for scale in scales
-            for margin in (pad, 3 * pad)
-        ]
-        for scale, margin in attempts:  # a wider crop where the first did not confirm it
-            fine = self._refine_in_crop(gray, quad, marker_id, margin, scale)
-            if fine is not None:
-                return fine
-        return None
+        corners, ids, _ = self.coarse.detectMarkers(gray)
+        refined: dict[int, np.ndarray] = {}
+        if ids is None:
+            return refined
+        for quad, marker_id in zip(corners, ids.ravel(), strict=True):
+            if int(marker_id) not in self.sides:
+                continue
+            quad = quad.reshape(4, 2)
+            side_px = float(np.linalg.norm(np.roll(quad, 1, axis=0) - quad, axis=1).min())
+            scales = (UPSCALE,) if side_px < SMALL_MARKER_PX else (1, UPSCALE)
+            # An upscaled crop has four times the pixels to search, so it gets half the margin:
+            # 0.3 of the marker still holds its white quiet zone (1/6 of its side), and over the
+            # perception bench's 4 x 40 scenes it found every marker with the same errors, the
+            # hammer's frame in 8.7 instead of 12.0 ms.
+            attempts = [
+                (scale, margin if scale == 1 else margin / 2)
+                for scale in scales
+                for margin in (pad, 3 * pad)
+            ]
+            for scale, margin in attempts:  # a wider crop where the first did not confirm it
+                fine = self._refine_in_crop(gray, quad, int(marker_id), margin, scale)
+                if fine is not None:
+                    refined[int(marker_id)] = fine
+                    break
+        return refined
 
     def _refine_in_crop(
         self, gray: np.ndarray, quad: np.ndarray, marker_id: int, pad: float, scale: int = 1
@@ -142,8 +125,6 @@ class MarkerDetector:
         height, width = gray.shape
         x0, y0 = np.maximum(np.floor(low - margin).astype(int), 0)
         x1, y1 = np.minimum(np.ceil(high + margin).astype(int), (width, height))
-        if x1 - x0 < 8 or y1 - y0 < 8:  # a predicted quad (tracking) that left the frame
-            return None
         crop = np.ascontiguousarray(gray[y0:y1, x0:x1])
         if scale != 1:
             crop = cv2.resize(crop, None, fx=scale, fy=scale, interpolation=cv2.INTER_CUBIC)
