@@ -23,6 +23,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 from ecd_robot.config import SECTIONS, TrainConfig, apply_overrides, load_config_file
 from ecd_robot.errors import ConfigError, EcdError
+from ecd_robot.option_limits import check_options
 from ecd_robot.outputs import output_dir, output_file, write_text_safely
 
 app = typer.Typer(
@@ -53,6 +54,7 @@ def handle_errors(fn: Callable[..., Any]) -> Callable[..., Any]:
         from ecd_robot.continual.trainer import TrainingInterrupted
 
         try:
+            check_options(fn.__name__, kwargs)  # every numeric option, before any work
             return fn(*args, **kwargs)
         except TrainingInterrupted as exc:
             err_console.print(f"[yellow]{exc}[/yellow]", highlight=False, soft_wrap=True)
@@ -287,7 +289,7 @@ def train(
         trainer = Trainer.resume(run, progress=view, reference_aucs=refs)
         if trainer.state.finished:
             console.print(f"{resume} has already finished; its summary:")
-            _print_summary(json.loads(run.summary_path.read_text()))
+            _print_summary(run.read_summary())
             return
         console.print(f"resuming {resume} at step {trainer.state.global_step:,}")
     else:
@@ -754,7 +756,7 @@ def summary(
     if not rows:
         raise ConfigError(f"{run_path} has no evaluations yet (metrics.jsonl is empty)")
     # Memory sizes are the method's to report; the trainer saved them after every task.
-    saved = json.loads(run.summary_path.read_text()) if run.summary_path.is_file() else {}
+    saved = run.read_summary()
     kept = saved.get("buffer_size_per_task") or []
     sizes = {i: n for i, n in enumerate(kept) if n is not None}
     config = record["config"]
@@ -1349,6 +1351,9 @@ def robot_jog(
 ) -> None:
     """Move the TCP to a position through the full stack (safety, IK, ruckig, driver)."""
     import numpy as np
+
+    if live and host is None:
+        raise ConfigError("--live sends commands to the real arm: give its --host")
 
     from ecd_robot.robot.jog import jog
     from ecd_robot.robot.safety import SafetyConfig

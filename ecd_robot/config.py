@@ -177,6 +177,11 @@ class TrainConfig:
             raise ConfigError(f"sac.lr must be in (0, 1), got {self.sac.lr}")
         if not 0 <= self.sac.gamma < 1 or not 0 <= self.sac.polyak < 1:
             raise ConfigError("sac.gamma and sac.polyak must be in [0, 1)")
+        if not self.sac.log_std_min < self.sac.log_std_max:  # the policy clamps into [min, max]
+            raise ConfigError(
+                f"sac.log_std_min ({self.sac.log_std_min}) must be below sac.log_std_max "
+                f"({self.sac.log_std_max})"
+            )
         if self.sac.update_backend not in UPDATE_BACKENDS:
             raise ConfigError(
                 f"sac.update_backend must be one of {', '.join(UPDATE_BACKENDS)}, "

@@ -21,6 +21,7 @@ from ecd_robot.errors import ConfigError, EcdError
 from ecd_robot.perception.aruco import MarkerDetector
 from ecd_robot.perception.camera import CameraModel, SimCamera, sim_camera_truth
 from ecd_robot.perception.observation import ObservationBuilder
+from ecd_robot.perception.plausibility import first_frame_problems
 from ecd_robot.policy import METAWORLD_ACTION_SCALE_M
 from ecd_robot.recording.topics import CALIBRATION_METADATA, EPISODE_METADATA
 from ecd_robot.recording.writer import EpisodeRecorder
@@ -98,7 +99,7 @@ class EpisodeResult:
     success: bool
     steps: int
     final_distance: float  # object to goal at the end (m, ground truth); hammer: nail to go
-    ended_by: str  # "success" | "steps" | "perception" | "safety"
+    ended_by: str  # "success" | "steps" | "perception" | "calibration" | "safety"
     events: list[SafetyEvent] = field(default_factory=list)
     perception_ms: float = 0.0  # median per frame: detection + observation
     observations: list[np.ndarray] = field(default_factory=list)  # what the policy saw
@@ -206,7 +207,7 @@ def move_to_start(stack: ControlStack, scene: TaskScene) -> None:
 
 @dataclass
 class LoopOutcome:
-    ended_by: str  # "success" | "steps" | "perception" | "safety"
+    ended_by: str  # "success" | "steps" | "perception" | "calibration" | "safety"
     steps: int
     succeeded: bool
     perception_ms: float  # median per frame: detection + observation
@@ -263,6 +264,13 @@ def closed_loop(
         # fingers and reads as closing again, just as it goes out of sight.
         builder.follow_grasp(stack.state.tcp_position, stack.state.gripper_closed, now)
         status, missing = builder.status(now)
+        if steps == 1 and (implausible := first_frame_problems(detections, builder.scene)):
+            # Before the first command: a camera model that does not fit today's camera.
+            detail = "; ".join(implausible) + "; recalibrate (ecd calibrate)"
+            stack.safety.note(now, "calibration", "stop", detail)
+            driver.stop()
+            ended_by = "calibration"
+            break
         if status == "stop":
             stack.safety.note(now, "perception", "stop", f"markers {missing} not seen")
             driver.stop()

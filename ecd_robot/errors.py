@@ -1,5 +1,8 @@
 """Errors the user can act on. The CLI prints their message without a traceback and exits 1."""
 
+import zipfile
+import zlib
+
 
 class EcdError(Exception):
     """Base class: the message says what was wrong and what to do about it."""
@@ -40,3 +43,8 @@ def one_line(exc: BaseException, limit: int = 200) -> str:
     if marker in text:  # the part that says what is wrong; the rest is torch's boilerplate
         text = "weights-only unpickler: " + text.split(marker, 1)[1].split(" Check the ")[0].strip()
     return text if len(text) <= limit else text[: limit - 1] + "…"
+
+
+# What numpy and zipfile raise for a damaged .npz (cut short, not a zip, a bad member, a
+# corrupt compressed stream): every reader of saved arrays catches these and names the file.
+NPZ_DAMAGE = (OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile, zlib.error)

@@ -51,9 +51,7 @@ def check_release_target(run: Path, name: str, out_root: Path) -> Path:
     if not NAME.match(name):
         raise ConfigError(f"release name {name!r}: use lower-case letters, digits, '.', '-', '_'")
     record = RunDir.open(run)
-    if not record.summary_path.is_file() or not json.loads(record.summary_path.read_text()).get(
-        "finished"
-    ):
+    if not record.read_summary().get("finished"):
         raise RunDirectoryError(f"{run} has not finished training; release a finished run")
     target = out_root / name
     if target.exists():
@@ -165,7 +163,7 @@ def release(
 
 
 def _summary_figures(run: Path) -> dict[str, Any]:
-    summary = json.loads((run / "summary.json").read_text())
+    summary = RunDir(run).read_summary()
     keep = ("average_performance", "forgetting", "mean_buffer_size_per_task", "evaluations")
     return {k: summary[k] for k in keep if k in summary}
 

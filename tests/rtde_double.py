@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import datetime
 import math
+import socket
+import threading
 from typing import Any
 
 import numpy as np
@@ -464,3 +466,48 @@ class FakeRTDEIO(_Interface):
             raise ValueError(f"standard digital output id must be in [0, 7], got {output_id}")
         self.controller.digital_out[output_id] = bool(signal_level)
         return True
+
+
+class RtdeHandshakePeer:
+    """A TCP peer on 127.0.0.1 that reads RTDE's protocol-version request (5 bytes) and answers
+    it with `reply`: b"\\x00\\x04V\\x01" is a controller accepting version 2, b"\\x00\\x04V\\x00"
+    one refusing it, None a peer that accepts connections and never says a word (a silent
+    controller, or something else on the port). `requests` keeps what each connection sent."""
+
+    def __init__(self, reply: bytes | None, port: int = 0) -> None:
+        self.reply = reply
+        self.requests: list[bytes] = []
+        self._server = socket.socket()
+        self._server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        self._server.bind(("127.0.0.1", port))
+        self._server.listen()
+        self.port = self._server.getsockname()[1]
+        self._links: list[socket.socket] = []
+        self._thread = threading.Thread(target=self._serve, daemon=True)
+        self._thread.start()
+
+    def _serve(self) -> None:
+        while True:
+            try:
+                link, _ = self._server.accept()
+            except OSError:  # closed
+                return
+            self._links.append(link)
+            link.settimeout(2.0)
+            try:
+                self.requests.append(link.recv(5))
+                if self.reply is not None:
+                    link.sendall(self.reply)
+            except OSError:
+                pass
+
+    def close(self) -> None:
+        self._server.close()
+        for link in self._links:
+            link.close()
+
+    def __enter__(self) -> RtdeHandshakePeer:
+        return self
+
+    def __exit__(self, *_: object) -> None:
+        self.close()

@@ -93,7 +93,16 @@ def test_collect_distill_and_calibrate_refuse_an_output_under_a_file(places):
 
 
 def test_deploy_demo_and_robot_check_refuse_their_outputs_before_running(places):
-    deploy = ["deploy", "--sim", "--task", "push-v3", "--policy", "scripted"]
+    deploy = [
+        "deploy",
+        "--sim",
+        "--task",
+        "push-v3",
+        "--policy",
+        "scripted",
+        "--policy",
+        "scripted",
+    ]
     _refused([*deploy, "--json", str(places["dir"])], places["root"], "--json", "is a directory")
     _refused([*deploy, "--record-dir", str(places["file"])], places["root"], "is a file")
     _refused(["demo", "--record-dir", str(places["file"])], places["root"], "is a file")
@@ -116,6 +125,144 @@ def test_a_late_write_failure_keeps_the_results_and_says_where(tmp_path):
     rescued = Path(str(refused.value).rsplit("saved in ", 1)[1])
     assert rescued.read_text() == '{"success": 1.0}\n'
     rescued.unlink()
+
+
+# Class 2, numbers and flags: every numeric option has limits that say why, checked with the
+# flags that contradict each other before any work (`ecd_robot/option_limits.py`).
+def _numeric_options() -> list[tuple[str, str]]:
+    """(command function, parameter) for every int or float option of every command."""
+    import typing
+
+    import typer
+
+    def walk(group) -> list[tuple[str, str]]:
+        found = []
+        for command in group.commands.values():
+            if hasattr(command, "commands"):
+                found += walk(command)
+                continue
+            hints = typing.get_type_hints(command.callback)
+            for name, hint in hints.items():
+                kinds = set(typing.get_args(hint)) | {hint}
+                if kinds & {int, float}:
+                    found.append((command.callback.__name__, name))
+        return found
+
+    return walk(typer.main.get_command(app))
+
+
+def test_every_numeric_option_has_limits():
+    from ecd_robot.option_limits import NO_LIMITS, limit_for
+
+    options = _numeric_options()
+    assert len(options) > 20  # the walk found the commands' options
+    unbounded = [
+        f"{cmd} --{name}"
+        for cmd, name in options
+        if cmd not in NO_LIMITS and limit_for(cmd, name) is None
+    ]
+    assert not unbounded, unbounded
+
+
+JOG = ["robot", "jog", "--y", "0.3", "--z", "0.3"]
+SIM_DEPLOY = ["deploy", "--sim", "--task", "push-v3", "--policy", "scripted"]
+
+
+@pytest.mark.parametrize(
+    "args, needles",
+    [
+        ([*JOG, "--x", "nan"], ["--x", "finite"]),  # was a traceback after connecting
+        ([*JOG, "--x", "0.1", "--timeout", "-1"], ["--timeout", "> 0"]),
+        (["eval", "--policy", "scripted", "--seed", "-1"], ["--seed", "unsigned"]),
+        (["eval", str(RELEASED), "--workers", "100000"], ["--workers", "free memory"]),
+        (["collect", "--task", "push-v3", "--episodes", "1000000000"], ["--episodes", "kB"]),
+        (["distill", "x.npz", "--out", "d.npz", "--frechet-weight", "inf"], ["finite"]),
+        (
+            [*SIM_DEPLOY, "--policy-hz", "1000"],
+            ["500 Hz"],
+        ),
+        (["calibrate", "--sim", "--views", "3"], ["--views", "6 views"]),
+        (["view", str(FINISHED_RUN), "--port", "70000"], ["--port", "65,535"]),
+    ],
+)
+def test_out_of_range_numbers_are_refused_before_any_work(places, args, needles):
+    _refused(args, places["root"], *needles)
+
+
+def test_a_huge_marker_resolution_is_refused_before_its_directory_is_made(places):
+    out = places["root"] / "sheets"
+    _refused(["markers", "--task", "push-v3", "--dpi", "100000", "--out", str(out)],
+             places["root"], "--dpi", "2,400")  # fmt: skip
+    assert not out.exists()
+
+
+@pytest.mark.parametrize(
+    "args, needles",
+    [
+        ([*SIM_DEPLOY, "--ground-truth-calibration",
+          "--calibration", "calibration/scene_camera.yaml"], ["--calibration", "contradict"]),
+        ([*SIM_DEPLOY, "--no-record", "--record-dir", "r"],
+         ["--no-record", "--record-dir"]),
+        ([*SIM_DEPLOY, "--live"], ["--live", "real arm"]),
+        (["deploy", "--hardware", "--task", "push-v3", "--policy", "scripted",
+          "--ground-truth-calibration"],
+         ["no ground truth"]),
+        ([*JOG, "--x", "0.1", "--live", "--dry-run"], ["--live", "--dry-run"]),
+        ([*JOG, "--x", "0.1", "--live"], ["--host"]),
+        (["train", "--sequence", "push-v3", "--log-std-min", "5", "--log-std-max", "-5"],
+         ["log_std_min", "below"]),
+    ],
+)  # fmt: skip
+def test_contradicting_flags_are_refused(places, args, needles):
+    _refused(args, places["root"], *needles)
+
+
+# Class 3, silent peers: the robot's RTDE handshake and the viewer's server (viser binds in a
+# thread, and waited forever for an address this machine does not have).
+def test_the_viewer_refuses_an_address_it_cannot_listen_on(places):
+    _refused(["view", str(FINISHED_RUN), "--host", "192.0.2.1"], places["root"], "192.0.2.1")
+    _refused(["view", str(FINISHED_RUN), "--host", "no.such.host.invalid"], places["root"],
+             "cannot listen on host")  # fmt: skip
+
+
+def test_a_robot_that_accepts_but_never_speaks_rtde_is_named_within_the_bound(places):
+    """The real ur_rtde behind `robot jog --host`: its constructor held the interpreter while it
+    waited for the handshake, so this hung with no output and no Ctrl-C."""
+    from rtde_double import RtdeHandshakePeer
+
+    try:
+        peer = RtdeHandshakePeer(None, port=30004)  # the port ur_rtde always uses
+    except OSError:
+        pytest.skip("127.0.0.1:30004 is in use here")
+    with peer:
+        jog = ["robot", "jog", "--x", "0", "--y", "0", "--z", "0", "--relative"]
+        text = _refused([*jog, "--host", "127.0.0.1"], places["root"], "within 5 s")
+    assert "RTDE 30004 answered" in text and "dashboard 29999 did not" in text
+
+
+def test_a_taken_port_moves_the_viewer_to_the_next_free_one():
+    import socket
+
+    from ecd_robot.viewer.app import free_port
+
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        assert free_port("127.0.0.1", port) > port
+
+
+def test_a_viewer_server_that_never_starts_is_reported_within_its_timeout(monkeypatch):
+    import threading
+
+    from ecd_robot.errors import ConfigError
+    from ecd_robot.viewer import app as viewer_app
+
+    never = threading.Event()
+    monkeypatch.setattr(viewer_app.viser, "ViserServer", lambda **_: never.wait())
+    with pytest.raises(ConfigError, match=r"did not start .* within 0.3 s"):
+        viewer_app.start_server("127.0.0.1", 0, timeout_s=0.3)
+    never.set()
 
 
 # Class 5, calibration sanity: a camera model no deployment can use is refused at load, naming
@@ -146,13 +293,87 @@ def _set(data: dict, key: str, row: int, col: int, value: float) -> None:
 )
 def test_an_implausible_calibration_is_refused_before_any_episode(places, name, change, needle):
     bad = _calibration_with(places["root"], name, change)
-    args = ["deploy", "--sim", "--task", "push-v3", "--policy", "scripted", "--no-record"]
+    args = [
+        "deploy",
+        "--sim",
+        "--task",
+        "push-v3",
+        "--policy",
+        "scripted",
+        "--policy",
+        "scripted",
+        "--no-record",
+    ]
     _refused([*args, "--calibration", str(bad)], places["root"], "implausible", needle)
 
 
 def test_a_directory_given_as_the_calibration_is_refused(places):
-    args = ["deploy", "--sim", "--task", "push-v3", "--policy", "scripted", "--no-record"]
+    args = [
+        "deploy",
+        "--sim",
+        "--task",
+        "push-v3",
+        "--policy",
+        "scripted",
+        "--policy",
+        "scripted",
+        "--no-record",
+    ]
     _refused([*args, "--calibration", str(places["dir"])], places["root"], "is a directory")
+
+
+# Class 6, torn run files: a run's summary.json or metrics.jsonl cut by a kill, a buffer.npz cut
+# short, are refused by name (never read as "unfinished" or "no memory"), and nothing is written.
+@pytest.fixture
+def torn_runs(places) -> dict[str, Path]:
+    import shutil
+
+    runs = {}
+    for name in ("summary", "metrics"):
+        runs[name] = places["root"] / f"torn-{name}"
+        shutil.copytree(FINISHED_RUN, runs[name])
+    (runs["summary"] / "summary.json").write_text('{"average_performance": 0.8')
+    metrics = runs["metrics"] / "metrics.jsonl"
+    metrics.write_bytes(metrics.read_bytes()[:-300])  # the last row cut mid-line
+    return runs
+
+
+def test_a_torn_summary_is_refused_by_name_by_every_reader(places, torn_runs):
+    run = str(torn_runs["summary"])
+    out = places["root"]
+    _refused(["summary", run], out, "summary.json is unreadable or corrupt")  # was a traceback
+    _refused(["report", run, "--out", str(out / "r")], out, "summary.json")  # was "unfinished"
+    _refused(["release", run, "--name", "x", "--out", str(out / "p")], out, "summary.json")
+
+
+def test_a_torn_metrics_file_is_refused_by_name(places, torn_runs):
+    run = str(torn_runs["metrics"])
+    _refused(["summary", run], places["root"], "metrics.jsonl line", "is corrupt")
+    _refused(["plot", run, "--out", str(places["root"] / "c.png")], places["root"], "metrics.jsonl")
+
+
+def test_the_viewer_lists_a_torn_run_as_a_problem_and_serves_the_rest(torn_runs):
+    from ecd_robot.viewer.app import RolloutViewer
+
+    viewer = RolloutViewer([torn_runs["metrics"], FINISHED_RUN], port=0)
+    try:
+        assert viewer.runs == [torn_runs["metrics"], FINISHED_RUN]
+        assert list(viewer.problems) == [str(torn_runs["metrics"])]
+        assert "is corrupt" in viewer.problems[str(torn_runs["metrics"])][0]
+    finally:
+        viewer.close()
+
+
+@pytest.mark.parametrize("damage", ["cut", "not a zip"])
+def test_a_damaged_buffer_is_refused_by_name(places, damage):
+    import numpy as np
+
+    buffer = places["root"] / "buffer.npz"
+    np.savez(buffer, obs=np.zeros((100, 12)), action=np.zeros((100, 4)))
+    data = buffer.read_bytes()
+    buffer.write_bytes(data[: len(data) // 2] if damage == "cut" else b"PK\x03\x04junk")
+    out = places["root"] / "d.npz"
+    _refused(["distill", str(buffer), "--out", str(out)], places["root"], "buffer.npz is corrupt")
 
 
 # Class 7, smaller cases.

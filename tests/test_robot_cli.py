@@ -36,9 +36,13 @@ def test_jog_relative_and_dry_run():
 
 
 def test_jog_rejects_a_nan_target_with_one_line():
-    result = runner.invoke(app, ["robot", "jog", "--x", "nan", "--y", "0.5", "--z", "0.1"])
-    assert result.exit_code == 1
-    assert "invalid_target" in result.output and "Traceback" not in result.output
+    # Before the driver connects; with --dry-run this was a traceback (UnboundLocalError).
+    for extra in ([], ["--dry-run"]):
+        jog = ["robot", "jog", "--x", "nan", "--y", "0.5", "--z", "0.1", *extra]
+        result = runner.invoke(app, jog)
+        assert result.exit_code == 1
+        assert "--x must be a finite number" in result.output
+        assert "Traceback" not in result.output
 
 
 def test_jog_to_an_unreachable_robot_is_a_clear_error():

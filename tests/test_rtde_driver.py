@@ -17,10 +17,11 @@ from rtde_double import (
     SAFETY_MODE_PROTECTIVE_STOP,
     SAFETY_MODE_REDUCED,
     FakeController,
+    RtdeHandshakePeer,
 )
 
 from ecd_robot.drivers.base import DriverError, ProtectiveStopError, RobotDriver, ServoSettings
-from ecd_robot.drivers.rtde_driver import RtdeUR5eDriver
+from ecd_robot.drivers.rtde_driver import RtdeUR5eDriver, answering_ports, probe_rtde
 from ecd_robot.robot.kinematics import HOME_Q, dh_forward, tcp_from_tool0
 
 MODE_CHECKS = {
@@ -143,6 +144,36 @@ def test_probe_unroutable_address_times_out() -> None:
     with pytest.raises(DriverError, match=r"192\.0\.2\.1:30004"):
         d.connect()
     assert time.monotonic() - start < 3.0  # a behaviour check, not a benchmark
+
+
+@pytest.mark.parametrize(
+    "reply, words",
+    [
+        (None, r"did not answer RTDE's protocol request within 0\.3 s"),  # silent
+        (b"\x00\x04V\x00", r"refused RTDE protocol version 2"),
+        (b"HTTP/1.1 400 Bad Request\r\n", r"answered, but not in RTDE"),
+    ],
+)
+def test_the_probe_bounds_and_names_a_peer_that_does_not_speak_rtde(reply, words) -> None:
+    with RtdeHandshakePeer(reply) as peer:
+        start = time.monotonic()
+        with pytest.raises(DriverError, match=words):
+            probe_rtde("127.0.0.1", peer.port, timeout=1.0, handshake_timeout=0.3)
+        assert time.monotonic() - start < 3.0  # a behaviour check, not a benchmark
+        assert peer.requests == [b"\x00\x05V\x00\x02"]  # RTDE's 'V' package, version 2
+
+
+def test_the_probe_passes_a_controller_that_accepts_the_protocol() -> None:
+    with RtdeHandshakePeer(b"\x00\x04V\x01") as peer:
+        probe_rtde("127.0.0.1", peer.port, timeout=1.0, handshake_timeout=1.0)
+        assert peer.requests == [b"\x00\x05V\x00\x02"]
+
+
+def test_what_answered_names_each_port() -> None:
+    closed = free_port()
+    with RtdeHandshakePeer(None) as peer:
+        words = answering_ports("127.0.0.1", ((peer.port, "dashboard"), (closed, "RTDE")))
+    assert words == f"dashboard {peer.port} answered, RTDE {closed} did not"
 
 
 def test_real_library_errors_are_wrapped() -> None:

@@ -214,6 +214,56 @@ def test_a_nan_action_stops_the_episode_without_moving_the_arm():
     assert [e.rule for e in result.events if e.action == "stop"] == ["invalid_action"]
 
 
+def _turned(camera, degrees: float):
+    """The camera model turned about the camera's x axis: a tripod tipped since calibration."""
+    import dataclasses
+
+    from scipy.spatial.transform import Rotation
+
+    pose = camera.T_base_cam.copy()
+    pose[:3, :3] = pose[:3, :3] @ Rotation.from_euler("x", degrees, degrees=True).as_matrix()
+    return dataclasses.replace(camera, T_base_cam=pose)
+
+
+def test_the_first_frame_accepts_a_fitting_camera_and_names_a_tipped_one():
+    from ecd_robot.perception.plausibility import first_frame_problems
+
+    task = "push-v3"
+    scene, model = task_scene(task), build_scene(task)
+    data = mujoco.MjData(model)
+    mujoco.mj_resetDataKeyframe(model, data, model.key("home").id)
+    place(model, data, scene, sample_task_state(scene, np.random.default_rng(4)))
+    camera = SimCamera(model, "scene_camera", IMAGE_WIDTH, IMAGE_HEIGHT)
+    try:
+        image = camera.render(data)
+    finally:
+        camera.close()
+    truth = sim_camera_truth(model, data, "scene_camera", IMAGE_WIDTH, IMAGE_HEIGHT)
+    detector = detector_for(scene)
+    assert first_frame_problems(detector.detect(image, truth), scene) == []
+    for degrees, word in ((3.0, "above"), (-3.0, "below")):
+        problems = first_frame_problems(detector.detect(image, _turned(truth, degrees)), scene)
+        assert any(f"cm {word} the surface it lies on" in p for p in problems), problems
+
+
+def test_a_tipped_camera_stops_the_episode_before_the_first_command():
+    from ecd_robot.deploy import calibrated_camera
+
+    tipped = _turned(calibrated_camera("push-v3"), 3.0)
+    deployment = SimDeployment(
+        "push-v3", scripted_policy("push-v3"), max_steps=20, calibration=tipped
+    )
+    try:
+        result = deployment.run_episode(seed=0)
+    finally:
+        deployment.close()
+    assert result.ended_by == "calibration" and result.steps == 1 and not result.success
+    stops = [e for e in result.events if e.action == "stop"]
+    assert [e.rule for e in stops] == ["calibration"]
+    assert "goal marker" in stops[0].detail and "recalibrate" in stops[0].detail
+    assert result.observations == []  # the policy never acted
+
+
 def _untrained_policy(path, tasks):
     from ecd_robot.policy import PolicyMeta, identity_normalisation, save_policy
     from ecd_robot.rl.networks import MultiHeadActor, NetworkSpec

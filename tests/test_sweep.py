@@ -157,6 +157,37 @@ def test_unreachable_ray_address_is_a_clear_error():
         check_address("nowhere")
 
 
+def test_a_silent_or_foreign_peer_at_the_ray_address_is_named_within_the_bound():
+    import http.server
+    import threading
+    import time
+
+    with socket.socket() as silent:  # accepts (the backlog does), never answers
+        silent.bind(("127.0.0.1", 0))
+        silent.listen()
+        start = time.monotonic()
+        with pytest.raises(ConfigError, match=r"did not answer as a Ray \(gRPC\) server within"):
+            check_address(f"127.0.0.1:{silent.getsockname()[1]}", timeout_s=0.5)
+        assert time.monotonic() - start < 3.0  # a behaviour check, not a benchmark
+    web = http.server.HTTPServer(("127.0.0.1", 0), http.server.BaseHTTPRequestHandler)
+    threading.Thread(target=web.serve_forever, daemon=True).start()
+    try:
+        with pytest.raises(ConfigError, match=r"answered, but not as a Ray \(gRPC\) server"):
+            check_address(f"127.0.0.1:{web.server_address[1]}", timeout_s=2.0)
+    finally:
+        web.shutdown()
+
+
+def test_a_running_ray_head_passes_the_address_check():
+    import ray
+
+    ray.init(num_cpus=1, include_dashboard=False, log_to_driver=False)
+    try:
+        check_address(ray.get_runtime_context().gcs_address, timeout_s=5.0)
+    finally:
+        ray.shutdown()
+
+
 def test_cli_refuses_a_dead_address_and_writes_nothing(tmp_path):
     out = tmp_path / "sweep"
     result = CliRunner().invoke(

@@ -17,7 +17,7 @@ import torch
 
 from ecd_robot.continual.methods import ContinualMethod
 from ecd_robot.continual.run_dir import CHECKPOINT_FILES
-from ecd_robot.errors import CheckpointError, one_line
+from ecd_robot.errors import NPZ_DAMAGE, CheckpointError, one_line
 from ecd_robot.rl.replay import ReplayBuffer
 from ecd_robot.rl.sac import SAC
 
@@ -59,7 +59,7 @@ def load_training_state(
     try:
         with np.load(directory / "method.npz", allow_pickle=False) as data:
             method.load_state_arrays({k: data[k] for k in data.files})
-    except (OSError, KeyError, ValueError) as exc:
+    except NPZ_DAMAGE as exc:
         raise CheckpointError(
             f"checkpoint file {directory / 'method.npz'} is corrupt: {exc}"
         ) from exc

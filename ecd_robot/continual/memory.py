@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ecd_robot.errors import CheckpointError
+from ecd_robot.errors import NPZ_DAMAGE, CheckpointError
 from ecd_robot.rl.replay import Batch
 
 ARRAYS = ("obs", "action", "next_obs", "reward", "done", "mu_old", "log_std_old")
@@ -66,7 +66,7 @@ class TaskMemory:
         try:
             with np.load(path, allow_pickle=False) as data:
                 memory = TaskMemory.from_arrays({k: data[k] for k in data.files})
-        except (OSError, KeyError, ValueError) as exc:
+        except NPZ_DAMAGE as exc:
             raise CheckpointError(f"memory file {path} is missing or corrupt: {exc}") from exc
         if tasks is not None and (
             memory.task_index >= len(tasks) or tasks[memory.task_index] != memory.task_name

@@ -131,8 +131,25 @@ class RunDir:
     def read_record(self) -> dict[str, Any]:
         try:
             return json.loads(self.config_path.read_text())
-        except (OSError, json.JSONDecodeError) as exc:
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
             raise CheckpointError(f"{self.config_path} is unreadable or corrupt: {exc}") from exc
+
+    def read_summary(self) -> dict[str, Any]:
+        """summary.json ({} before the first evaluation); a torn or corrupt one is refused by
+        name, never read as "unfinished" or "no memory" (it is rewritten after every
+        evaluation, so a kill mid-write can cut it; metrics.jsonl still holds every row)."""
+        if not self.summary_path.exists():
+            return {}
+        try:
+            summary = json.loads(self.summary_path.read_text())
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise CheckpointError(
+                f"{self.summary_path} is unreadable or corrupt ({exc}); the run's metrics.jsonl "
+                "still holds every evaluation"
+            ) from exc
+        if not isinstance(summary, dict):
+            raise CheckpointError(f"{self.summary_path} is not a run summary (not a mapping)")
+        return summary
 
     def read_config(self) -> TrainConfig:
         return TrainConfig.from_dict(self.read_record()["config"])
@@ -146,14 +163,21 @@ class RunDir:
     def read_metrics(self) -> list[dict[str, Any]]:
         if not self.metrics_path.is_file():
             return []
+        try:
+            text = self.metrics_path.read_text()
+        except (OSError, UnicodeDecodeError) as exc:
+            raise CheckpointError(f"{self.metrics_path} is unreadable or corrupt: {exc}") from exc
         rows = []
-        for n, line in enumerate(self.metrics_path.read_text().splitlines(), start=1):
+        for n, line in enumerate(text.splitlines(), start=1):
             if not line.strip():
                 continue
             try:
-                rows.append(json.loads(line))
+                row = json.loads(line)
             except json.JSONDecodeError as exc:
                 raise CheckpointError(f"{self.metrics_path} line {n} is corrupt: {exc}") from exc
+            if not isinstance(row, dict) or "step" not in row:
+                raise CheckpointError(f"{self.metrics_path} line {n} is not an evaluation row")
+            rows.append(row)
         return rows
 
     def truncate_metrics(self, max_step: int) -> None:

@@ -29,7 +29,7 @@ from ecd_robot.distill.kernels import (
     sqrtm_psd,
     stack_features,
 )
-from ecd_robot.errors import CheckpointError, ConfigError
+from ecd_robot.errors import NPZ_DAMAGE, CheckpointError, ConfigError
 
 INITS = ("random", "subset")
 
@@ -93,7 +93,7 @@ class DistilledSet:
         try:
             with np.load(path, allow_pickle=False) as data:
                 return DistilledSet(data["obs"], data["action"], json.loads(str(data["log"])))
-        except (OSError, KeyError, ValueError) as exc:
+        except NPZ_DAMAGE as exc:
             raise CheckpointError(f"distilled set {path} is missing or corrupt: {exc}") from exc
 
 
@@ -263,7 +263,7 @@ def load_source(path: Path, task_index: int | None = None) -> tuple[np.ndarray, 
                 return obs, action, {"source": str(path)}
             size = int(data["size"])
             obs, action, task = obs[:size], action[:size], data["task"][:size]
-    except (OSError, ValueError) as exc:
+    except NPZ_DAMAGE as exc:
         raise CheckpointError(f"source file {path} is corrupt: {exc}") from exc
     chosen = int(task.max()) if task_index is None and size else task_index
     keep = task == chosen

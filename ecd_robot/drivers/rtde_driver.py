@@ -11,6 +11,7 @@ from __future__ import annotations
 import logging
 import math
 import socket
+import struct
 import time
 from collections.abc import Callable
 from typing import Any
@@ -85,12 +86,28 @@ def mode_name(table: dict[int, str], mode: int) -> str:
     return f"{table.get(mode, 'UNKNOWN')} ({mode})"
 
 
-def probe_rtde(host: str, port: int = RTDE_PORT, timeout: float = 2.0) -> None:
-    """A plain TCP connect: a wrong address fails within `timeout`, clearly."""
+RTDE_REQUEST_PROTOCOL_VERSION = 86  # 'V': the first package of every RTDE session
+RTDE_PROTOCOL_VERSION = 2
+HANDSHAKE_TIMEOUT_S = 5.0
+CONTROLLER_PORTS = ((29999, "dashboard"), (30001, "primary"), (RTDE_PORT, "RTDE"))
+
+
+def probe_rtde(
+    host: str,
+    port: int = RTDE_PORT,
+    timeout: float = 2.0,
+    handshake_timeout: float = HANDSHAKE_TIMEOUT_S,
+) -> None:
+    """A TCP connect, then RTDE's protocol-version request, each bounded: a wrong address fails
+    within `timeout`, a peer that accepts but never speaks RTDE within `handshake_timeout`.
+
+    Done here, in Python, because ur_rtde's constructors hold the interpreter while they wait
+    for the handshake: against a silent peer `ecd robot jog --host` hung with no output, Ctrl-C
+    and every other thread included. A peer that answers this request answers theirs."""
     where = f"{host}:{port}"
     try:
-        with socket.create_connection((host, port), timeout=timeout):
-            pass
+        with socket.create_connection((host, port), timeout=timeout) as link:
+            _request_protocol_version(link, host, port, handshake_timeout)
     except TimeoutError as exc:
         raise DriverError(
             f"no answer from the robot's RTDE port {where} within {timeout:g} s; {CHECK_NETWORK}"
@@ -104,6 +121,52 @@ def probe_rtde(host: str, port: int = RTDE_PORT, timeout: float = 2.0) -> None:
         raise DriverError(f"cannot reach the robot at {where} ({exc}); {CHECK_NETWORK}") from exc
     except ValueError as exc:  # a name the resolver cannot even encode ("not..a..host")
         raise DriverError(f"{host!r} is not an IP address or host name ({exc})") from exc
+
+
+def _request_protocol_version(link: socket.socket, host: str, port: int, timeout: float) -> None:
+    """Send RTDE's 'V' package (header: uint16 size, uint8 type; payload: uint16 version) and
+    read the controller's answer (uint8 accepted), within `timeout` s."""
+    link.settimeout(timeout)
+    link.sendall(struct.pack(">HBH", 5, RTDE_REQUEST_PROTOCOL_VERSION, RTDE_PROTOCOL_VERSION))
+    reply = b""
+    try:
+        while len(reply) < 4:
+            chunk = link.recv(4 - len(reply))
+            if not chunk:
+                break
+            reply += chunk
+    except TimeoutError:
+        raise DriverError(
+            f"{host}:{port} accepted the connection but did not answer RTDE's protocol request "
+            f"within {timeout:g} s ({answering_ports(host)}); it is not a UR controller's RTDE "
+            "server, or RTDE is disabled in the controller's security settings"
+        ) from None
+    _size, kind, accepted = struct.unpack(">HBB", reply) if len(reply) == 4 else (0, 0, 0)
+    if len(reply) < 4 or kind != RTDE_REQUEST_PROTOCOL_VERSION:
+        raise DriverError(
+            f"{host}:{port} answered, but not in RTDE (got {reply!r}); it is not a UR "
+            "controller's RTDE server"
+        )
+    if not accepted:
+        raise DriverError(
+            f"the controller at {host} refused RTDE protocol version {RTDE_PROTOCOL_VERSION}, "
+            "which ur_rtde speaks: its software is older than ur_rtde supports"
+        )
+
+
+def answering_ports(
+    host: str, ports: tuple[tuple[int, str], ...] = CONTROLLER_PORTS, timeout: float = 0.5
+) -> str:
+    """Which of the controller's well-known ports accept a TCP connection, in words: what a
+    silent handshake's message says answered and what did not."""
+    states = []
+    for port, name in ports:
+        try:
+            with socket.create_connection((host, port), timeout=timeout):
+                states.append(f"{name} {port} answered")
+        except (OSError, ValueError):
+            states.append(f"{name} {port} did not")
+    return ", ".join(states)
 
 
 class RtdePoseReader:

@@ -22,7 +22,7 @@ import numpy as np
 
 from ecd_robot.envs.metaworld_env import ContinualWorldEnv, project_observation
 from ecd_robot.envs.sequences import validate_task_name
-from ecd_robot.errors import CheckpointError, ConfigError
+from ecd_robot.errors import NPZ_DAMAGE, CheckpointError, ConfigError
 
 TRANSITION_ARRAYS = ("obs", "action", "reward", "next_obs", "done", "episode")
 
@@ -73,7 +73,7 @@ class ExpertDataset:
                 success = data["episode_success"]
                 meta = json.loads(str(data["meta"]))
                 expert = data["expert_action"] if "expert_action" in data.files else None
-        except Exception as exc:  # numpy/zipfile raise many types for damaged files
+        except NPZ_DAMAGE as exc:  # json's errors are ValueErrors
             raise CheckpointError(f"dataset file {path} is missing or corrupt: {exc}") from exc
         if not isinstance(meta, dict):
             raise CheckpointError(f"dataset file {path} is corrupt: its meta is not a mapping")

@@ -8,7 +8,6 @@ only the method knows.
 
 from __future__ import annotations
 
-import json
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -91,12 +90,7 @@ def load_run(path: Path) -> RunResult:
             f"{path} has no evaluations yet (metrics.jsonl is missing or empty); "
             "let it evaluate once or leave it out of the report"
         )
-    summary: dict[str, Any] = {}
-    if run.summary_path.is_file():
-        try:
-            summary = json.loads(run.summary_path.read_text())
-        except json.JSONDecodeError:
-            summary = {}  # cut by a kill; the buffer sizes then come from the last row
+    summary = run.read_summary()
     tasks = tuple(record["tasks"])
     sizes = rows[-1].get("kept_per_task") or summary.get("buffer_size_per_task") or []
     return RunResult(

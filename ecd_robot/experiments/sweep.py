@@ -109,20 +109,39 @@ def write_sweep_record(spec: SweepSpec, plans: list[RunPlan], out: Path) -> None
     tmp.replace(record_path)
 
 
+# HTTP/2's client preface and an empty SETTINGS frame: every gRPC server (Ray's GCS and its
+# client server both are) answers them with a SETTINGS frame of its own (RFC 9113, 3.4).
+HTTP2_PREFACE = b"PRI * HTTP/2.0\r\n\r\nSM\r\n\r\n" + bytes([0, 0, 0, 4, 0, 0, 0, 0, 0])
+HTTP2_SETTINGS = 4
+
+
 def check_address(address: str, timeout_s: float = 3.0) -> None:
-    """Fail fast, before anything starts, when nothing answers at a Ray address."""
+    """Fail fast, before anything starts or is written, when no Ray cluster answers at an
+    address: nothing listens, or something accepts the connection and stays silent (where
+    `ray.init` waited for its own, much longer, reconnect timeouts), or it is not gRPC."""
     target = address.removeprefix("ray://")
     host, _, port = target.rpartition(":")
     if not host or not port.isdigit():
         raise ConfigError(f"Ray address {address!r} must be HOST:PORT or ray://HOST:PORT")
+    advice = (
+        "start one with `ray start --head` or leave out --address for a local Ray instance. "
+        "Nothing was started."
+    )
     try:
-        with socket.create_connection((host, int(port)), timeout=timeout_s):
-            pass
-    except OSError as exc:
+        with socket.create_connection((host, int(port)), timeout=timeout_s) as link:
+            link.sendall(HTTP2_PREFACE)
+            frame = link.recv(9)
+    except TimeoutError:
         raise ConfigError(
-            f"no Ray cluster answers at {address} ({exc}); start one with `ray start --head` "
-            "or leave out --address for a local Ray instance. Nothing was started."
+            f"something at {address} accepted the connection but did not answer as a Ray "
+            f"(gRPC) server within {timeout_s:g} s; {advice}"
         ) from None
+    except (OSError, ValueError) as exc:
+        raise ConfigError(f"no Ray cluster answers at {address} ({exc}); {advice}") from None
+    if len(frame) < 9 or frame[3] != HTTP2_SETTINGS:
+        raise ConfigError(
+            f"{address} answered, but not as a Ray (gRPC) server (got {frame[:16]!r}); {advice}"
+        )
 
 
 def check_devices(spec: SweepSpec, runs: list[PlannedRun]) -> None:

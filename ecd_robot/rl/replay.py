@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ecd_robot.errors import CheckpointError
+from ecd_robot.errors import NPZ_DAMAGE, CheckpointError
 
 FIELDS = ("obs", "action", "reward", "next_obs", "done", "task")
 
@@ -110,7 +110,7 @@ class ReplayBuffer:
                     raise CheckpointError(f"{path}: buffer shape does not match this run's config")
                 for f in FIELDS:
                     getattr(self, f)[: len(data[f])] = data[f]
-        except (OSError, KeyError, ValueError) as exc:
+        except NPZ_DAMAGE as exc:
             raise CheckpointError(f"{path} is missing or corrupt: {exc}") from exc
         self.size = size
         self.ptr = ptr if size == self.capacity else size % self.capacity

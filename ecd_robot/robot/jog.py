@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from ecd_robot.drivers.base import RobotDriver
+from ecd_robot.errors import ConfigError
 from ecd_robot.robot.control import ControlStack
 from ecd_robot.robot.safety import SafetyConfig, SafetyEvent, SafetyLayer, tcp_position
 
@@ -37,6 +39,11 @@ def jog(
     timeout: float = 20.0,
 ) -> JogResult:
     """Drive the TCP of a connected driver to `target` (or start + target when relative)."""
+    target = np.asarray(target, dtype=float)
+    if target.shape != (3,) or not np.isfinite(target).all():
+        raise ConfigError(f"jog target must be 3 finite numbers (m), got {target!r}")
+    if not 0 < timeout < math.inf:
+        raise ConfigError(f"jog timeout must be a positive number of seconds, got {timeout}")
     layer = SafetyLayer(safety or SafetyConfig())
     last = {"q": None}
 

@@ -8,8 +8,9 @@ camera's frame, plots of the actions and the safety events with jump-to-time.
 
 from __future__ import annotations
 
-import json
+import errno
 import math
+import socket
 import threading
 import time
 from dataclasses import dataclass
@@ -150,15 +151,15 @@ def find_sources(paths: list[Path]) -> tuple[list[Path], list[Path]]:
 
 
 def success_curves(run: Path) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-    """Per-task success over training steps from a run's metrics.jsonl (names: config.json)."""
-    config = run / "config.json"
-    tasks = json.loads(config.read_text()).get("tasks", []) if config.is_file() else []
-    steps, rows = [], []
-    for line in (run / "metrics.jsonl").read_text().splitlines():
-        if line.strip():
-            row = json.loads(line)
-            steps.append(row["step"])
-            rows.append(row["success"])
+    """Per-task success over training steps from a run's metrics.jsonl (names: config.json).
+    A damaged file is refused by name (CheckpointError), as `ecd summary` refuses it."""
+    from ecd_robot.continual.run_dir import RunDir
+
+    record = RunDir(run)
+    tasks = record.read_record().get("tasks", []) if record.config_path.is_file() else []
+    metrics = record.read_metrics()
+    steps = [row["step"] for row in metrics if "success" in row]
+    rows = [row["success"] for row in metrics if "success" in row]
     if not rows:
         return np.zeros(0), {}
     success = np.array(rows, float)
@@ -168,10 +169,65 @@ def success_curves(run: Path) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     return np.array(steps, float), {name: success[:, i] for i, name in enumerate(names)}
 
 
+PORT_ATTEMPTS = 50  # a taken port moves the viewer to the next one, this many times
+SERVER_START_S = 10.0  # viser binds in a thread; past this it is reported, not waited for
+
+
+def free_port(host: str, port: int, attempts: int = PORT_ATTEMPTS) -> int:
+    """The first port from `port` on that `host` can listen on (0: one the system picks).
+
+    Probed here because viser, given a port it cannot use, tries the next 1000 and then waits
+    forever for a server that never started (an address this machine does not have), or its
+    thread dies and leaves the caller waiting (a port past 65535)."""
+    if not 0 <= port <= 65535:
+        raise ConfigError(f"--port must be in 0..65535, got {port}")
+    try:
+        family = socket.getaddrinfo(host, None, type=socket.SOCK_STREAM)[0][0]
+    except (socket.gaierror, UnicodeError) as exc:
+        raise ConfigError(f"cannot listen on host {host!r}: {exc}") from None
+    last: OSError | None = None
+    for candidate in [0] if port == 0 else range(port, min(port + attempts, 65536)):
+        with socket.socket(family, socket.SOCK_STREAM) as probe:
+            probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            try:
+                probe.bind((host, candidate))
+                return candidate if candidate else probe.getsockname()[1]
+            except OSError as exc:
+                if exc.errno != errno.EADDRINUSE:  # not a taken port: no other port helps
+                    raise ConfigError(
+                        f"cannot listen on {host}:{candidate}: {exc.strerror}"
+                    ) from None
+                last = exc
+    raise ConfigError(f"ports {port}..{candidate} on {host} are all taken ({last.strerror})")
+
+
+def start_server(host: str, port: int, timeout_s: float = SERVER_START_S) -> viser.ViserServer:
+    """A viser server on `host` at the first free port from `port`, or a ConfigError within
+    `timeout_s` (the start runs in a daemon thread, so a server that never comes up cannot
+    hold the command: Ctrl-C and the timeout both end it)."""
+    chosen = free_port(host, port)
+    started: dict[str, object] = {}
+
+    def start() -> None:
+        try:
+            started["server"] = viser.ViserServer(host=host, port=chosen, verbose=False)
+        except Exception as exc:  # reported to the caller below, in one line
+            started["error"] = exc
+
+    worker = threading.Thread(target=start, name="viewer-start", daemon=True)
+    worker.start()
+    worker.join(timeout_s)
+    if "server" in started:
+        return started["server"]  # type: ignore[return-value]
+    if "error" in started:
+        raise ConfigError(f"the viewer could not serve on {host}:{chosen}: {started['error']}")
+    raise ConfigError(f"the viewer's server did not start on {host}:{chosen} within {timeout_s} s")
+
+
 class RolloutViewer:
     def __init__(self, paths: list[Path], host: str = "127.0.0.1", port: int = 8080) -> None:
         self.recordings, self.runs = find_sources(paths)
-        self.server = viser.ViserServer(host=host, port=port, verbose=False)
+        self.server = start_server(host, port)
         # Start looking at the workspace from the camera's side, a little above it.
         self.server.initial_camera.position = (0.6, 1.4, 0.9)
         self.server.initial_camera.look_at = (-0.15, 0.4, 0.1)
@@ -214,7 +270,11 @@ class RolloutViewer:
         self._actions_plot = None
 
     def _add_run(self, run: Path) -> None:
-        steps, curves = success_curves(run)
+        try:
+            steps, curves = success_curves(run)
+        except EcdError as exc:  # a torn run: listed with its problem, the rest still served
+            self.problems[str(run)] = [str(exc)]
+            return
         if not len(steps) or not curves:
             self.problems[str(run)] = ["metrics.jsonl has no success rows"]
             return
