@@ -164,6 +164,7 @@ class TrainConfig:
         for name, value in positive.items():
             if value <= 0:
                 raise ConfigError(f"{name} must be positive, got {value}")
+        self._check_batch_memory()
         non_negative = {
             "eval_workers": self.eval_workers,
             "eval_deterministic_episodes": self.eval_deterministic_episodes,
@@ -214,6 +215,29 @@ class TrainConfig:
         if self.device not in ("cpu", "cuda"):
             raise ConfigError(f"device must be cpu or cuda, got {self.device!r}")
         self._validate_demos(resolve_sequence(self.sequence))
+
+    def _check_batch_memory(self) -> None:
+        """Batch sizes whose per-update tensors cannot fit: refused with the estimate, before
+        the run directory is made (a 1e9 batch was a MemoryError traceback mid-run)."""
+        from ecd_robot.option_limits import GIB, available_memory
+
+        # Per row of a batch: the activations and gradients of the actor, two critics and
+        # their targets (about 16 hidden-wide float32 vectors per layer).
+        row_bytes = 16 * 4 * self.sac.hidden_size * self.sac.hidden_layers
+        free = available_memory()
+        batches = {
+            "sac.batch_size": self.sac.batch_size,
+            "perfect_memory_batch_size": self.perfect_memory_batch_size,
+            "replay.kl_batch_size": self.replay.kl_batch_size,
+            "replay.replay_batch_size": self.replay.replay_batch_size,
+        }
+        for name, rows in batches.items():
+            need = rows * row_bytes
+            if need > free / 2:
+                raise ConfigError(
+                    f"{name} {rows:,} would need ~{need / GIB:,.1f} GiB per update for the "
+                    f"networks alone; this machine has {free / GIB:.1f} GiB free"
+                )
 
     def _validate_demos(self, tasks: tuple[str, ...]) -> None:
         """The learner and its demonstrations; files are read now, before anything is written."""

@@ -189,6 +189,13 @@ def test_out_of_range_numbers_are_refused_before_any_work(places, args, needles)
     _refused(args, places["root"], *needles)
 
 
+def test_a_batch_that_cannot_fit_in_memory_is_refused_before_the_run_exists(places):
+    out = places["root"] / "run"
+    args = ["train", "--sequence", "push-v3", "--batch-size", "1000000000", "--out", str(out)]
+    _refused(args, places["root"], "sac.batch_size", "GiB free")  # was a MemoryError mid-run
+    assert not out.exists()
+
+
 def test_a_huge_marker_resolution_is_refused_before_its_directory_is_made(places):
     out = places["root"] / "sheets"
     _refused(["markers", "--task", "push-v3", "--dpi", "100000", "--out", str(out)],
