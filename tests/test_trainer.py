@@ -190,3 +190,26 @@ def test_a_damaged_checkpoint_is_refused_and_never_overwritten(tmp_path, tiny):
     with pytest.raises(CheckpointError, match="finished tasks"):
         Trainer.resume(run)
     assert len(run.read_metrics()) == rows
+
+
+def test_a_cuda_run_saves_the_cuda_rng_it_restores(tmp_path, monkeypatch):
+    """The CUDA generator is saved beside the CPU one (it was loaded on resume but never
+    saved). No GPU here: the SAC is stood in for by its two attributes the save reads, and
+    torch.cuda's getter by a recorded state."""
+    import types
+
+    import torch
+
+    from ecd_robot.continual.checkpoint import save_training_state
+
+    cuda_state = torch.arange(16, dtype=torch.uint8)
+    monkeypatch.setattr(torch.cuda, "get_rng_state", lambda device=None: cuda_state)
+    sac = types.SimpleNamespace(state_dict=lambda: {}, device=torch.device("cuda"))
+    buffer = types.SimpleNamespace(save=lambda path: path.write_bytes(b""))
+    method = types.SimpleNamespace(state_arrays=lambda: {})
+    save_training_state(tmp_path, sac, buffer, method, {"global_step": 0})
+    blob = torch.load(tmp_path / "state.pt", weights_only=True)
+    assert torch.equal(blob["cuda_rng"], cuda_state)
+    sac.device = torch.device("cpu")
+    save_training_state(tmp_path, sac, buffer, method, {"global_step": 0})
+    assert "cuda_rng" not in torch.load(tmp_path / "state.pt", weights_only=True)

@@ -1,6 +1,7 @@
 """Full training state for exact resumption: written atomically, loaded without unpickling.
 
-state.pt     SAC weights, targets, alphas, Adam state, torch RNG (torch.load weights_only)
+state.pt     SAC weights, targets, alphas, Adam state, torch RNG and, on a GPU, the CUDA RNG
+             (torch.load weights_only)
 buffer.npz   the replay buffer (np.load allow_pickle=False)
 method.npz   the method's own arrays (memories, bookkeeping)
 trainer.json counters, numpy RNG states, accumulated wall time
@@ -30,9 +31,10 @@ def save_training_state(
     trainer_state: dict[str, Any],
 ) -> None:
     directory.mkdir(parents=True, exist_ok=True)
-    torch.save(
-        {"sac": sac.state_dict(), "torch_rng": torch.get_rng_state()}, directory / "state.pt"
-    )
+    blob = {"sac": sac.state_dict(), "torch_rng": torch.get_rng_state()}
+    if sac.device.type == "cuda":  # sampling on the GPU draws from the device's own generator
+        blob["cuda_rng"] = torch.cuda.get_rng_state(sac.device)
+    torch.save(blob, directory / "state.pt")
     buffer.save(directory / "buffer.npz")
     np.savez(directory / "method.npz", **method.state_arrays())
     (directory / "trainer.json").write_text(json.dumps(trainer_state, indent=1))
