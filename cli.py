@@ -66,7 +66,9 @@ def handle_errors(fn: Callable[..., Any]) -> Callable[..., Any]:
             )
             raise typer.Exit(1) from None
         except KeyboardInterrupt:
-            err_console.print("[yellow]stopped; the last checkpoint stands[/yellow]")
+            # Only training has checkpoints to speak of; elsewhere Ctrl-C just stops the work.
+            said = "the last checkpoint stands" if fn.__name__ == "train" else "nothing more done"
+            err_console.print(f"[yellow]stopped (Ctrl-C); {said}[/yellow]")
             raise typer.Exit(130) from None
 
     return wrapper

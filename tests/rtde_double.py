@@ -10,6 +10,7 @@ reference (§1.3, §2); where neither says, the comment at the spot names the as
 
 from __future__ import annotations
 
+import contextlib
 import datetime
 import math
 import socket
@@ -502,7 +503,12 @@ class RtdeHandshakePeer:
                 pass
 
     def close(self) -> None:
+        # shutdown first: it wakes the accept() blocked in the serving thread, which otherwise
+        # keeps the port bound after close() (the next peer on it would fail to bind).
+        with contextlib.suppress(OSError):
+            self._server.shutdown(socket.SHUT_RDWR)
         self._server.close()
+        self._thread.join(timeout=2.0)
         for link in self._links:
             link.close()
 

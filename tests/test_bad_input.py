@@ -247,6 +247,44 @@ def test_a_robot_that_accepts_but_never_speaks_rtde_is_named_within_the_bound(pl
     assert "RTDE 30004 answered" in text and "dashboard 29999 did not" in text
 
 
+def test_ctrl_c_during_a_silent_handshake_stops_at_once(tmp_path):
+    """SIGINT while the probe waits for the robot's answer: the command says so and exits 130
+    (the issue's bound: within 1 s; measured 0.02 s, a loaded machine's interpreter teardown
+    then takes ~2 s more)."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from rtde_double import RtdeHandshakePeer
+
+    try:
+        peer = RtdeHandshakePeer(None, port=30004)
+    except OSError:
+        pytest.skip("127.0.0.1:30004 is in use here")
+    jog = ["robot", "jog", "--x", "0", "--y", "0", "--z", "0", "--relative", "--host", "127.0.0.1"]
+    with peer:
+        command = [sys.executable, "-c", "from cli import app; app()", *jog]
+        process = subprocess.Popen(command, cwd=ROOT, stdout=subprocess.PIPE,
+                                   stderr=subprocess.STDOUT, text=True,
+                                   env=dict(os.environ, MUJOCO_GL="egl"))  # fmt: skip
+        try:
+            deadline = time.monotonic() + 60
+            while not peer.requests and time.monotonic() < deadline:  # the probe now waits
+                time.sleep(0.05)
+            assert peer.requests, "the probe never sent RTDE's request"
+            sent = time.monotonic()
+            process.send_signal(signal.SIGINT)
+            said = process.stdout.readline()
+            answered = time.monotonic() - sent
+            process.wait(timeout=30)
+        finally:
+            process.kill()
+    assert "stopped (Ctrl-C)" in said and process.returncode == 130
+    assert answered < 1.0  # a behaviour bound (the issue's), not a benchmark
+
+
 def test_a_taken_port_moves_the_viewer_to_the_next_free_one():
     import socket
 
