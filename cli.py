@@ -446,8 +446,6 @@ def eval_cmd(
     from ecd_robot.continual.evaluation import Evaluator
     from ecd_robot.policy import load_policy, resolve_policy
 
-    if episodes <= 0 or deterministic_episodes < 0 or workers < 0:
-        raise ConfigError("--episodes must be positive; --deterministic-episodes, --workers >= 0")
     if (target is None) == (policy_opt is None):
         raise ConfigError("give the policy once: as the argument or as --policy")
     source = str(target) if target is not None else policy_opt
@@ -518,8 +516,6 @@ def release(
     from ecd_robot.release import check_release_target
     from ecd_robot.release import release as release_policy
 
-    if episodes < 1 or workers < 0:
-        raise ConfigError("--episodes must be at least 1 and --workers at least 0")
     check_release_target(run, name, out)  # refused before minutes of evaluation
     command = "ecd release " + " ".join(shlex.quote(a) for a in sys.argv[2:])
     target = release_policy(run, name, out, episodes=episodes, seed=seed, workers=workers,
@@ -650,8 +646,6 @@ def sweep(
     )
     spec.resources.validate()
     if max_concurrent is not None:
-        if max_concurrent < 1:
-            raise ConfigError(f"--max-concurrent must be positive, got {max_concurrent}")
         spec.max_concurrent = max_concurrent
     if address is not None and num_cpus is not None:
         raise ConfigError(
@@ -944,8 +938,6 @@ def deploy(
 
     if sim == hardware:
         raise EcdError("choose one of --sim (the simulated UR5e) and --hardware (the real one)")
-    if episodes < 1 or max_steps < 1:
-        raise EcdError("--episodes and --max-steps must be at least 1")
     record_dir = None if no_record else record_dir or default_record_dir(task)
     if json_out is not None:
         output_file(json_out, "--json")
@@ -997,8 +989,6 @@ def demo(
     from ecd_robot.deploy import describe_policy, ur5e_sim_table
     from ecd_robot.policy import resolve_policy
 
-    if episodes < 1 or max_steps < 1:
-        raise ConfigError("--episodes and --max-steps must be at least 1")
     path = resolve_policy(policy)
     chosen = [t.strip() for t in tasks.split(",") if t.strip()]
     if not chosen:
@@ -1253,8 +1243,6 @@ def markers(
     goes (object, face, position) in markers.md."""
     from ecd_robot.sim.marker_sheet import write_marker_sheets
 
-    if dpi < 100:
-        raise ConfigError(f"--dpi must be at least 100, got {dpi}")
     output_dir(out)
     for printed in write_marker_sheets(task, out, dpi):
         console.print(
@@ -1288,8 +1276,6 @@ def robot_check(
     from ecd_robot.robot.check import ik_round_trip, model_summary, tracking_run
     from ecd_robot.robot.kinematics import cross_check
 
-    if samples < 1 or ik_targets < 1:
-        raise ConfigError("--samples and --ik-targets must be at least 1")
     if json_out is not None:
         output_file(json_out, "--json")
     summary = model_summary()

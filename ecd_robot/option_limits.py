@@ -70,9 +70,9 @@ def worker_limit() -> Limit:
 
 LIMITS: dict[str, Limit] = {
     "seed": SEED,
-    "episodes": Limit(1, 100_000, "more would run for days"),
+    "episodes": Limit(1, 100_000, "at least one; 100,000 already run for days"),
     "deterministic_episodes": Limit(0, 100_000),
-    "max_steps": Limit(1, 10_000, "Meta-World episodes are 500 steps"),
+    "max_steps": Limit(1, 10_000, "at least one step; Meta-World's episodes are 500"),
     "camera": Limit(0, 63, "a camera index"),
     "views": Limit(6, 500, "a calibration needs 6 views; more than 500 add nothing"),
     "port": Limit(0, 65535, "a TCP port; 0 lets the system pick"),
