@@ -81,6 +81,20 @@ def render_scenes(task: str, scenes: int):
     return scene, truth, frames
 
 
+def timed_frame(detector: MarkerDetector, scene, image, camera) -> tuple[float, dict]:
+    """One frame as the loop times it: detection, pose and a fresh builder's update with the
+    camera (the hammer's fit included). Returns (ms, the detections)."""
+    started = time.perf_counter()
+    found = detector.detect(image, camera)
+    ObservationBuilder(scene).update(found, 0.0, camera)
+    return 1000 * (time.perf_counter() - started), found
+
+
+def median_p99(values: list[float]) -> dict[str, float]:
+    return {"median": round(float(np.median(values)), 2),
+            "p99": round(float(np.percentile(values, 99)), 2)}  # fmt: skip
+
+
 def millimetres(errors: list[float]) -> dict[str, float]:
     values = 1000 * np.asarray(errors)
     return {

@@ -15,7 +15,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import time
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
@@ -23,20 +22,16 @@ import numpy as np
 
 # bench/ is on the path when this runs as `python bench/perception_ab.py`: the sibling bench's
 # load and scenes, so both time the same frames under the same load.
-from perception import FRAME_BOUND_MS, busy_cores, render_scenes
+from perception import FRAME_BOUND_MS, busy_cores, median_p99, render_scenes, timed_frame
 
 from ecd_robot.perception import aruco
 from ecd_robot.perception.aruco import MarkerDetector
-from ecd_robot.perception.observation import ObservationBuilder
 from ecd_robot.sim.scenes import TASKS
 
 
-def frame_ms(detector, builder_scene, image, camera, upscale: int) -> float:
+def frame_ms(detector, scene, image, camera, upscale: int) -> float:
     aruco.UPSCALE = upscale
-    started = time.perf_counter()
-    builder = ObservationBuilder(builder_scene)
-    builder.update(detector.detect(image, camera), 0.0, camera)
-    return 1000 * (time.perf_counter() - started)
+    return timed_frame(detector, scene, image, camera)[0]
 
 
 def measure(task: str, scenes: int, rounds: int, busy: int) -> dict:
@@ -57,13 +52,10 @@ def measure(task: str, scenes: int, rounds: int, busy: int) -> dict:
     finally:
         aruco.UPSCALE = shipped
 
-    def summary(values: list[float]) -> dict[str, float]:
-        return {"median": round(float(np.median(values)), 2),
-                "p99": round(float(np.percentile(values, 99)), 2)}  # fmt: skip
-
     return {
         "bench": "perception_ab", "task": task, "scenes": scenes, "rounds": rounds,
-        "busy_cores": busy, "upscaled_ms": summary(times[shipped]), "native_ms": summary(times[1]),
+        "busy_cores": busy, "upscaled_ms": median_p99(times[shipped]),
+        "native_ms": median_p99(times[1]),
         "ratio_median": round(float(np.median(ratios)), 3), "frame_bound_ms": FRAME_BOUND_MS,
     }  # fmt: skip
 

@@ -21,18 +21,16 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import time
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 import numpy as np
 
 # bench/ is on the path when this runs as `python bench/perception_episodes.py`.
-from perception import FRAME_BOUND_MS, busy_cores
+from perception import FRAME_BOUND_MS, busy_cores, median_p99, timed_frame
 
 from ecd_robot.deploy import SimDeployment, calibrated_camera, scripted_policy
 from ecd_robot.perception.aruco import MarkerDetector
-from ecd_robot.perception.observation import ObservationBuilder
 from ecd_robot.sim.scenes import TASKS, task_scene
 
 
@@ -64,13 +62,6 @@ def with_windows(scene, windows: tuple[int, int, int]) -> MarkerDetector:
     return detector
 
 
-def timed(detector: MarkerDetector, builder: ObservationBuilder, image, camera):
-    started = time.perf_counter()
-    found = detector.detect(image, camera)
-    builder.update(found, 0.0, camera)
-    return 1000 * (time.perf_counter() - started), found
-
-
 def measure(task: str, frames, camera, windows, rounds: int) -> dict:
     scene = task_scene(task)
     shipped = MarkerDetector(scene.marker_sides(), scene.marker_normals())
@@ -79,8 +70,8 @@ def measure(task: str, frames, camera, windows, rounds: int) -> dict:
     ratios, one_only, corner_diff = [], 0, 0.0
     for _ in range(rounds):
         for image in frames:
-            a_ms, a = timed(shipped, ObservationBuilder(scene), image, camera)
-            b_ms, b = timed(baseline, ObservationBuilder(scene), image, camera)
+            a_ms, a = timed_frame(shipped, scene, image, camera)
+            b_ms, b = timed_frame(baseline, scene, image, camera)
             times["shipped"].append(a_ms)
             times["baseline"].append(b_ms)
             ratios.append(a_ms / b_ms)
@@ -89,13 +80,9 @@ def measure(task: str, frames, camera, windows, rounds: int) -> dict:
                 diff = float(np.abs(a[marker_id].corners - b[marker_id].corners).max())
                 corner_diff = max(corner_diff, diff)
 
-    def summary(values: list[float]) -> dict[str, float]:
-        return {"median": round(float(np.median(values)), 2),
-                "p99": round(float(np.percentile(values, 99)), 2)}  # fmt: skip
-
     return {
         "bench": "perception_episodes", "task": task, "frames": len(frames), "rounds": rounds,
-        "shipped_ms": summary(times["shipped"]), "baseline_ms": summary(times["baseline"]),
+        "shipped_ms": median_p99(times["shipped"]), "baseline_ms": median_p99(times["baseline"]),
         "baseline_windows": list(windows), "ratio_median": round(float(np.median(ratios)), 3),
         "frame_bound_ms": FRAME_BOUND_MS,
         "shipped_p99_within_bound": bool(np.percentile(times["shipped"], 99) <= FRAME_BOUND_MS),

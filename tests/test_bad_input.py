@@ -18,6 +18,8 @@ from ecd_robot.outputs import OutputPathError, write_text_safely
 ROOT = Path(__file__).resolve().parents[1]
 FINISHED_RUN = ROOT / "results" / "cw10-dagger" / "method=ecd,seed=0"
 RELEASED = ROOT / "policies" / "push-hammer-ecd"
+JOG = ["robot", "jog", "--y", "0.3", "--z", "0.3"]
+SIM_DEPLOY = ["deploy", "--sim", "--task", "push-v3", "--policy", "scripted"]
 
 
 def _tree(path: Path) -> set[Path]:
@@ -93,16 +95,7 @@ def test_collect_distill_and_calibrate_refuse_an_output_under_a_file(places):
 
 
 def test_deploy_demo_and_robot_check_refuse_their_outputs_before_running(places):
-    deploy = [
-        "deploy",
-        "--sim",
-        "--task",
-        "push-v3",
-        "--policy",
-        "scripted",
-        "--policy",
-        "scripted",
-    ]
+    deploy = SIM_DEPLOY
     _refused([*deploy, "--json", str(places["dir"])], places["root"], "--json", "is a directory")
     _refused([*deploy, "--record-dir", str(places["file"])], places["root"], "is a file")
     _refused(["demo", "--record-dir", str(places["file"])], places["root"], "is a file")
@@ -162,10 +155,6 @@ def test_every_numeric_option_has_limits():
         if cmd not in NO_LIMITS and limit_for(cmd, name) is None
     ]
     assert not unbounded, unbounded
-
-
-JOG = ["robot", "jog", "--y", "0.3", "--z", "0.3"]
-SIM_DEPLOY = ["deploy", "--sim", "--task", "push-v3", "--policy", "scripted"]
 
 
 @pytest.mark.parametrize(
@@ -338,32 +327,12 @@ def _set(data: dict, key: str, row: int, col: int, value: float) -> None:
 )
 def test_an_implausible_calibration_is_refused_before_any_episode(places, name, change, needle):
     bad = _calibration_with(places["root"], name, change)
-    args = [
-        "deploy",
-        "--sim",
-        "--task",
-        "push-v3",
-        "--policy",
-        "scripted",
-        "--policy",
-        "scripted",
-        "--no-record",
-    ]
+    args = [*SIM_DEPLOY, "--no-record"]
     _refused([*args, "--calibration", str(bad)], places["root"], "implausible", needle)
 
 
 def test_a_directory_given_as_the_calibration_is_refused(places):
-    args = [
-        "deploy",
-        "--sim",
-        "--task",
-        "push-v3",
-        "--policy",
-        "scripted",
-        "--policy",
-        "scripted",
-        "--no-record",
-    ]
+    args = [*SIM_DEPLOY, "--no-record"]
     _refused([*args, "--calibration", str(places["dir"])], places["root"], "is a directory")
 
 

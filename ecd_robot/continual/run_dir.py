@@ -114,11 +114,7 @@ class RunDir:
         a network too large for memory): a refused run leaves nothing behind, so the same
         --out works once the cause is fixed."""
         self.config_path.unlink(missing_ok=True)
-        if (
-            getattr(self, "made_here", False)
-            and self.path.is_dir()
-            and not any(self.path.iterdir())
-        ):
+        if self.made_here and self.path.is_dir() and not any(self.path.iterdir()):
             self.path.rmdir()
 
     @staticmethod

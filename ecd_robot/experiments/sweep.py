@@ -23,7 +23,7 @@ from typing import Any
 
 from ecd_robot.config import TrainConfig, dumps, provenance
 from ecd_robot.continual.run_dir import RunDir, exclusive_lock
-from ecd_robot.errors import ConfigError, EcdError, RunDirectoryError
+from ecd_robot.errors import CheckpointError, ConfigError, EcdError, RunDirectoryError
 from ecd_robot.experiments.sweep_spec import PlannedRun, SweepSpec
 
 FINISHED, RESUME, NEW = "finished", "resume", "new"
@@ -61,12 +61,11 @@ def run_status(path: Path, config: TrainConfig) -> str:
             f"run {path} was started with another config: {'; '.join(clashes)}; "
             "restore the sweep file or use another --out"
         )
-    if run.summary_path.is_file():
-        try:
-            if json.loads(run.summary_path.read_text()).get("finished"):
-                return FINISHED
-        except (OSError, json.JSONDecodeError):
-            pass  # a summary cut by a kill: the run resumes and rewrites it
+    try:
+        if run.read_summary().get("finished"):
+            return FINISHED
+    except CheckpointError:
+        pass  # a summary cut by a kill: unlike a reader, the sweep resumes it, which rewrites it
     return RESUME
 
 

@@ -61,8 +61,8 @@ class MarkerDetector:
         # Two adaptive-threshold windows (3 and 13 px) instead of OpenCV's three (3, 13, 23):
         # our markers are 15-50 px, and the 23 px pass found nothing the others did not. Over
         # the frames of one scripted episode per task, the same markers in every frame, corners
-        # within 0.13 px, at 0.81-0.87 of the time with the other core busy (hammer 9.3 -> 8.1
-        # ms median, 11.6 -> 9.7 ms p99); results/bench/README.md.
+        # within 0.13 px, at 0.81-0.88 of the time with the other core busy, interleaved
+        # (bench/perception_episodes.py, three runs; results/bench/README.md).
         params.adaptiveThreshWinSizeMin, params.adaptiveThreshWinSizeMax = 3, 13
         params.adaptiveThreshWinSizeStep = 10
         self.coarse = cv2.aruco.ArucoDetector(dictionary(), params)
