@@ -464,20 +464,25 @@ def test_the_hammer_is_located_by_one_fit_over_its_markers_and_a_misread_one_fal
         builder.update(detections, 0.0, cam if with_camera else None)
         return builder.tracks["hammer"].position
 
-    fitted, votes = located(seen), located(seen, with_camera=False)
+    fitted = located(seen)
     assert np.linalg.norm(fitted - truth) < 0.003
-    assert np.linalg.norm(fitted - votes) > 1e-4  # a different estimate, not the votes again
+    # The fit reads the corners, not the per-marker poses the votes use: every corner moved by
+    # one pixel moves the fit (by about a millimetre), the votes not at all.
+    shifted = {i: dataclasses.replace(m, corners=m.corners + 1.0) for i, m in seen.items()}
+    assert np.linalg.norm(located(shifted) - fitted) > 5e-4
+    np.testing.assert_allclose(
+        located(shifted, with_camera=False), located(seen, with_camera=False)
+    )
     misread = dict(seen)
     misread[4] = dataclasses.replace(seen[4], corners=seen[4].corners + np.array([15.0, 0.0]))
     np.testing.assert_allclose(located(misread), located(misread, with_camera=False))
 
 
-def test_small_far_markers_are_refined_at_twice_the_size(monkeypatch):
+def test_small_far_markers_are_confirmed():
     """Push-wall, seed 5000, at the start pose: the puck's two markers (about 22 px a side) are
-    found by the coarse pass but AprilTag's refinement at their own size confirms neither; the
-    episode stopped at its first step. Refined in a crop resized twice, both are read."""
+    found by the coarse pass, and OpenCV's AprilTag refinement at their own size confirmed
+    neither (the episode stopped at its first step). The edge fit confirms both."""
     from ecd_robot.deploy import move_to_start
-    from ecd_robot.perception import aruco
     from ecd_robot.robot.control import ControlConfig, ControlStack
     from ecd_robot.robot.safety import SafetyLayer
 
@@ -495,8 +500,6 @@ def test_small_far_markers_are_refined_at_twice_the_size(monkeypatch):
     scene = task_scene("push-wall-v3")
     puck = {m.marker_id for m in scene.objects[0].markers}
     assert puck <= set(MarkerDetector(scene.marker_sides()).detect(image, camera))
-    monkeypatch.setattr(aruco, "UPSCALE", 1)  # refined at their own size only
-    assert not puck & set(MarkerDetector(scene.marker_sides()).detect(image, camera))
 
 
 def test_a_held_object_moves_with_the_hand_while_unseen_and_only_while_held():

@@ -1,4 +1,5 @@
-"""ArUco detection with AprilTag corner refinement and per-marker pose by solvePnP (IPPE_SQUARE).
+"""ArUco detection with corners fitted to the markers' edges, and per-marker pose by solvePnP
+(IPPE_SQUARE).
 
 A small square seen obliquely has two poses that reproject almost equally well (IPPE returns
 both): the marker tilted one way or the other. Picking the one with the lower error, as plain
@@ -16,12 +17,8 @@ import cv2
 import numpy as np
 
 from ecd_robot.perception.camera import CameraModel
+from ecd_robot.perception.edges import refine_quads
 from ecd_robot.sim.markers import dictionary
-
-# Markers whose shortest side in the image is under SMALL_MARKER_PX are refined in a crop
-# resized UPSCALE times (see `MarkerDetector._refined_corners`).
-SMALL_MARKER_PX = 30.0
-UPSCALE = 2
 
 
 @dataclass(frozen=True)
@@ -66,14 +63,6 @@ class MarkerDetector:
         params.adaptiveThreshWinSizeMin, params.adaptiveThreshWinSizeMax = 3, 13
         params.adaptiveThreshWinSizeStep = 10
         self.coarse = cv2.aruco.ArucoDetector(dictionary(), params)
-        # AprilTag refinement: nearly unbiased corners (SUBPIX put object centres 16 mm off at
-        # 0.7 m). It is the expensive step, so it runs on a crop around each marker found by the
-        # coarse pass: same corners (median object error 1.78 vs 1.76 mm over 40 push scenes),
-        # 1.9 instead of 5.7 ms per frame.
-        refine = cv2.aruco.DetectorParameters()
-        refine.perspectiveRemovePixelPerCell = 8
-        refine.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_APRILTAG
-        self.detector = cv2.aruco.ArucoDetector(dictionary(), refine)
         # OpenCV's own threads cost more than they save on one 640x480 frame: on the 2-core box
         # detection took 10.4 ms with its default threads and 6.4 ms with one (same frames). The
         # setting is process-wide; the deployment loop's only other OpenCV work is this.
@@ -88,62 +77,24 @@ class MarkerDetector:
                 found[marker_id] = MarkerPose(marker_id, *pose, corners=quad)
         return found
 
-    def _refined_corners(self, gray: np.ndarray, pad: float = 0.6) -> dict[int, np.ndarray]:
-        """Coarse detection on the frame, then AprilTag refinement in a crop around each known
-        marker (padded by `pad` of its size); a marker the crops do not confirm is left out.
+    def _refined_corners(self, gray: np.ndarray) -> dict[int, np.ndarray]:
+        """Coarse detection on the frame, then each known marker's corners fitted to its four
+        edges (`edges.refine_quads`); a marker whose edges do not confirm it is left out.
 
-        AprilTag's quad fit often fails on a marker under ~30 px a side (the puck's, far from the
-        camera): the coarse pass found both puck markers and the refinement neither, and the
-        episode stopped for want of the puck. Such crops are refined at twice the size (cubic
-        interpolation), and so is any crop that did not confirm its marker at its own size.
-        Over 30 scenes at the start pose (push-wall, ground-truth camera) that found 60 of 60
-        puck markers instead of 56, with median position error 1.1 mm instead of 1.8."""
+        The edge fit replaced OpenCV's AprilTag refinement, run in a crop around each marker
+        (small ones resized twice). Against the corners projected from the simulator, over 20
+        scenes per task (280 markers), the edge fit is within 0.03-0.04 px median of the truth
+        and AprilTag's 0.42-0.56 px, which was shifted by +0.25 to +0.45 px in both axes; it
+        confirmed the same markers, at a fraction of the cost (`results/bench/README.md`)."""
         corners, ids, _ = self.coarse.detectMarkers(gray)
-        refined: dict[int, np.ndarray] = {}
         if ids is None:
-            return refined
-        for quad, marker_id in zip(corners, ids.ravel(), strict=True):
-            if int(marker_id) not in self.sides:
-                continue
-            quad = quad.reshape(4, 2)
-            side_px = float(np.linalg.norm(np.roll(quad, 1, axis=0) - quad, axis=1).min())
-            scales = (UPSCALE,) if side_px < SMALL_MARKER_PX else (1, UPSCALE)
-            # An upscaled crop has four times the pixels to search, so it gets half the margin:
-            # 0.3 of the marker still holds its white quiet zone (1/6 of its side), and over the
-            # perception bench's 4 x 40 scenes it found every marker with the same errors, the
-            # hammer's frame in 8.7 instead of 12.0 ms.
-            attempts = [
-                (scale, margin if scale == 1 else margin / 2)
-                for scale in scales
-                for margin in (pad, 3 * pad)
-            ]
-            for scale, margin in attempts:  # a wider crop where the first did not confirm it
-                fine = self._refine_in_crop(gray, quad, int(marker_id), margin, scale)
-                if fine is not None:
-                    refined[int(marker_id)] = fine
-                    break
-        return refined
-
-    def _refine_in_crop(
-        self, gray: np.ndarray, quad: np.ndarray, marker_id: int, pad: float, scale: int = 1
-    ) -> np.ndarray | None:
-        low, high = quad.min(axis=0), quad.max(axis=0)
-        margin = max(8.0, pad * float((high - low).max()))
-        height, width = gray.shape
-        x0, y0 = np.maximum(np.floor(low - margin).astype(int), 0)
-        x1, y1 = np.minimum(np.ceil(high + margin).astype(int), (width, height))
-        crop = np.ascontiguousarray(gray[y0:y1, x0:x1])
-        if scale != 1:
-            crop = cv2.resize(crop, None, fx=scale, fy=scale, interpolation=cv2.INTER_CUBIC)
-        fine, fine_ids, _ = self.detector.detectMarkers(crop)
-        if fine_ids is None:
-            return None
-        for fine_quad, fine_id in zip(fine, fine_ids.ravel(), strict=True):
-            if fine_id == marker_id:
-                # To the frame's pixels: resized pixel centre u' lies at (u' + 0.5) / s - 0.5.
-                crop_px = (fine_quad.reshape(4, 2).astype(np.float64) + 0.5) / scale - 0.5
-                return crop_px + np.array([x0, y0], float)
-        return None
+            return {}
+        known = [k for k, marker_id in enumerate(ids.ravel()) if int(marker_id) in self.sides]
+        if not known:
+            return {}
+        quads = np.stack([corners[k].reshape(4, 2) for k in known])
+        refined, confirmed = refine_quads(gray, quads)
+        return {int(ids.ravel()[k]): refined[j] for j, k in enumerate(known) if confirmed[j]}
 
     def _pose(
         self, image_points: np.ndarray, side: float, camera: CameraModel, normal: np.ndarray | None
