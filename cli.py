@@ -829,6 +829,9 @@ def distill(
     iterations: Annotated[int, typer.Option(help="outer optimisation steps")] = 500,
     seed: Annotated[int, typer.Option(help="seed of kernels, batches and init")] = 0,
     init: Annotated[str, typer.Option(help="random (paper) or subset")] = "random",
+    krr_reduction: Annotated[
+        str, typer.Option(help="Eq. 1 as half the sum over source rows (paper) or the mean")
+    ] = "sum",
     task_index: Annotated[
         Optional[int], typer.Option(help="buffer source: which task's rows")  # noqa: UP045
     ] = None,
@@ -843,8 +846,9 @@ def distill(
     output_file(out)
     obs, action, described = load_source(source, task_index)
     cfg = DistillConfig(
-        size=size, frechet_weight=frechet_weight, iterations=iterations, seed=seed, init=init
-    )
+        size=size, frechet_weight=frechet_weight, iterations=iterations, seed=seed, init=init,
+        krr_reduction=krr_reduction,
+    )  # fmt: skip
     torch.set_num_threads(1)  # measured: small float64 solves are fastest single-threaded
 
     def show(iteration: int, row: dict[str, float]) -> None:

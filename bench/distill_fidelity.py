@@ -33,14 +33,15 @@ from ecd_robot.rl.networks import MultiHeadActor, NetworkSpec
 METHODS = ("random", "herding", "kcenter", "krr", "krr_frechet")
 
 
-def build_memory(method, obs, action, size, seed, iterations, init="random"):
+def build_memory(method, obs, action, size, seed, iterations, init="random", krr_reduction="sum"):
     if method in SELECTION_RULES:
         idx = select_memory(method, obs, action, size, np.random.default_rng(seed))
         return obs[idx], action[idx]
     weight = 1.0 if method == "krr_frechet" else 0.0
     cfg = DistillConfig(
-        size=size, frechet_weight=weight, iterations=iterations, seed=seed, init=init
-    )
+        size=size, frechet_weight=weight, iterations=iterations, seed=seed, init=init,
+        krr_reduction=krr_reduction,
+    )  # fmt: skip
     result = distill_experience(obs, action, cfg)
     return result.obs, result.action
 
@@ -87,6 +88,7 @@ def bench_task(task: str, args, sizes: list[int], seeds: list[int], done: set, e
             {
                 "task": task, "method": method, "size": size, "seed": seed,
                 "init": args.init if method.startswith("krr") else None,
+                "krr_reduction": args.krr_reduction if method.startswith("krr") else None,
                 "success": success_rate(actor, task, args.eval_episodes, seed),
                 "action_mse": action_error(actor, test_obs, test_act),
                 "build_s": round(build_s, 1),
@@ -105,8 +107,9 @@ def bench_task(task: str, args, sizes: list[int], seeds: list[int], done: set, e
                     continue
                 t = time.perf_counter()
                 mem_obs, mem_act = build_memory(
-                    method, train_obs, train_act, size, seed, args.distill_iterations, args.init
-                )
+                    method, train_obs, train_act, size, seed, args.distill_iterations, args.init,
+                    args.krr_reduction,
+                )  # fmt: skip
                 measure(method, size, seed, mem_obs, mem_act, time.perf_counter() - t, t)
 
 
@@ -138,6 +141,7 @@ def main() -> None:
     parser.add_argument("--noise", type=float, default=0.1)
     parser.add_argument("--distill-iterations", type=int, default=300)
     parser.add_argument("--init", default="random", help="distillation init: random | subset")
+    parser.add_argument("--krr-reduction", default="sum", help="Eq. 1 over the rows: sum | mean")
     parser.add_argument("--bc-steps", type=int, default=3000)
     parser.add_argument("--eval-episodes", type=int, default=20)
     parser.add_argument("--cache", type=Path, default=Path("data"))

@@ -10,6 +10,13 @@ eval_every: 2500           # 2 evaluations per task: mid-task and its end
 eval_episodes: 10          # + 1 deterministic, every task (Continual World's protocol)
 eval_workers: 0
 checkpoint_every: 2500
+sac:
+  # The committed results/cw10-dagger table and policies/cw10-ecd were trained with torch's
+  # network constants and the per-row KRR mean; kept here so this file reproduces them.
+  # Continual World's constants (the defaults) are slope 0.2, epsilon 1e-3, init glorot.
+  leaky_slope: 0.01
+  layer_norm_eps: 1.0e-5
+  network_init: torch
 demo:
   demos: 50                # scripted expert episodes per task, action noise 0.1
   dagger_rounds: 4
@@ -18,3 +25,4 @@ replay:
   memory_size: 1000
   distill_iterations: 100
   distill_init: subset     # the measured better initialisation (results/distill-fidelity)
+  krr_reduction: mean      # as the committed runs distilled (the paper's Eq. 1 is "sum")

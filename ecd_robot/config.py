@@ -15,7 +15,9 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any
 
+from ecd_robot.distill import KRR_REDUCTIONS
 from ecd_robot.errors import ConfigError
+from ecd_robot.rl.network_constants import CONTINUAL_WORLD_NETWORK, INITS, LEGACY_NETWORK
 
 # Continual World's target entropy: act_dim * log(sigma_target * sqrt(2*pi*e)), sigma_target=0.089.
 CW_TARGET_SIGMA = 0.089
@@ -40,6 +42,12 @@ class SACConfig:
     target_entropy: float | None = None  # None: Continual World's value, about -4
     log_std_min: float = -20.0
     log_std_max: float = 2.0
+    # Continual World's network constants (rl/network_constants.py): leaky ReLU slope 0.2,
+    # LayerNorm epsilon 1e-3, Glorot-uniform kernels and zero biases ("glorot"). Runs recorded
+    # before these fields had torch's (0.01, 1e-5, "torch"); `TrainConfig.from_record`.
+    leaky_slope: float = CONTINUAL_WORLD_NETWORK["leaky_slope"]
+    layer_norm_eps: float = CONTINUAL_WORLD_NETWORK["layer_norm_eps"]
+    network_init: str = CONTINUAL_WORLD_NETWORK["init"]
     start_steps: int = 10_000  # uniform-random actions at the start of every task
     update_after: int = 1_000  # counted per task
     update_every: int = 50  # ... and then `update_every` gradient steps each time
@@ -69,6 +77,9 @@ class ReplayConfig:
     frechet_weight: float = 1.0  # ecd: weight of the Frechet term (Eq. 5); pd_krr uses 0
     distill_iterations: int = 500  # pd_krr/ecd: outer steps of experience distillation
     distill_init: str = "random"  # pd_krr/ecd: random within the data bounds (paper) or subset
+    # pd_krr/ecd: Eq. 1's KRR term as the paper writes it, half the sum over the task's rows
+    # ("sum"), or half the mean ("mean", how runs before this field distilled)
+    krr_reduction: str = "sum"
     state_pool: int = 300  # pd_krr/ecd: task resets searched when realising distilled states
 
 
@@ -183,10 +194,24 @@ class TrainConfig:
                 f"sac.log_std_min ({self.sac.log_std_min}) must be below sac.log_std_max "
                 f"({self.sac.log_std_max})"
             )
+        if not 0 <= self.sac.leaky_slope < 1 or not 0 < self.sac.layer_norm_eps < 1:
+            raise ConfigError(
+                f"sac.leaky_slope must be in [0, 1) and sac.layer_norm_eps in (0, 1), got "
+                f"{self.sac.leaky_slope} and {self.sac.layer_norm_eps}"
+            )
+        if self.sac.network_init not in INITS:
+            raise ConfigError(
+                f"sac.network_init must be one of {', '.join(INITS)}, got {self.sac.network_init!r}"
+            )
         if self.sac.update_backend not in UPDATE_BACKENDS:
             raise ConfigError(
                 f"sac.update_backend must be one of {', '.join(UPDATE_BACKENDS)}, "
                 f"got {self.sac.update_backend!r}"
+            )
+        if self.replay.krr_reduction not in KRR_REDUCTIONS:
+            raise ConfigError(
+                f"replay.krr_reduction must be one of {', '.join(KRR_REDUCTIONS)}, "
+                f"got {self.replay.krr_reduction!r}"
             )
         if self.replay.kl_direction not in KL_DIRECTIONS:
             raise ConfigError(
@@ -310,8 +335,28 @@ class TrainConfig:
         """Build from a (possibly partial) nested dict; unknown keys are an error naming them."""
         return apply_overrides(cls(), data)
 
+    @classmethod
+    def from_record(cls, data: dict[str, Any]) -> TrainConfig:
+        """A run's recorded config (config.json, always complete when written). A field it
+        lacks did not exist when the run started, so the run used that field's earlier
+        behaviour (`RECORDED_BEFORE`), not today's default: a resumed run goes on as it began."""
+        filled = {**data}
+        for dotted, value in RECORDED_BEFORE.items():
+            section, name = dotted.split(".")
+            if name not in data.get(section, {}):
+                filled[section] = {**filled.get(section, {}), name: value}
+        return cls.from_dict(filled)
+
 
 SECTIONS = ("sac", "replay", "demo")  # nested dataclass fields of TrainConfig
+
+# Fields added after runs were recorded, with the behaviour those runs had (see from_record).
+RECORDED_BEFORE = {
+    "sac.leaky_slope": LEGACY_NETWORK["leaky_slope"],
+    "sac.layer_norm_eps": LEGACY_NETWORK["layer_norm_eps"],
+    "sac.network_init": LEGACY_NETWORK["init"],
+    "replay.krr_reduction": "mean",
+}
 
 
 def _field_names(obj: Any) -> set[str]:

@@ -16,6 +16,7 @@ import numpy as np
 import torch
 
 from ecd_robot.errors import CheckpointError, ConfigError, UnknownNameError, one_line
+from ecd_robot.rl.network_constants import LEGACY_NETWORK
 from ecd_robot.rl.networks import MultiHeadActor, NetworkSpec
 
 FORMAT = "ecd-policy"
@@ -43,7 +44,9 @@ class PolicyMeta:
     @staticmethod
     def from_json(text: str) -> PolicyMeta:
         data = json.loads(text)
-        data["spec"] = NetworkSpec(**data["spec"])
+        # A checkpoint saved before the network's constants were recorded was built with
+        # torch's defaults; rebuilding it with today's would change what it computes.
+        data["spec"] = NetworkSpec(**{**LEGACY_NETWORK, **data["spec"]})
         data["tasks"] = tuple(data["tasks"])
         data["obs_mean"] = tuple(data["obs_mean"])
         data["obs_std"] = tuple(data["obs_std"])

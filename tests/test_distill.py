@@ -72,3 +72,30 @@ def test_load_source_from_a_run_buffer(tmp_path):
     assert obs[:, 0].tolist() == [0, 1, 2]
     with pytest.raises(ConfigError, match="task index 4"):
         load_source(tmp_path / "buffer.npz", task_index=4)
+
+
+def test_eq1_sums_over_the_rows_so_lambda_weighs_the_frechet_term_as_in_the_paper():
+    """Summed over the source rows (Eq. 1), the KRR term's gradient is N times the mean's.
+    Adam does not see a constant factor, so without the Frechet term both reductions take the
+    same path; with it, the mean lets lambda = 1 count N times more than the paper's balance."""
+    obs, action = synthetic(1500)
+    small = {**SMALL, "iterations": 30}
+    runs = {
+        (reduction, weight): distill_experience(
+            obs, action, DistillConfig(frechet_weight=weight, krr_reduction=reduction, **small)
+        )
+        for reduction in ("sum", "mean")
+        for weight in (0.0, 1.0)
+    }
+    np.testing.assert_allclose(runs["sum", 0.0].obs, runs["mean", 0.0].obs, atol=1e-3)
+    assert np.abs(runs["sum", 1.0].obs - runs["mean", 1.0].obs).max() > 1e-2
+    # The sum's balance is nearly KRR alone; the mean's is not.
+    near = np.abs(runs["sum", 1.0].obs - runs["sum", 0.0].obs).max()
+    far = np.abs(runs["mean", 1.0].obs - runs["mean", 0.0].obs).max()
+    assert near < far
+
+
+def test_an_unknown_krr_reduction_is_refused_by_name():
+    obs, action = synthetic(500)
+    with pytest.raises(ConfigError, match="KRR reduction"):
+        distill_experience(obs, action, DistillConfig(krr_reduction="median", **SMALL))

@@ -189,6 +189,9 @@ class DistilledMemory(MemoryMethod):
             frechet_weight=self.frechet_weight(),
             iterations=self.replay.distill_iterations,
             init=self.replay.distill_init,
+            krr_reduction=self.replay.krr_reduction,
+            leaky_slope=self.config.sac.leaky_slope,  # the kernels follow the policy trunk
+            layer_norm_eps=self.config.sac.layer_norm_eps,
             seed=seed,
         )
         distilled = distill_experience(arrays["obs"], arrays["action"], cfg)

@@ -148,7 +148,7 @@ class RunDir:
         return summary
 
     def read_config(self) -> TrainConfig:
-        return TrainConfig.from_dict(self.read_record()["config"])
+        return TrainConfig.from_record(self.read_record()["config"])
 
     def append_metrics(self, row: dict[str, Any]) -> None:
         with self.metrics_path.open("a") as f:

@@ -151,6 +151,9 @@ class Trainer:
             hidden_layers=config.sac.hidden_layers,
             log_std_min=config.sac.log_std_min,
             log_std_max=config.sac.log_std_max,
+            leaky_slope=config.sac.leaky_slope,
+            layer_norm_eps=config.sac.layer_norm_eps,
+            init=config.sac.network_init,
         )
         self.cloning = config.learner in CLONING_LEARNERS
         if self.cloning:  # cloning needs cm-scale input differences resolved

@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from ecd_robot.distill import KRR_REDUCTIONS
 from ecd_robot.distill.kernels import (
     draw_networks,
     frechet_distance,
@@ -29,7 +30,8 @@ from ecd_robot.distill.kernels import (
     sqrtm_psd,
     stack_features,
 )
-from ecd_robot.errors import NPZ_DAMAGE, CheckpointError, ConfigError
+from ecd_robot.errors import NPZ_DAMAGE, CheckpointError, ConfigError, UnknownNameError
+from ecd_robot.rl.network_constants import CONTINUAL_WORLD_NETWORK
 
 INITS = ("random", "subset")
 
@@ -47,6 +49,13 @@ class DistillConfig:
     ridge: float = 1e-3  # lambda = ridge * tr(K_dd) / N_d
     kernel_bias: float = 0.01
     krr_batch: int = 2048  # original rows per iteration for the KRR term
+    # Eq. 1 is half the *sum* over the original rows ("sum": each batch's mean times the rows
+    # it estimates, so lambda of Eq. 5 weighs the Frechet term as the paper does); "mean" is
+    # half the mean, what ecd used before (it made lambda count ~N times more).
+    krr_reduction: str = "sum"
+    # The kernel networks follow the policy trunk's constants (Continual World's by default).
+    leaky_slope: float = CONTINUAL_WORLD_NETWORK["leaky_slope"]
+    layer_norm_eps: float = CONTINUAL_WORLD_NETWORK["layer_norm_eps"]
     frechet_batch: int = 4096  # original rows per iteration for the Frechet statistics
     lr: float = 1e-2  # Adam on states (z-scored units) and labels, cosine decay to 0.1x
     init: str = "random"  # paper: uniform within the source bounds; or "subset"
@@ -67,6 +76,8 @@ class DistillConfig:
                 raise ConfigError(f"distillation {name} must be positive")
         if self.frechet_weight < 0 or self.ridge <= 0:
             raise ConfigError("frechet_weight must be >= 0 and ridge > 0")
+        if self.krr_reduction not in KRR_REDUCTIONS:
+            raise UnknownNameError("KRR reduction", self.krr_reduction, list(KRR_REDUCTIONS))
         n_train = n_source - max(1, int(n_source * self.val_fraction))
         if self.size > n_train:
             raise ConfigError(
@@ -182,15 +193,20 @@ def distill_experience(
         optimizer, lambda t: 0.1 + 0.9 * 0.5 * (1 + math.cos(math.pi * t / cfg.iterations))
     )
     val_nets = draw_networks(
-        cfg.val_networks, dim, cfg.width, cfg.depth, torch.Generator().manual_seed(cfg.seed + 7919)
-    )
+        cfg.val_networks, dim, cfg.width, cfg.depth, torch.Generator().manual_seed(cfg.seed + 7919),
+        cfg.leaky_slope, cfg.layer_norm_eps,
+    )  # fmt: skip
+    # Eq. 1 over the whole source: each batch's per-row mean times the rows it stands for.
+    krr_scale = len(src.train_x) if cfg.krr_reduction == "sum" else 1.0
     initial = _evaluate(cfg, val_nets, src, s_d.detach(), a_d.detach())
     best = {"iteration": 0, **initial, "s": s_d.detach().clone(), "a": a_d.detach().clone()}
     curve = [{"iteration": 0, **initial}]
     last_train: dict[str, float] = {}
     iteration = 0
     for iteration in range(1, cfg.iterations + 1):
-        nets = draw_networks(cfg.networks, dim, cfg.width, cfg.depth, gen)
+        nets = draw_networks(
+            cfg.networks, dim, cfg.width, cfg.depth, gen, cfg.leaky_slope, cfg.layer_norm_eps
+        )
         # One source batch serves both terms: its first krr_batch rows for the regression, all
         # of it for the Frechet statistics (which want more rows than the regression).
         use_fd = cfg.frechet_weight > 0
@@ -202,8 +218,8 @@ def distill_experience(
             phi_o = stack_features([h[: cfg.krr_batch] for h in h_o], cfg.kernel_bias)
         h_d = [net(s_d) for net in nets]
         phi_d = stack_features(h_d, cfg.kernel_bias)
-        loss_krr = krr_loss(phi_d, a_d, phi_o, y_o[: cfg.krr_batch], cfg.ridge)
-        loss = loss_krr
+        loss_krr = krr_loss(phi_d, a_d, phi_o, y_o[: cfg.krr_batch], cfg.ridge)  # per row
+        loss = krr_scale * loss_krr
         loss_fd = torch.zeros((), dtype=torch.float64)
         if use_fd:
             loss_fd = _frechet_term(h_o, h_d)

@@ -16,11 +16,23 @@ import math
 import torch
 from torch import nn
 
+from ecd_robot.rl.network_constants import CONTINUAL_WORLD_NETWORK
+
 
 class RandomTrunk:
-    """A random network with the policy trunk's architecture, used only as a feature map."""
+    """A random network with the policy trunk's architecture (its leaky ReLU slope and
+    LayerNorm epsilon too), used only as a feature map."""
 
-    def __init__(self, in_dim: int, width: int, depth: int, generator: torch.Generator) -> None:
+    def __init__(
+        self,
+        in_dim: int,
+        width: int,
+        depth: int,
+        generator: torch.Generator,
+        leaky_slope: float = CONTINUAL_WORLD_NETWORK["leaky_slope"],
+        layer_norm_eps: float = CONTINUAL_WORLD_NETWORK["layer_norm_eps"],
+    ) -> None:
+        self.leaky_slope, self.layer_norm_eps = leaky_slope, layer_norm_eps
         dims = [in_dim] + [width] * depth
         self.weights: list[torch.Tensor] = []
         self.biases: list[torch.Tensor] = []
@@ -32,16 +44,25 @@ class RandomTrunk:
 
     def __call__(self, x: torch.Tensor) -> torch.Tensor:
         h = x @ self.weights[0] + self.biases[0]
-        h = torch.tanh(nn.functional.layer_norm(h, h.shape[-1:]))
+        h = torch.tanh(nn.functional.layer_norm(h, h.shape[-1:], eps=self.layer_norm_eps))
         for w, b in zip(self.weights[1:], self.biases[1:], strict=True):
-            h = nn.functional.leaky_relu(h @ w + b)
+            h = nn.functional.leaky_relu(h @ w + b, self.leaky_slope)
         return h
 
 
 def draw_networks(
-    count: int, in_dim: int, width: int, depth: int, generator: torch.Generator
+    count: int,
+    in_dim: int,
+    width: int,
+    depth: int,
+    generator: torch.Generator,
+    leaky_slope: float = CONTINUAL_WORLD_NETWORK["leaky_slope"],
+    layer_norm_eps: float = CONTINUAL_WORLD_NETWORK["layer_norm_eps"],
 ) -> list[RandomTrunk]:
-    return [RandomTrunk(in_dim, width, depth, generator) for _ in range(count)]
+    return [
+        RandomTrunk(in_dim, width, depth, generator, leaky_slope, layer_norm_eps)
+        for _ in range(count)
+    ]
 
 
 def conjugate_features(
@@ -87,7 +108,8 @@ def krr_fit_predict(
 def krr_loss(
     phi_d: torch.Tensor, y_d: torch.Tensor, phi_o: torch.Tensor, y_o: torch.Tensor, ridge: float
 ) -> torch.Tensor:
-    """Eq. 1: half the mean over original rows of the squared prediction error, summed over dims."""
+    """Half the mean over original rows of the squared prediction error, summed over dims: Eq. 1
+    per row (`distill_experience` scales it to the paper's sum over the whole set)."""
     pred = krr_fit_predict(phi_d, y_d, phi_o, ridge)
     return 0.5 * (y_o.double() - pred).square().sum(-1).mean()
 

@@ -1,6 +1,12 @@
 """Continual World networks: a 4x256 trunk (LayerNorm + tanh first, leaky ReLU after) and
 multi-head outputs, one head per task position. The task index selects a head; it is never an
-input to the trunk (Continual World's `hide_task_id`)."""
+input to the trunk (Continual World's `hide_task_id`).
+
+Continual World builds them in Keras (`continualworld/sac/models.py`): `tf.nn.leaky_relu`
+(slope 0.2), `LayerNormalization` (epsilon 1e-3), Dense layers with Glorot-uniform kernels and
+zero biases. Those are the defaults here (`network_constants.py`). torch's own defaults (slope
+0.01, epsilon 1e-5, its Kaiming-uniform init) are `LEGACY_NETWORK`: what every checkpoint saved
+before these fields existed was built with, and what reading such a checkpoint rebuilds."""
 
 from __future__ import annotations
 
@@ -9,6 +15,8 @@ from dataclasses import dataclass
 
 import torch
 from torch import nn
+
+from ecd_robot.rl.network_constants import CONTINUAL_WORLD_NETWORK, INITS
 
 LOG_SQRT_2PI = 0.5 * math.log(2 * math.pi)
 LOG_2 = math.log(2.0)
@@ -25,6 +33,9 @@ class NetworkSpec:
     hidden_layers: int = 4
     log_std_min: float = -20.0
     log_std_max: float = 2.0
+    leaky_slope: float = CONTINUAL_WORLD_NETWORK["leaky_slope"]
+    layer_norm_eps: float = CONTINUAL_WORLD_NETWORK["layer_norm_eps"]
+    init: str = CONTINUAL_WORLD_NETWORK["init"]  # or "torch": the layers' own initialisation
     # A fixed affine map the actor applies to its input, (obs - obs_shift) * obs_scale, per
     # dimension; None is the identity (SAC, as Continual World). The bc learner uses
     # `workspace_normalisation`. Part of the spec, so every checkpoint rebuilds it.
@@ -32,6 +43,8 @@ class NetworkSpec:
     obs_scale: tuple[float, ...] | None = None
 
     def __post_init__(self) -> None:
+        if self.init not in INITS:
+            raise ValueError(f"init must be one of {', '.join(INITS)}, got {self.init!r}")
         for name in ("obs_shift", "obs_scale"):  # JSON gives lists; keep the spec hashable
             value = getattr(self, name)
             if value is not None:
@@ -54,12 +67,26 @@ def workspace_normalisation(obs_layout: str) -> tuple[tuple[float, ...], tuple[f
     return WORKSPACE_CENTRE_M * 4, (WORKSPACE_SCALE_PER_M,) * 12
 
 
-def make_trunk(in_dim: int, hidden_size: int, hidden_layers: int) -> nn.Sequential:
+def make_trunk(in_dim: int, spec: NetworkSpec) -> nn.Sequential:
     """Dense -> LayerNorm -> tanh, then (Dense -> leaky ReLU) for the remaining layers."""
-    layers: list[nn.Module] = [nn.Linear(in_dim, hidden_size), nn.LayerNorm(hidden_size), nn.Tanh()]
-    for _ in range(hidden_layers - 1):
-        layers += [nn.Linear(hidden_size, hidden_size), nn.LeakyReLU()]
+    width = spec.hidden_size
+    layers: list[nn.Module] = [
+        nn.Linear(in_dim, width), nn.LayerNorm(width, eps=spec.layer_norm_eps), nn.Tanh()
+    ]  # fmt: skip
+    for _ in range(spec.hidden_layers - 1):
+        layers += [nn.Linear(width, width), nn.LeakyReLU(spec.leaky_slope)]
     return nn.Sequential(*layers)
+
+
+def initialise(module: nn.Module, init: str) -> None:
+    """Glorot-uniform kernels and zero biases for every Dense layer of `module` ("glorot", as
+    Keras builds Continual World's); "torch" keeps the layers' own initialisation."""
+    if init == "torch":
+        return
+    for layer in module.modules():
+        if isinstance(layer, nn.Linear):
+            nn.init.xavier_uniform_(layer.weight)
+            nn.init.zeros_(layer.bias)
 
 
 def select_heads(out: torch.Tensor, task: torch.Tensor, width: int) -> torch.Tensor:
@@ -74,9 +101,10 @@ class MultiHeadActor(nn.Module):
     def __init__(self, spec: NetworkSpec) -> None:
         super().__init__()
         self.spec = spec
-        self.trunk = make_trunk(spec.obs_dim, spec.hidden_size, spec.hidden_layers)
+        self.trunk = make_trunk(spec.obs_dim, spec)
         self.mu = nn.Linear(spec.hidden_size, spec.action_dim * spec.num_tasks)
         self.log_std = nn.Linear(spec.hidden_size, spec.action_dim * spec.num_tasks)
+        initialise(self, spec.init)
         self.normalises = spec.obs_shift is not None
         if self.normalises:
             # Not persistent: the spec carries the values, so state dicts stay the same keys.
@@ -126,10 +154,9 @@ class MultiHeadCritic(nn.Module):
     def __init__(self, spec: NetworkSpec) -> None:
         super().__init__()
         self.spec = spec
-        self.trunk = make_trunk(
-            spec.obs_dim + spec.action_dim, spec.hidden_size, spec.hidden_layers
-        )
+        self.trunk = make_trunk(spec.obs_dim + spec.action_dim, spec)
         self.head = nn.Linear(spec.hidden_size, spec.num_tasks)
+        initialise(self, spec.init)
 
     def forward(self, obs: torch.Tensor, action: torch.Tensor, task: torch.Tensor) -> torch.Tensor:
         out = self.head(self.trunk(torch.cat([obs, action], dim=-1)))
