@@ -97,7 +97,7 @@ def test_detected_corners_match_the_simulators_projection(task):
         camera.close()
 
 
-def test_a_side_hidden_by_a_finger_refuses_the_marker_and_a_nick_does_not():
+def test_a_hidden_side_keeps_its_coarse_line_two_refuse_the_marker_and_a_nick_is_ignored():
     rng = np.random.default_rng(3)
     detector = MarkerDetector({3: 0.03})
     gray, truth = synthetic_marker(rng)
@@ -105,19 +105,30 @@ def test_a_side_hidden_by_a_finger_refuses_the_marker_and_a_nick_does_not():
         gray, truth = synthetic_marker(rng)
     quad = coarse_quad(detector, gray, 3)
 
-    def covered(start: float, stop: float) -> np.ndarray:
-        """The image with a dark band over side 0's quiet zone, from `start` to `stop` of it."""
-        image = gray.copy()
-        a, b = truth[0] + start * (truth[1] - truth[0]), truth[0] + stop * (truth[1] - truth[0])
-        normal = truth[0] - truth[3]
-        normal = 4.0 * normal / np.linalg.norm(normal)
-        band = np.array([a - 0.2 * normal, b - 0.2 * normal, b + normal, a + normal])
+    def covered(image: np.ndarray, side: int, start: float, stop: float) -> np.ndarray:
+        """`image` with a dark band over the quiet zone of `side` (from corner `side` to the
+        next), from `start` to `stop` of its length: a finger or a post in front of it."""
+        image = image.copy()
+        a, b = truth[side], truth[(side + 1) % 4]
+        a, b = a + start * (b - a), a + stop * (b - a)
+        outward = truth[side] - truth[(side + 3) % 4]
+        outward = 4.0 * outward / np.linalg.norm(outward)
+        band = np.array([a - 0.2 * outward, b - 0.2 * outward, b + outward, a + outward])
         cv2.fillConvexPoly(image, np.round(band * 16).astype(np.int32), 40, cv2.LINE_AA, 4)
         return image
 
-    _, confirmed = refine_quads(covered(-0.2, 1.2), quad[None])
-    assert not confirmed[0]
-    refined, confirmed = refine_quads(covered(0.4, 0.6), quad[None])
+    # The whole of one side hidden (a post beside the goal marker): the marker is kept, that
+    # side where the coarse pass put it, the rest refined.
+    refined, confirmed = refine_quads(covered(gray, 0, -0.2, 1.2), quad[None])
+    assert confirmed[0]
+    error = np.abs(refined[0] - truth).max(axis=1)
+    assert error.max() < np.abs(quad - truth).max() + 0.5
+    assert error[2:].max() < 0.15  # the corners away from it are still exact
+    # Two sides hidden: too little of the marker is left to confirm it.
+    two = covered(covered(gray, 0, -0.2, 1.2), 1, -0.2, 1.2)
+    assert not refine_quads(two, quad[None])[1][0]
+    # A nick in one side (a third of it) is dropped by the line fit.
+    refined, confirmed = refine_quads(covered(gray, 0, 0.4, 0.6), quad[None])
     assert confirmed[0]
     assert np.abs(refined[0] - truth).max() < 0.15
 

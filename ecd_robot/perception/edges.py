@@ -24,8 +24,7 @@ STEPS = 25  # samples along each line
 MAX_REACH_PX = 3.0  # the first pass's lines reach this far either way of the coarse side...
 SEARCH_CELLS = 0.75  # ...or this many cells, if less (a cell is side / MARKER_CELLS)
 MAX_SHIFT_PX, MAX_SHIFT_CELLS = 2.0, 0.75  # a corner moved further than both is refused
-MIN_LINES = 6  # sample lines each side needs in the second pass, after outliers are dropped
-MIN_LINES_FIRST = 3  # and in the first, whose lines may reach past a thin quiet zone
+MIN_LINES = 6  # sample lines a side needs in each pass, after outliers are dropped
 MIN_CONTRAST = 30.0  # grey levels between a line's dark and bright ends, at the least
 OUTLIER_PX = 0.5  # an edge point further than this from its side's first fit is dropped
 CROP_MARGIN_PX = 6  # the frame is read this far around the quads (MAX_REACH_PX and then some)
@@ -37,13 +36,17 @@ ACROSS = np.arange(STEPS) - (STEPS - 1) / 2  # the samples along a line, in step
 
 def refine_quads(gray: np.ndarray, quads: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Refined corners for N coarse quads (N x 4 x 2, corner order kept) in a grey image, and a
-    mask of the quads confirmed: every side's edge found on enough sample lines in both passes,
-    and no corner moved further than MAX_SHIFT_PX or MAX_SHIFT_CELLS (an occluded or blurred
-    marker is refused; its coarse corners are returned).
+    mask of the quads confirmed: at least three sides' edges found on enough sample lines in
+    every pass (a side whose quiet zone is hidden keeps its coarse line), and no corner moved
+    further than MAX_SHIFT_PX or MAX_SHIFT_CELLS (a marker hidden on two sides, or blurred, is
+    refused; its coarse corners are returned).
 
-    Two passes: the first finds each side from the coarse quad (up to about a pixel off); the
-    second samples again centred on the first pass's sides, over a shorter reach, so that each
-    sample line holds the edge near its middle and nothing but it."""
+    Three passes: the first finds each side from the coarse quad (up to about a pixel off); the
+    other two sample again centred on the last pass's sides, over half a cell, so that each
+    sample line holds the edge near its middle and nothing but it. The third matters where the
+    first kept a side's coarse line (too few lines rose cleanly at the longer reach): the
+    second's window is then off-centre by up to a pixel, which left 0.13 px errors in
+    synthetic tests; after the third, under 0.06."""
     quads = np.asarray(quads, np.float64).reshape(-1, 4, 2)
     if len(quads) == 0:
         return quads.copy(), np.zeros(0, bool)
@@ -54,19 +57,18 @@ def refine_quads(gray: np.ndarray, quads: np.ndarray) -> tuple[np.ndarray, np.nd
     image = gray[low[1] : high[1], low[0] : high[0]].astype(np.float32)
     local = quads - low
     cell = _cells_across(local)
-    first, found_first = _refine_once(
-        image, local, np.minimum(MAX_REACH_PX, SEARCH_CELLS * cell), MIN_LINES_FIRST
-    )
-    second, found_second = _refine_once(
-        image, first, np.minimum(MAX_REACH_PX / 2, cell / 2), MIN_LINES
-    )
-    moved = np.sqrt(((second - local) ** 2).sum(axis=2)).max(axis=1)
+    first, found_first = _refine_once(image, local, np.minimum(MAX_REACH_PX, SEARCH_CELLS * cell))
+    short = np.minimum(MAX_REACH_PX / 2, cell / 2)
+    second, found_second = _refine_once(image, first, short)
+    third, found_third = _refine_once(image, second, short)
+    moved = np.sqrt(((third - local) ** 2).sum(axis=2)).max(axis=1)
     confirmed = (
         found_first
         & found_second
+        & found_third
         & (moved <= np.maximum(MAX_SHIFT_PX, MAX_SHIFT_CELLS * cell.min(axis=1)))
     )
-    return np.where(confirmed[:, None, None], second + low, quads), confirmed
+    return np.where(confirmed[:, None, None], third + low, quads), confirmed
 
 
 def _cells_across(quads: np.ndarray) -> np.ndarray:
@@ -78,10 +80,11 @@ def _cells_across(quads: np.ndarray) -> np.ndarray:
 
 
 def _refine_once(
-    image: np.ndarray, quads: np.ndarray, reach: np.ndarray, min_lines: int
+    image: np.ndarray, quads: np.ndarray, reach: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
     """One pass: sample lines reaching `reach` px (N x 4) either way of each side; returns
-    the corners where the fitted sides meet, and whether every side kept `min_lines` edges.
+    the corners where the fitted sides meet, and whether at least three sides kept MIN_LINES
+    edges (the fourth then stays where it was).
 
     Written for few numpy calls (about a hundred per pass, whatever the number of markers):
     on these small arrays the per-call cost is most of the time."""
@@ -122,8 +125,15 @@ def _refine_once(
         contrast > np.maximum(MIN_CONTRAST, typical / 2)
     )
     centre, direction, usable = _fit_lines(edges, usable)
+    # A side whose edge was not found on MIN_LINES lines keeps the line it came in with: an
+    # object in front of one side's quiet zone (the shelf's post beside the goal marker) leaves
+    # that side as good as the coarse pass made it, the other three refined. Two such sides
+    # leave too little of the marker to trust.
+    fitted = usable.sum(axis=2) >= MIN_LINES  # N x 4
+    centre = np.where(fitted[..., None], centre, quads + sides / 2)
+    direction = np.where(fitted[..., None], direction, sides / lengths[..., None])
     corners = _intersect(centre, direction)
-    found = (usable.sum(axis=2) >= min_lines).all(axis=1) & np.isfinite(corners).all(axis=(1, 2))
+    found = (fitted.sum(axis=1) >= 3) & np.isfinite(corners).all(axis=(1, 2))
     return np.where(found[:, None, None], corners, quads), found
 
 
