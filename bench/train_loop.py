@@ -1,7 +1,8 @@
 """The training loop users run, end to end, against the rate its parts allow (issue 18).
 
-For each update backend (`--backends`, in one process, so drifting load hits them alike), a real
-`Trainer` runs one SAC task (`--task`, `--steps` env steps, updates from `--update-after` on,
+For each update backend (`--backends`, in one process, so drifting load hits them alike), after
+a 100-step warm-up run (where a compiled backend compiles; `warm_up_s`), a real `Trainer` runs
+one SAC task (`--task`, `--steps` env steps, updates from `--update-after` on,
 50 updates every 50 steps as Continual World) with its evaluation and task-end work timed apart.
 In the same process, after the run, the parts are timed on the trainer's own objects:
 - an update: the method's batch + `SAC.update`, averaged over `--probe` updates;
@@ -22,6 +23,7 @@ Usage: python bench/train_loop.py [--steps 3000] [--update-after 1000]
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import tempfile
@@ -58,6 +60,17 @@ class Stopwatch:
         return sum(self.durations)
 
 
+def warm_up(config: TrainConfig, path: Path) -> float:
+    """A throwaway run of one update period first: a compiled backend compiles there (once per
+    process and shape; ~20 s on a quiet 2-core machine, more under load), as it would once at
+    the start of a long run, so the measured loop is the steady state. Returns its seconds."""
+    short = dataclasses.replace(config, steps_per_task=100, eval_every=10_000)
+    short.sac = dataclasses.replace(config.sac, start_steps=50, update_after=50)
+    started = time.perf_counter()
+    Trainer(short, RunDir.create(path, short, resolve_sequence(short.sequence))).run()
+    return time.perf_counter() - started
+
+
 def probe_update_s(trainer: Trainer, count: int) -> float:
     trainer.state.task_index = 0  # the run ended past its last task; its buffer is still full
     trainer._update(5)  # warm (a compiled backend has compiled already, during the run)
@@ -85,6 +98,7 @@ def measure(backend: str, args: argparse.Namespace, root: Path) -> dict:
                 "update_after": args.update_after},
     })  # fmt: skip
     config.validate()
+    compile_s = warm_up(config, root / f"{backend}-warm-up")
     run = RunDir.create(root / backend, config, resolve_sequence(config.sequence))
     trainer = Trainer(config, run)
     evaluation = trainer._evaluate = Stopwatch(trainer._evaluate)
@@ -105,6 +119,7 @@ def measure(backend: str, args: argparse.Namespace, root: Path) -> dict:
     default_loop_s = DEFAULT_EVAL_EVERY * loop_s / args.steps
     return {
         "bench": "train_loop", "backend": backend, "task": args.task, "steps": args.steps,
+        "warm_up_s": round(compile_s, 1),
         "updates": updates, "wall_s": round(wall, 1), "evaluation_s": round(evaluation.seconds, 1),
         "task_end_s": round(task_end.seconds, 1),
         "loop_steps_per_s": round(args.steps / loop_s, 1),
