@@ -185,15 +185,24 @@ def _shelf() -> tuple[StaticBox, ...]:
     )
 
 
+# The puck's grip: Meta-World's push expert closes with the hand about 4 cm above the puck's
+# centre, so our pads hold only its upper half, then drags it at full speed while still
+# descending. With the default 40 N the puck slid out between the fingers and a finger then met
+# it at 162-189 N, a protective stop (push seeds 9009 at 474e164 and 10012 at e719e77, traced in
+# results/deploy-sim/README.md). 80 N holds it: both seeds and 30 of 30 on each of push's and
+# push-wall's 10000-10029 blocks.
+PUCK_GRIP_FORCE = 80.0
+
 TASKS: dict[str, TaskScene] = {
     "push-v3": TaskScene(
         "push-v3", (puck(),), (-0.1, 0.6, 0.02), (0.1, 0.7, 0.02), (-0.1, 0.8, 0.01),
-        (0.1, 0.9, 0.02), success_radius=0.05,
+        (0.1, 0.9, 0.02), success_radius=0.05, grip_force=PUCK_GRIP_FORCE,
     ),
     "push-wall-v3": TaskScene(
         "push-wall-v3", (puck(),), (-0.05, 0.6, 0.015), (0.05, 0.65, 0.015), (-0.05, 0.85, 0.01),
         (0.05, 0.9, 0.02), success_radius=0.07,
         statics=(StaticBox("wall", (0.12, 0.01, 0.06), (0.1, 0.75, 0.06)),),
+        grip_force=PUCK_GRIP_FORCE,
     ),
     "shelf-place-v3": TaskScene(
         "shelf-place-v3", (block(),), (-0.1, 0.5, 0.019), (0.1, 0.6, 0.021), (-0.1, 0.8, 0.299),
@@ -205,8 +214,8 @@ TASKS: dict[str, TaskScene] = {
     # (traced in results/deploy-sim/README.md):
     # - grip force: the 1.1 kg hammer is held 20 cm from its head (2 N m about the fingers'
     #   closing axis); the default 20 N squeeze let it turn in the grip, 200 N (a 2F-85 gives
-    #   20-235 N) holds it. Lighter objects keep the default: a 100 N grip pressed the puck into
-    #   the table past the 150 N stop.
+    #   20-235 N) holds it. (An earlier version measured a 100 N grip pressing the puck into the
+    #   table past the 150 N stop; the puck's 80 N, `PUCK_GRIP_FORCE`, was measured without one.)
     # - hand point 8 mm above the TCP: Meta-World's expert stops its descent 5 cm above its grasp
     #   target and relies on the Sawyer closing about 11 mm lower still (its pads reach 45 mm
     #   below its hand point; its hand overshoots the mocap target by 6 mm). Our arm tracks its
