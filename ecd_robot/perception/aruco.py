@@ -85,7 +85,8 @@ class MarkerDetector:
         (small ones resized twice). Against the corners projected from the simulator, over 20
         scenes per task (280 markers), the edge fit is within 0.03-0.04 px median of the truth
         and AprilTag's 0.42-0.56 px, which was shifted by +0.25 to +0.45 px in both axes; it
-        confirmed the same markers, at a fraction of the cost (`results/bench/README.md`)."""
+        confirmed the same markers, at about the same cost per frame (0.86-1.11x with the
+        other core busy; `results/bench/README.md`)."""
         corners, ids, _ = self.coarse.detectMarkers(gray)
         if ids is None:
             return {}
