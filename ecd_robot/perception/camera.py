@@ -10,7 +10,7 @@ import mujoco
 import numpy as np
 
 from ecd_robot.errors import EcdError
-from ecd_robot.sim.markers import MARKER_CELLS, PLATE_CELLS
+from ecd_robot.sim.markers import marker_side
 
 # MuJoCo cameras look along -z with +y up; OpenCV's look along +z with +y down.
 R_MJ_CV = np.diag([1.0, -1.0, -1.0])
@@ -50,6 +50,9 @@ def sim_marker_corners(
     (id -> 4x2 px, in `marker_object_points` order), for every marker plate in front of it: the
     truth detected corners are checked against. A plate is a thin box whose +z face shows the
     marker (material `aruco_<id>`)."""
+    # aruco.py imports this module; its corner layout is imported here, where it is used.
+    from ecd_robot.perception.aruco import marker_object_points
+
     world_to_cam = np.linalg.inv(camera.T_base_cam)
     corners: dict[int, np.ndarray] = {}
     for geom in range(model.ngeom):
@@ -58,9 +61,8 @@ def sim_marker_corners(
         if not name.startswith("aruco_"):
             continue
         half_plate, _, half_thickness = model.geom_size[geom]
-        h = half_plate * MARKER_CELLS / PLATE_CELLS
-        z = half_thickness  # the face that shows the marker
-        local = np.array([[-h, h, z], [h, h, z], [h, -h, z], [-h, -h, z]])
+        # The black square's corners on the face that shows the marker.
+        local = marker_object_points(marker_side(2 * half_plate)) + np.array([0, 0, half_thickness])
         world = data.geom_xpos[geom] + local @ data.geom_xmat[geom].reshape(3, 3).T
         in_camera = world @ world_to_cam[:3, :3].T + world_to_cam[:3, 3]
         if (in_camera[:, 2] <= 0).any():

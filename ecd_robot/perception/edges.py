@@ -139,8 +139,9 @@ def _refine_once(
 
 def _fit_lines(points: np.ndarray, usable: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Total-least-squares line (centre, unit direction) through each side's usable points
-    (N x 4 x K x 2), refitted once without the points more than OUTLIER_PX off the first fit:
-    a finger over part of a side moves those lines' edges, not the side."""
+    (N x 4 x K x 2), refitted once without the points more than OUTLIER_PX off the first fit
+    (a finger over part of a side moves those lines' edges, not the side). The usable mask
+    returned also drops the points more than OUTLIER_PX off the second fit."""
     for _ in range(2):
         weight = usable[..., None].astype(np.float64)
         centre = (points * weight).sum(axis=2) / np.maximum(weight.sum(axis=2), 1.0)
