@@ -25,10 +25,10 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 import numpy as np
 
+from ecd_robot.control.check import tracking_run
+from ecd_robot.control.control import ControlStack
+from ecd_robot.control.safety import SafetyLayer
 from ecd_robot.drivers.mujoco_driver import MujocoUR5eDriver
-from ecd_robot.robot.check import tracking_run
-from ecd_robot.robot.control import ControlStack
-from ecd_robot.robot.safety import SafetyLayer
 
 
 def realtime_lateness(seconds: float) -> dict:

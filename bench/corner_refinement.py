@@ -33,16 +33,9 @@ from perception import FRAME_BOUND_MS, busy_cores, median_p99, timed_frame
 from perception_episodes import episode_frames
 
 from ecd_robot.perception.aruco import MarkerDetector
-from ecd_robot.perception.camera import SimCamera, sim_camera_truth, sim_marker_corners
-from ecd_robot.sim.scenes import (
-    IMAGE_HEIGHT,
-    IMAGE_WIDTH,
-    TASKS,
-    build_scene,
-    place,
-    sample_task_state,
-    task_scene,
-)
+from ecd_robot.sim.camera import SimCamera, sim_camera_truth, sim_marker_corners
+from ecd_robot.sim.scenes import build_scene, place
+from ecd_robot.world.tasks import IMAGE_HEIGHT, IMAGE_WIDTH, TASKS, sample_task_state, task_scene
 
 SMALL_MARKER_PX, UPSCALE = 30.0, 2  # the AprilTag path's settings, as they shipped
 

@@ -13,7 +13,8 @@ import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-from ecd_robot.deploy import SimDeployment, calibrated_camera, scripted_policy
+from ecd_robot.deploy.policies import scripted_policy
+from ecd_robot.deploy.sim import SimDeployment, calibrated_camera
 from ecd_robot.sim import scenes
 
 

@@ -27,20 +27,12 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import mujoco
 import numpy as np
 
-from ecd_robot.deploy import calibrated_camera
+from ecd_robot.deploy.sim import calibrated_camera
 from ecd_robot.perception.aruco import MarkerDetector
-from ecd_robot.perception.camera import SimCamera, sim_camera_truth
 from ecd_robot.perception.observation import ObservationBuilder
-from ecd_robot.sim.scenes import (
-    IMAGE_HEIGHT,
-    IMAGE_WIDTH,
-    TASKS,
-    build_scene,
-    object_position_mw,
-    place,
-    sample_task_state,
-    task_scene,
-)
+from ecd_robot.sim.camera import SimCamera, sim_camera_truth
+from ecd_robot.sim.scenes import build_scene, object_position_mw, place
+from ecd_robot.world.tasks import IMAGE_HEIGHT, IMAGE_WIDTH, TASKS, sample_task_state, task_scene
 
 FRAME_BOUND_MS = 10.0  # perception + observation per frame, within the 10 Hz loop's 100 ms
 

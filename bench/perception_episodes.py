@@ -29,9 +29,10 @@ import numpy as np
 # bench/ is on the path when this runs as `python bench/perception_episodes.py`.
 from perception import FRAME_BOUND_MS, busy_cores, median_p99, timed_frame
 
-from ecd_robot.deploy import SimDeployment, calibrated_camera, scripted_policy
+from ecd_robot.deploy.policies import scripted_policy
+from ecd_robot.deploy.sim import SimDeployment, calibrated_camera
 from ecd_robot.perception.aruco import MarkerDetector
-from ecd_robot.sim.scenes import TASKS, task_scene
+from ecd_robot.world.tasks import TASKS, task_scene
 
 
 def episode_frames(task: str, seeds: list[int]) -> tuple[list[np.ndarray], object]:

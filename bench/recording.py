@@ -27,11 +27,12 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import mujoco
 import numpy as np
 
+from ecd_robot.control.control import ControlStack
+from ecd_robot.control.safety import SafetyLayer
 from ecd_robot.drivers.mujoco_driver import MujocoUR5eDriver
 from ecd_robot.recording.writer import EpisodeRecorder
-from ecd_robot.robot.control import ControlStack
-from ecd_robot.robot.safety import SafetyLayer
-from ecd_robot.sim.scenes import IMAGE_HEIGHT, IMAGE_WIDTH, build_scene
+from ecd_robot.sim.scenes import build_scene
+from ecd_robot.world.tasks import IMAGE_HEIGHT, IMAGE_WIDTH
 
 
 def one_run(seconds: float, frame: np.ndarray, recorder: EpisodeRecorder | None) -> dict:

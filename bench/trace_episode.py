@@ -22,9 +22,10 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 import numpy as np
 
-from ecd_robot.deploy import SimDeployment, calibrated_camera, checkpoint_policy, scripted_policy
+from ecd_robot.deploy.policies import checkpoint_policy, scripted_policy
+from ecd_robot.deploy.sim import SimDeployment, calibrated_camera
 from ecd_robot.drivers.mujoco_driver import MujocoUR5eDriver
-from ecd_robot.sim.frames import base_to_mw
+from ecd_robot.world.frames import base_to_mw
 
 
 class ForceProbe(MujocoUR5eDriver):

@@ -26,8 +26,9 @@ import numpy as np
 
 from ecd_robot.recording.writer import EpisodeRecorder
 from ecd_robot.robot.kinematics import HOME_Q
-from ecd_robot.sim.scenes import IMAGE_HEIGHT, IMAGE_WIDTH, build_scene
+from ecd_robot.sim.scenes import build_scene
 from ecd_robot.viewer.app import RolloutViewer
+from ecd_robot.world.tasks import IMAGE_HEIGHT, IMAGE_WIDTH
 
 
 def record_episode(path: Path, seconds: float) -> None:

@@ -18,11 +18,10 @@ import torch
 from ecd_robot.errors import CheckpointError, ConfigError, UnknownNameError, one_line
 from ecd_robot.rl.network_constants import LEGACY_NETWORK
 from ecd_robot.rl.networks import MultiHeadActor, NetworkSpec
+from ecd_robot.world.frames import METAWORLD_ACTION_SCALE_M
 
 FORMAT = "ecd-policy"
 FORMAT_VERSION = 1
-# Meta-World moves the mocap by action * 1/100 m per step (SawyerXYZEnv action_scale).
-METAWORLD_ACTION_SCALE_M = 0.01
 
 
 @dataclass(frozen=True)

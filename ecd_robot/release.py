@@ -84,8 +84,9 @@ def ur5e_rows(
     """Table IV: the policy on the simulated UR5e through the full pipeline (rendered camera,
     ArUco, calibration, IK, ruckig, safety, simulated driver) and in Meta-World on the same
     seeds, for each of its tasks that has a UR5e scene; every failure's cause with it."""
-    from ecd_robot.deploy import calibrated_camera, checkpoint_policy, ur5e_sim_table
-    from ecd_robot.sim.scenes import TASKS
+    from ecd_robot.deploy.policies import checkpoint_policy
+    from ecd_robot.deploy.sim import calibrated_camera, ur5e_sim_table
+    from ecd_robot.world.tasks import TASKS
 
     path = run / POLICY_FILE
     tasks = [t for t in load_policy(path).tasks if t in TASKS]

@@ -40,7 +40,8 @@ def tiny() -> TrainConfig:
 def record_scripted_episode(directory, max_steps: int, seed: int):
     """One scripted push-v3 episode through the whole simulated pipeline, recorded to MCAP in
     `directory`; returns (its recording's path, the EpisodeResult)."""
-    from ecd_robot.deploy import SimDeployment, scripted_policy
+    from ecd_robot.deploy.policies import scripted_policy
+    from ecd_robot.deploy.sim import SimDeployment
 
     deployment = SimDeployment(
         "push-v3", scripted_policy("push-v3"), max_steps=max_steps, record_dir=directory,

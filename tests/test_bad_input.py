@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-from cli import app
+from ecd_robot.cli import app
 from ecd_robot.outputs import OutputPathError, write_text_safely
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -196,7 +196,8 @@ def test_a_huge_marker_resolution_is_refused_before_its_directory_is_made(places
     "args, needles",
     [
         ([*SIM_DEPLOY, "--ground-truth-calibration",
-          "--calibration", "calibration/scene_camera.yaml"], ["--calibration", "contradict"]),
+          "--calibration", "ecd_robot/world/calibration/scene_camera.yaml"],
+         ["--calibration", "contradict"]),
         ([*SIM_DEPLOY, "--no-record", "--record-dir", "r"],
          ["--no-record", "--record-dir"]),
         ([*SIM_DEPLOY, "--live"], ["--live", "real arm"]),
@@ -204,7 +205,7 @@ def test_a_huge_marker_resolution_is_refused_before_its_directory_is_made(places
           "--ground-truth-calibration"],
          ["no ground truth"]),
         ([*JOG, "--x", "0.1", "--live", "--dry-run"], ["--live", "--dry-run"]),
-        ([*JOG, "--x", "0.1", "--live"], ["--host"]),
+        ([*JOG, "--x", "0.1", "--live"], ["--robot-ip"]),
         (["train", "--sequence", "push-v3", "--log-std-min", "5", "--log-std-max", "-5"],
          ["log_std_min", "below"]),
     ],
@@ -222,7 +223,7 @@ def test_the_viewer_refuses_an_address_it_cannot_listen_on(places):
 
 
 def test_a_robot_that_accepts_but_never_speaks_rtde_is_named_within_the_bound(places):
-    """The real ur_rtde behind `robot jog --host`: its constructor held the interpreter while it
+    """The real ur_rtde behind `robot jog --robot-ip`: its constructor held the interpreter while it
     waited for the handshake, so this hung with no output and no Ctrl-C."""
     from rtde_double import RtdeHandshakePeer
 
@@ -232,7 +233,7 @@ def test_a_robot_that_accepts_but_never_speaks_rtde_is_named_within_the_bound(pl
         pytest.skip("127.0.0.1:30004 is in use here")
     with peer:
         jog = ["robot", "jog", "--x", "0", "--y", "0", "--z", "0", "--relative"]
-        text = _refused([*jog, "--host", "127.0.0.1"], places["root"], "within 5 s")
+        text = _refused([*jog, "--robot-ip", "127.0.0.1"], places["root"], "within 5 s")
     assert "RTDE 30004 answered" in text and "dashboard 29999 did not" in text
 
 
@@ -252,9 +253,10 @@ def test_ctrl_c_during_a_silent_handshake_stops_at_once(tmp_path):
         peer = RtdeHandshakePeer(None, port=30004)
     except OSError:
         pytest.skip("127.0.0.1:30004 is in use here")
-    jog = ["robot", "jog", "--x", "0", "--y", "0", "--z", "0", "--relative", "--host", "127.0.0.1"]
+    jog = ["robot", "jog", "--x", "0", "--y", "0", "--z", "0", "--relative",
+           "--robot-ip", "127.0.0.1"]  # fmt: skip
     with peer:
-        command = [sys.executable, "-c", "from cli import app; app()", *jog]
+        command = [sys.executable, "-c", "from ecd_robot.cli import app; app()", *jog]
         process = subprocess.Popen(command, cwd=ROOT, stdout=subprocess.PIPE,
                                    stderr=subprocess.STDOUT, text=True,
                                    env=dict(os.environ, MUJOCO_GL="egl"))  # fmt: skip
@@ -304,7 +306,8 @@ def test_a_viewer_server_that_never_starts_is_reported_within_its_timeout(monkey
 def _calibration_with(tmp_path: Path, name: str, change) -> Path:
     import yaml
 
-    data = yaml.safe_load((ROOT / "calibration" / "scene_camera.yaml").read_text())
+    shipped = ROOT / "ecd_robot" / "world" / "calibration" / "scene_camera.yaml"
+    data = yaml.safe_load(shipped.read_text())
     change(data)
     path = tmp_path / f"{name}.yaml"
     path.write_text(yaml.safe_dump(data, sort_keys=False))
@@ -405,7 +408,7 @@ def test_robot_check_refuses_a_negative_sample_count(places):
 
 def test_a_malformed_robot_address_is_named_in_one_line(places):
     jog = ["robot", "jog", "--x", "0", "--y", "0", "--z", "0", "--relative"]
-    _refused([*jog, "--host", "not..a..host"], places["root"], "not an IP address or host name")
+    _refused([*jog, "--robot-ip", "not..a..host"], places["root"], "not an IP address or host name")
 
 
 def test_a_file_that_is_not_a_checkpoint_is_refused_in_one_line(places):

@@ -5,14 +5,10 @@ import numpy as np
 import pytest
 import yaml
 
-from ecd_robot.calibration import (
-    calibrate_from_views,
-    extrinsic_error,
-    load_calibration,
-    simulated_views,
-)
+from ecd_robot.deploy.sim_calibration import simulated_views
 from ecd_robot.errors import ConfigError
-from ecd_robot.sim.scenes import IMAGE_HEIGHT, IMAGE_WIDTH, task_scene
+from ecd_robot.perception.calibration import calibrate_from_views, extrinsic_error, load_calibration
+from ecd_robot.world.tasks import IMAGE_HEIGHT, IMAGE_WIDTH, task_scene
 
 SIZE = (IMAGE_WIDTH, IMAGE_HEIGHT)
 RIG = task_scene("push-v3").camera.describe()

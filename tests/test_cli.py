@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from cli import app
+from ecd_robot.cli import app
 
 TINY = [
     "--sequence", "window-close-v3,faucet-close-v3",
@@ -124,7 +124,8 @@ def test_resume_refuses_contradicting_settings(tmp_path):
     (tmp_path / "run").mkdir()
     args = [a for a in TINY]
     result = subprocess.run(
-        [sys.executable, "-m", "cli", "train", *args, "--out", str(out), "--steps-per-task", "600"],
+        [sys.executable, "-m", "ecd_robot.cli", "train", *args, "--out", str(out),
+         "--steps-per-task", "600"],
         capture_output=True, text=True, cwd=Path(__file__).parent.parent, timeout=300,
     )  # fmt: skip
     assert result.returncode == 0, result.stderr
@@ -139,7 +140,7 @@ def test_sigterm_checkpoints_and_resume_finishes(tmp_path):
     args = [*TINY, "--steps-per-task", "1500", "--out", str(out)]
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     proc = subprocess.Popen(
-        [sys.executable, "-m", "cli", "train", *args],
+        [sys.executable, "-m", "ecd_robot.cli", "train", *args],
         cwd=Path(__file__).parent.parent,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,

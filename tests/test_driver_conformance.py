@@ -10,13 +10,13 @@ import numpy as np
 import pytest
 from rtde_double import FakeController
 
+from ecd_robot.control.control import ControlStack, SafetyStop
+from ecd_robot.control.safety import tcp_position
 from ecd_robot.drivers.base import DriverError, ProtectiveStopError, RobotDriver
 from ecd_robot.drivers.mujoco_driver import MujocoUR5eDriver
 from ecd_robot.drivers.rtde_driver import RtdeUR5eDriver
 from ecd_robot.errors import EcdError
-from ecd_robot.robot.control import ControlStack, SafetyStop
 from ecd_robot.robot.kinematics import HOME_Q, dh_forward, tcp_from_tool0
-from ecd_robot.robot.safety import tcp_position
 
 
 @dataclass

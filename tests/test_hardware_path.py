@@ -11,20 +11,16 @@ import pytest
 from rtde_double import FakeController
 from typer.testing import CliRunner
 
-from cli import app
-from ecd_robot import hardware
-from ecd_robot.calibration import Calibration, capture_views, simulated_views
+from ecd_robot.cli import app
+from ecd_robot.deploy import hardware
+from ecd_robot.deploy.sim_calibration import simulated_views
 from ecd_robot.drivers.rtde_driver import RtdePoseReader, RtdeUR5eDriver
-from ecd_robot.perception.camera import CameraError, OpenCVCamera, sim_camera_truth
+from ecd_robot.perception.calibration import Calibration, capture_views
+from ecd_robot.perception.camera import CameraError, OpenCVCamera
 from ecd_robot.robot.kinematics import HOME_Q
-from ecd_robot.sim.scenes import (
-    IMAGE_HEIGHT,
-    IMAGE_WIDTH,
-    build_scene,
-    place,
-    sample_task_state,
-    task_scene,
-)
+from ecd_robot.sim.camera import sim_camera_truth
+from ecd_robot.sim.scenes import build_scene, place
+from ecd_robot.world.tasks import IMAGE_HEIGHT, IMAGE_WIDTH, sample_task_state, task_scene
 
 runner = CliRunner()
 
@@ -82,7 +78,7 @@ def test_hand_guided_calibration_of_a_real_camera_through_rtde(tmp_path, monkeyp
     assert result.exit_code == 0, result.output
     # No control script was uploaded: the arm stays free for freedrive.
     assert robot.names("receive.getActualTCPPose") and not robot.names("control.")
-    from ecd_robot.calibration import extrinsic_error, load_calibration
+    from ecd_robot.perception.calibration import extrinsic_error, load_calibration
 
     loaded = load_calibration(out, "scene_camera", (IMAGE_WIDTH, IMAGE_HEIGHT), "tripod left")
     position, rotation = extrinsic_error(loaded.camera, truth)

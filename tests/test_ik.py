@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
+from ecd_robot.control.ik import IkConfig, TcpIk
 from ecd_robot.errors import ConfigError
-from ecd_robot.robot.ik import IkConfig, TcpIk
 from ecd_robot.robot.kinematics import (
     HOME_Q,
     JOINT_LOWER,
@@ -14,7 +14,7 @@ from ecd_robot.robot.kinematics import (
     rotation_angle_deg,
     tool_down,
 )
-from ecd_robot.robot.safety import WORKSPACE_HIGH, WORKSPACE_LOW
+from ecd_robot.world.workspace import WORKSPACE_HIGH, WORKSPACE_LOW
 
 
 @pytest.fixture(scope="module")

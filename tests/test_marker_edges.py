@@ -9,18 +9,11 @@ import numpy as np
 import pytest
 
 from ecd_robot.perception.aruco import MarkerDetector
-from ecd_robot.perception.camera import SimCamera, sim_camera_truth, sim_marker_corners
 from ecd_robot.perception.edges import refine_quads
-from ecd_robot.sim.markers import dictionary
-from ecd_robot.sim.scenes import (
-    IMAGE_HEIGHT,
-    IMAGE_WIDTH,
-    TASKS,
-    build_scene,
-    place,
-    sample_task_state,
-    task_scene,
-)
+from ecd_robot.sim.camera import SimCamera, sim_camera_truth, sim_marker_corners
+from ecd_robot.sim.scenes import build_scene, place
+from ecd_robot.world.markers import dictionary
+from ecd_robot.world.tasks import IMAGE_HEIGHT, IMAGE_WIDTH, TASKS, sample_task_state, task_scene
 
 SUPERSAMPLE = 8
 

@@ -6,10 +6,10 @@ import pytest
 from PIL import Image
 from typer.testing import CliRunner
 
-from cli import app
-from ecd_robot.sim.marker_sheet import MM_PER_INCH, write_marker_sheets
-from ecd_robot.sim.markers import dictionary
-from ecd_robot.sim.scenes import TASKS, task_scene
+from ecd_robot.cli import app
+from ecd_robot.world.marker_sheet import MM_PER_INCH, write_marker_sheets
+from ecd_robot.world.markers import dictionary
+from ecd_robot.world.tasks import TASKS, task_scene
 
 
 @pytest.mark.parametrize("task", sorted(TASKS))

@@ -3,11 +3,11 @@
 import numpy as np
 import pytest
 
+from ecd_robot.control.control import ControlConfig, ControlStack, SafetyStop
+from ecd_robot.control.safety import SafetyConfig, SafetyLayer, tcp_position
 from ecd_robot.drivers.base import DriverError, ProtectiveStopError, ServoSettings
 from ecd_robot.drivers.mujoco_driver import FaultInjection, MujocoUR5eDriver
-from ecd_robot.robot.control import ControlConfig, ControlStack, SafetyStop
 from ecd_robot.robot.kinematics import HOME_Q
-from ecd_robot.robot.safety import SafetyConfig, SafetyLayer, tcp_position
 from ecd_robot.robot.trajectory import JointTrajectory
 
 
@@ -80,10 +80,10 @@ def test_dropped_cycles_hold_the_last_target():
         assert np.abs(driver.read_state().q - target).max() < 1e-4
 
 
-def make_stack(faults=None, **safety):
+def make_stack(faults=None, dry_run=False, **safety):
     driver = MujocoUR5eDriver(faults=faults)
     driver.connect()
-    stack = ControlStack(driver, SafetyLayer(SafetyConfig(**safety)))
+    stack = ControlStack(driver, SafetyLayer(SafetyConfig(**safety)), dry_run=dry_run)
     stack.start()
     return stack
 
@@ -195,8 +195,9 @@ def finger_forces(driver) -> dict[str, float]:
 
 def test_the_gripper_closes_at_its_speed_squeezes_with_its_force_and_holds_a_moving_puck():
     from ecd_robot.robot import ur5e_description as desc
-    from ecd_robot.sim.frames import base_to_mw
-    from ecd_robot.sim.scenes import TaskState, build_scene, object_position_mw, place, task_scene
+    from ecd_robot.sim.scenes import build_scene, object_position_mw, place
+    from ecd_robot.world.frames import base_to_mw
+    from ecd_robot.world.tasks import TaskState, task_scene
 
     scene = task_scene("push-v3")
     driver = MujocoUR5eDriver(model=build_scene("push-v3"), gripper_speed=0.02)
@@ -243,8 +244,9 @@ def _grasp_then_lift(
     """Close on a resting puck (or `beside` m away from it, on nothing) and ask for the goal to
     move by `step` (a 5 cm lift) at once, every policy step: per cycle, (gripper closing, TCP z,
     puck z, TCP x, TCP y), and the stack."""
-    from ecd_robot.sim.frames import base_to_mw
-    from ecd_robot.sim.scenes import TaskState, build_scene, object_position_mw, place, task_scene
+    from ecd_robot.sim.scenes import build_scene, object_position_mw, place
+    from ecd_robot.world.frames import base_to_mw
+    from ecd_robot.world.tasks import TaskState, task_scene
 
     scene = task_scene("push-v3")
     driver = MujocoUR5eDriver(model=build_scene("push-v3"), gripper_speed=gripper_speed)
@@ -321,7 +323,8 @@ def _hammer_pitch_deg(driver) -> float:
 def _lift_the_hammer(grip_force: float | None) -> float:
     """Grasp the resting hammer 4 cm behind its origin (fingertips 1 cm below the handle's axis),
     lift it 8 cm and return how far it turned in the grip (degrees)."""
-    from ecd_robot.sim.scenes import build_scene, place, sample_task_state, task_scene
+    from ecd_robot.sim.scenes import build_scene, place
+    from ecd_robot.world.tasks import sample_task_state, task_scene
 
     scene = task_scene("hammer-v3")
     driver = MujocoUR5eDriver(model=build_scene("hammer-v3"), gripper_speed=0.02,

@@ -43,6 +43,19 @@ def test_round_trip_gives_back_what_the_loop_saw(recorded):
     assert rules == {e.rule for e in result.events}
 
 
+def test_a_recording_says_what_code_and_which_limits_ran_it(recorded):
+    from ecd_robot.control.control import ControlConfig
+    from ecd_robot.control.safety import SafetyConfig
+
+    info = load_episode(recorded[0]).episode_info
+    assert len(info["git_commit"]) == 40 or info["git_commit"] == "unknown"
+    assert info["versions"]["mujoco"] == "3.3.0" and info["dry_run"] is False
+    assert info["safety_config"]["workspace_low"] == list(SafetyConfig().workspace_low)
+    assert info["safety_config"]["max_tcp_speed"] == SafetyConfig().max_tcp_speed
+    assert info["control_config"]["tcp_speed"] == ControlConfig().tcp_speed
+    assert info["control_config"]["ik"]["rate_hz"] == ControlConfig().ik.rate_hz
+
+
 def test_the_mcap_library_reads_it_with_crcs_and_a_correct_summary(recorded):
     path, _ = recorded
     with path.open("rb") as stream:

@@ -88,10 +88,10 @@ def test_deployment_moves_by_the_checkpoints_action_scale(tmp_path):
 
     import numpy as np
 
-    from ecd_robot.deploy import checkpoint_policy
+    from ecd_robot.control.action_adapter import ActionAdapter
+    from ecd_robot.deploy.policies import checkpoint_policy
     from ecd_robot.policy import PolicyMeta, identity_normalisation, save_policy
     from ecd_robot.rl.networks import MultiHeadActor, NetworkSpec
-    from ecd_robot.robot.action_adapter import ActionAdapter
 
     spec = NetworkSpec(12, 4, 1, hidden_size=16, hidden_layers=2)
     mean, std = identity_normalisation(12)

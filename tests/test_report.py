@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from cli import app
+from ecd_robot.cli import app
 from ecd_robot.config import TrainConfig, apply_overrides
 from ecd_robot.errors import ConfigError, RunDirectoryError
 from ecd_robot.experiments.report import build_report

@@ -4,7 +4,7 @@ import json
 
 from typer.testing import CliRunner
 
-from cli import app
+from ecd_robot.cli import app
 
 runner = CliRunner()
 
@@ -48,6 +48,6 @@ def test_jog_rejects_a_nan_target_with_one_line():
 def test_jog_to_an_unreachable_robot_is_a_clear_error():
     # Nothing listens on this port: the reachability probe refuses within its timeout.
     result = runner.invoke(app, ["robot", "jog", "--x", "0", "--y", "0.5", "--z", "0.1",
-                                 "--host", "127.0.0.1"])  # fmt: skip
+                                 "--robot-ip", "127.0.0.1"])  # fmt: skip
     assert result.exit_code == 1
     assert "127.0.0.1:30004" in result.output and "Traceback" not in result.output

@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 
+from ecd_robot.control.safety import SafetyConfig, SafetyLayer, tcp_position
 from ecd_robot.drivers.base import RobotState
 from ecd_robot.errors import ConfigError
 from ecd_robot.robot.kinematics import HOME_Q, dh_forward, tcp_from_tool0
-from ecd_robot.robot.safety import SafetyConfig, SafetyLayer, tcp_position
 
 HOME_TCP = tcp_position(HOME_Q)
 

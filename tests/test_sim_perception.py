@@ -5,27 +5,25 @@ import mujoco
 import numpy as np
 import pytest
 
-from ecd_robot.deploy import SimDeployment, scripted_policy
+from ecd_robot.deploy.policies import scripted_policy
+from ecd_robot.deploy.sim import SimDeployment
 from ecd_robot.perception.aruco import MarkerDetector
-from ecd_robot.perception.camera import SimCamera, sim_camera_truth
 from ecd_robot.perception.observation import ObservationBuilder
 from ecd_robot.robot import ur5e_description as desc
-from ecd_robot.robot.safety import WORKSPACE_HIGH, WORKSPACE_LOW
-from ecd_robot.sim.frames import base_to_mw, mw_to_base
-from ecd_robot.sim.scenes import (
+from ecd_robot.sim.camera import SimCamera, sim_camera_truth
+from ecd_robot.sim.scenes import build_scene, object_position_mw, place, task_success
+from ecd_robot.world.frames import base_to_mw, mw_to_base
+from ecd_robot.world.tasks import (
     IMAGE_HEIGHT,
     IMAGE_WIDTH,
     TASKS,
     SceneError,
     TaskState,
-    build_scene,
-    object_position_mw,
-    place,
     sample_task_state,
     success,
     task_scene,
-    task_success,
 )
+from ecd_robot.world.workspace import WORKSPACE_HIGH, WORKSPACE_LOW
 
 
 def test_frames_round_trip_and_the_mapped_region_fits_the_workspace():
@@ -180,7 +178,7 @@ def test_every_episode_starts_where_meta_worlds_hand_starts(task):
 def test_deploy_cli_refuses_without_calibration_and_runs_a_short_episode(tmp_path):
     from typer.testing import CliRunner
 
-    from cli import app
+    from ecd_robot.cli import app
 
     runner = CliRunner()
     base = ["deploy", "--task", "push-v3", "--policy", "scripted", "--sim"]
@@ -247,7 +245,7 @@ def test_the_first_frame_accepts_a_fitting_camera_and_names_a_tipped_one():
 
 
 def test_a_tipped_camera_stops_the_episode_before_the_first_command():
-    from ecd_robot.deploy import calibrated_camera
+    from ecd_robot.deploy.sim import calibrated_camera
 
     tipped = _turned(calibrated_camera("push-v3"), 3.0)
     deployment = SimDeployment(
@@ -279,7 +277,7 @@ def test_eval_on_the_simulated_ur5e_puts_both_rows_side_by_side(tmp_path):
 
     from typer.testing import CliRunner
 
-    from cli import app
+    from ecd_robot.cli import app
 
     runner = CliRunner()
     policy = _untrained_policy(tmp_path / "policy.pt", ["reach-v3", "push-v3"])
@@ -311,7 +309,7 @@ def test_eval_on_the_simulated_ur5e_puts_both_rows_side_by_side(tmp_path):
 def test_eval_on_the_ur5e_refuses_bad_input_before_running(tmp_path, args, message):
     from typer.testing import CliRunner
 
-    from cli import app
+    from ecd_robot.cli import app
 
     policy = _untrained_policy(tmp_path / "policy.pt", ["push-v3"])
     other = _untrained_policy(tmp_path / "other.pt", ["reach-v3"])
@@ -482,9 +480,9 @@ def test_small_far_markers_are_confirmed():
     """Push-wall, seed 5000, at the start pose: the puck's two markers (about 22 px a side) are
     found by the coarse pass, and OpenCV's AprilTag refinement at their own size confirmed
     neither (the episode stopped at its first step). The edge fit confirms both."""
-    from ecd_robot.deploy import move_to_start
-    from ecd_robot.robot.control import ControlConfig, ControlStack
-    from ecd_robot.robot.safety import SafetyLayer
+    from ecd_robot.control.control import ControlConfig, ControlStack
+    from ecd_robot.control.safety import SafetyLayer
+    from ecd_robot.deploy.loop import move_to_start
 
     deployment = SimDeployment("push-wall-v3", scripted_policy("push-wall-v3"))
     try:

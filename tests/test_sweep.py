@@ -8,7 +8,7 @@ import pytest
 from conftest import tiny_config
 from typer.testing import CliRunner
 
-from cli import app
+from ecd_robot.cli import app
 from ecd_robot.config import TrainConfig, apply_overrides
 from ecd_robot.continual.run_dir import RunDir
 from ecd_robot.continual.trainer import Trainer, TrainingInterrupted
@@ -302,7 +302,7 @@ def test_sigint_checkpoints_every_run_and_the_same_command_resumes(tmp_path):
             "--set", "eval_workers=0", "--set", "checkpoint_every=200",
             "--out", str(out), "--num-cpus", "2"]  # fmt: skip
     proc = subprocess.Popen(
-        [sys.executable, "-m", "cli", *args], cwd=Path(__file__).parent.parent,
+        [sys.executable, "-m", "ecd_robot.cli", *args], cwd=Path(__file__).parent.parent,
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
         env={**os.environ, "PYTHONUNBUFFERED": "1", "COLUMNS": "200"},
     )  # fmt: skip
@@ -319,7 +319,7 @@ def test_sigint_checkpoints_every_run_and_the_same_command_resumes(tmp_path):
     assert all(0 < s < 3000 for s in steps), steps
 
     again = subprocess.run(
-        [sys.executable, "-m", "cli", *args], cwd=Path(__file__).parent.parent,
+        [sys.executable, "-m", "ecd_robot.cli", *args], cwd=Path(__file__).parent.parent,
         capture_output=True, text=True, timeout=300, env={**os.environ, "COLUMNS": "200"},
     )  # fmt: skip
     assert again.returncode == 0, again.stdout + again.stderr

@@ -57,17 +57,6 @@ def test_replanning_late_continues_the_same_curve():
         np.testing.assert_allclose(sb.velocity, sa.velocity, atol=1e-5)
 
 
-def test_brake_decelerates_to_rest_within_the_limits():
-    trajectory = JointTrajectory(HOME_Q, 0.0, LIMITS)
-    trajectory.set_target(HOME_Q + 1.0, 0.0)
-    moving = trajectory.sample(0.5)
-    assert np.abs(moving.velocity).max() > 0.5
-    trajectory.brake(0.5)
-    _, _, a = sampled(trajectory, 0.5, int((trajectory.end_time - 0.5) / 0.002) + 1)
-    assert np.abs(a).max() <= LIMITS.max_acceleration + 1e-9
-    assert np.abs(trajectory.sample(trajectory.end_time + 0.1).velocity).max() == 0.0
-
-
 def test_bad_inputs():
     with pytest.raises(ConfigError):
         TrajectoryLimits(max_velocity=-1)

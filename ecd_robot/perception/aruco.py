@@ -18,7 +18,7 @@ import numpy as np
 
 from ecd_robot.perception.camera import CameraModel
 from ecd_robot.perception.edges import refine_quads
-from ecd_robot.sim.markers import dictionary
+from ecd_robot.world.markers import dictionary
 
 
 @dataclass(frozen=True)

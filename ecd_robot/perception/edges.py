@@ -17,7 +17,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from ecd_robot.sim.markers import MARKER_CELLS
+from ecd_robot.world.markers import MARKER_CELLS
 
 SAMPLES_PER_SIDE = 12  # sample lines across each side
 STEPS = 25  # samples along each line

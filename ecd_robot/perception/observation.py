@@ -3,7 +3,7 @@
 Layout (Continual World's cw12): hand (the TCP, or the task's `hand_above_tcp` above it),
 object 1, object 2, goal, each xyz in Meta-World coordinates. Objects and goal come from their
 markers, smoothed by an exponential filter; object 2 is zeros where the task has none, as in
-Meta-World. Each object carries several markers at known places on it (`sim.objects`):
+Meta-World. Each object carries several markers at known places on it (`world.objects`):
 - an object that `fit_markers_together` (the hammer), seen by two or more, is located by one
   PnP over all their corners (the markers as one rigid pattern), which needs the camera model
   (`update(..., camera)`);
@@ -36,10 +36,10 @@ import numpy as np
 
 from ecd_robot.perception.aruco import MarkerPose, marker_object_points, rigid_pose
 from ecd_robot.perception.camera import CameraModel
-from ecd_robot.sim.frames import base_to_mw, hand_point_mw
-from ecd_robot.sim.markers import marker_side
-from ecd_robot.sim.objects import FACE_QUAT, MarkerMount, SceneObject, quat_matrix
-from ecd_robot.sim.scenes import TaskScene
+from ecd_robot.world.frames import base_to_mw, hand_point_mw
+from ecd_robot.world.markers import marker_side
+from ecd_robot.world.objects import FACE_QUAT, MarkerMount, SceneObject, quat_matrix
+from ecd_robot.world.tasks import TaskScene
 
 
 def marker_corners_on_object(obj: SceneObject, mount: MarkerMount) -> np.ndarray:

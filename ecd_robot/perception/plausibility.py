@@ -21,8 +21,8 @@ from __future__ import annotations
 import numpy as np
 
 from ecd_robot.perception.aruco import MarkerPose
-from ecd_robot.robot.safety import WORKSPACE_HIGH, WORKSPACE_LOW
-from ecd_robot.sim.scenes import TaskScene
+from ecd_robot.world.tasks import TaskScene
+from ecd_robot.world.workspace import WORKSPACE_HIGH, WORKSPACE_LOW
 
 GOAL_HEIGHT_TOLERANCE_M = 0.015  # the goal marker's centre against its surface's height
 BELOW_TABLE_M = 0.01  # markers' centres this far below the table top: not on the table

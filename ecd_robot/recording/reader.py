@@ -54,11 +54,6 @@ class Episode:
         data = self._topic(T.JOINT_COMMAND)
         return data.times, np.array([m["q"] for m in data.messages]).reshape(-1, 6)
 
-    def tcp_positions(self) -> tuple[np.ndarray, np.ndarray]:
-        data = self._topic(T.TCP_POSE)
-        xyz = [[m.pose.position.x, m.pose.position.y, m.pose.position.z] for m in data.messages]
-        return data.times, np.array(xyz).reshape(-1, 3)
-
     def observations(self) -> tuple[np.ndarray, np.ndarray]:
         """(times, observations (N, 12) or (N, 39) as the policy's layout was)."""
         data = self._topic(T.OBSERVATION)

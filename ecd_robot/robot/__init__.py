@@ -1,1 +1,1 @@
-"""UR5e model, kinematics, IK, trajectories, safety layer and the control stack."""
+"""The UR5e model: its description (MJCF, URDF), kinematics and trajectories."""

@@ -87,15 +87,6 @@ class JointTrajectory:
         self._plan(state.position, state.velocity, state.acceleration, target, now)
         return clamped
 
-    def brake(self, now: float) -> None:
-        """Decelerate to rest as fast as the limits allow, from the state at `now`."""
-        state = self.sample(now)
-        self._input.control_interface = ruckig.ControlInterface.Velocity
-        try:
-            self._plan(state.position, state.velocity, state.acceleration, state.position, now)
-        finally:
-            self._input.control_interface = ruckig.ControlInterface.Position
-
     def _plan(self, q, qd, qdd, target, now: float) -> None:
         inp = self._input
         inp.current_position, inp.current_velocity = list(q), list(qd)

@@ -1,8 +1,8 @@
 """Our UR5e model, written from Universal Robots' published DH parameters (no third-party files).
 
 One table of numbers (this module) generates both descriptions, so their kinematics are identical
-by construction: `robots/ur5e/ur5e.xml` (MJCF, MuJoCo) and `robots/ur5e/ur5e.urdf` (pinocchio).
-Every number and its source is listed in `robots/ur5e/README.md`.
+by construction: `model/ur5e.xml` (MJCF, MuJoCo) and `model/ur5e.urdf` (pinocchio), next to this
+module (package data). Every number and its source is listed in `model/README.md`.
 
 Frames. Body/link i (i = 1..6) carries joint i and its frame is DH frame i-1 rotated by theta_i
 about its z axis; the fixed part of DH link i, F_i = Trans(a_i, 0, d_i) Rot_x(alpha_i), places
@@ -23,7 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
-MODEL_DIR = Path(__file__).resolve().parents[2] / "robots" / "ur5e"
+# Package data: found wherever the package is installed.
+MODEL_DIR = Path(__file__).resolve().parent / "model"
 MJCF_PATH = MODEL_DIR / "ur5e.xml"
 URDF_PATH = MODEL_DIR / "ur5e.urdf"
 SCENE_PATH = MODEL_DIR / "scene.xml"

@@ -1,1 +1,1 @@
-"""UR5e task scenes in simulation: Meta-World objects in the robot frame, markers, camera."""
+"""MuJoCo: building and placing the task scenes, textures, rendering, success tests."""

@@ -11,9 +11,10 @@ import viser
 
 from ecd_robot.drivers.mujoco_driver import ARM_BODIES, GRIPPER_BODIES
 from ecd_robot.robot import ur5e_description as desc
-from ecd_robot.robot.safety import WORKSPACE_HIGH, WORKSPACE_LOW
-from ecd_robot.sim.frames import mw_to_base
-from ecd_robot.sim.scenes import build_scene, task_scene
+from ecd_robot.sim.scenes import build_scene
+from ecd_robot.world.frames import mw_to_base
+from ecd_robot.world.tasks import task_scene
+from ecd_robot.world.workspace import WORKSPACE_HIGH, WORKSPACE_LOW
 
 
 def _wxyz(matrix: np.ndarray) -> np.ndarray:

@@ -334,67 +334,32 @@ def _eval_ur5e_sim(
 ) -> None:
     """`ecd eval --robot ur5e-sim`: each task's deterministic policy on the simulated UR5e and in
     Meta-World, seeds seed..seed+episodes-1."""
-    from ecd_robot.deploy import describe_policy, ur5e_sim_table
-    from ecd_robot.sim.scenes import TASKS, task_scene
+    from ecd_robot.deploy.table_iv import plan_table_iv, run_table_iv
 
-    policy_tasks = sorted(TASKS)
-    path = None
-    if source != "scripted":
-        from ecd_robot.policy import load_policy, resolve_policy
-
-        path = resolve_policy(source, checkpoint)
-        policy_tasks = load_policy(path).meta.tasks
-    chosen = [t.strip() for t in tasks.split(",")] if tasks else [
-        t for t in policy_tasks if t in TASKS
-    ]  # fmt: skip
-    if not chosen:
-        raise ConfigError(
-            f"none of the policy's tasks ({', '.join(policy_tasks)}) has a UR5e scene; "
-            f"scenes: {', '.join(sorted(TASKS))}"
-        )
-    camera = {}
-    for task in chosen:  # every name and calibration is checked before any episode runs
-        task_scene(task)
-        camera[task] = _deploy_camera(task, *cameras)
-        if task not in policy_tasks:
-            raise ConfigError(f"policy {path} has no head for {task}; its tasks: "
-                              f"{', '.join(policy_tasks)}")  # fmt: skip
+    chosen = [t.strip() for t in tasks.split(",")] if tasks else None
+    plan = plan_table_iv(source, checkpoint, chosen, *cameras)
     if out is None:
-        out = _results_dir(path) / f"eval-ur5e-sim-{time.strftime('%Y%m%d-%H%M%S')}.json"
+        stamp = time.strftime("%Y%m%d-%H%M%S")
+        out = _results_dir(plan.checkpoint) / f"eval-ur5e-sim-{stamp}.json"
     out = output_file(out)  # before any episode: a late refusal would lose them all
     if record is not None:
         output_dir(record, "--record")
-    seeds = list(range(seed, seed + episodes))
-    records = []
-    for task in chosen:
-        console.print(f"[bold]{task}[/bold]")
-        act = _deploy_policy(source if path is None else str(path), task)
-        records.append(
-            ur5e_sim_table(
-                task,
-                act,
-                seeds,
-                camera=camera[task],
-                on_episode=_print_episode,
-                record_dir=record,
-                policy_info=describe_policy(source if path is None else str(path)),
-            )
-        )
-    _print_ur5e_table([r["summary"] for r in records])
-    record = {
-        "robot": "ur5e-sim",
-        "policy": source if path is None else str(path),
-        "seeds": seeds,
-        "tasks": records,
-    }
-    write_text_safely(out, json.dumps(record, indent=2) + "\n")
+    result = run_table_iv(
+        plan, list(range(seed, seed + episodes)), record_dir=record,
+        on_task=lambda task: console.print(f"[bold]{task}[/bold]"), on_episode=_print_episode,
+    )  # fmt: skip
+    _print_ur5e_table([r["summary"] for r in result["tasks"]])
+    write_text_safely(out, json.dumps(result, indent=2) + "\n")
     console.print(f"written: {out}")
 
 
 # Options that `eval --robot ur5e-sim` and `deploy --sim` share.
 CalibrationOption = Annotated[
     Optional[Path],  # noqa: UP045
-    typer.Option(help="camera calibration YAML (default calibration/<task's rig>.yaml)"),
+    typer.Option(
+        help="camera calibration YAML (default: the rig's: $ECD_CALIBRATION_DIR or calibration/, "
+        "else the shipped one)"
+    ),
 ]
 GroundTruthOption = Annotated[
     bool, typer.Option(help="simulation only: use the simulated camera's true model")
@@ -938,7 +903,8 @@ def deploy(
     """Run a policy on the UR5e through the full pipeline: camera, ArUco perception, 12-D
     observation, policy, action adapter, IK, ruckig, safety, driver. Every episode is recorded
     to MCAP (Foxglove and Rerun open the files; `ecd_robot.recording.load_episode` reads them)."""
-    from ecd_robot.deploy import default_record_dir, describe_policy, ur5e_sim_table
+    from ecd_robot.deploy.policies import describe_policy, policy_for_task
+    from ecd_robot.deploy.sim import default_record_dir, deployment_camera, ur5e_sim_table
 
     if sim == hardware:
         raise EcdError("choose one of --sim (the simulated UR5e) and --hardware (the real one)")
@@ -951,8 +917,8 @@ def deploy(
         _deploy_hardware(task, policy, robot_ip, camera_source, calibration, rig, live, yes,
                          episodes, max_steps, policy_hz, json_out, record_dir)  # fmt: skip
         return
-    act = _deploy_policy(policy, task)
-    camera = _deploy_camera(task, calibration, ground_truth_calibration)
+    act = policy_for_task(policy, task)
+    camera = deployment_camera(task, calibration, ground_truth_calibration)
     seeds = list(range(seed, seed + episodes))
     record = ur5e_sim_table(
         task, act, seeds, camera=camera, compare=compare, max_steps=max_steps,
@@ -990,27 +956,21 @@ def demo(
     """The product at work: a released continual policy on the simulated UR5e (rendered camera,
     ArUco, IK, ruckig, safety), every episode recorded to MCAP, then the success table and the
     `ecd view` command that opens the recordings."""
-    from ecd_robot.deploy import describe_policy, ur5e_sim_table
-    from ecd_robot.policy import resolve_policy
+    from ecd_robot.deploy.table_iv import plan_table_iv, run_table_iv
 
-    path = resolve_policy(policy)
     chosen = [t.strip() for t in tasks.split(",") if t.strip()]
     if not chosen:
         raise ConfigError("--tasks is empty; give e.g. push-v3,hammer-v3")
-    acts = {task: _deploy_policy(str(path), task) for task in chosen}  # all checked first
-    cameras = {task: _deploy_camera(task, None, False) for task in chosen}
+    plan = plan_table_iv(policy, tasks=chosen)  # every task, head and calibration checked first
     record_dir = record_dir or Path("recordings") / f"{time.strftime('%Y%m%d-%H%M%S')}-demo"
     output_dir(record_dir, "--record-dir")
-    console.print(f"policy {path} on the simulated UR5e, {episodes} episode(s) per task")
-    summaries = []
-    for task in chosen:
-        console.print(f"[bold]{task}[/bold]")
-        record = ur5e_sim_table(
-            task, acts[task], list(range(seed, seed + episodes)), camera=cameras[task],
-            compare=False, max_steps=max_steps, on_episode=_print_episode,
-            record_dir=record_dir, policy_info=describe_policy(str(path)),
-        )  # fmt: skip
-        summaries.append(record["summary"])
+    console.print(f"policy {plan.policy} on the simulated UR5e, {episodes} episode(s) per task")
+    result = run_table_iv(
+        plan, list(range(seed, seed + episodes)), compare=False, max_steps=max_steps,
+        record_dir=record_dir, on_task=lambda task: console.print(f"[bold]{task}[/bold]"),
+        on_episode=_print_episode,
+    )  # fmt: skip
+    summaries = [r["summary"] for r in result["tasks"]]
     _print_ur5e_table(summaries)
     console.print(f"recordings: {record_dir}/")
     ecd = sys.argv[0] if Path(sys.argv[0]).name == "ecd" else "ecd"  # e.g. .venv/bin/ecd
@@ -1033,64 +993,38 @@ def _deploy_hardware(
     record_dir: Path | None,
 ) -> None:
     """`ecd deploy --hardware`: the real UR5e and camera, dry run unless --live."""
-    from ecd_robot import hardware
-    from ecd_robot.calibration import load_calibration
-    from ecd_robot.deploy import HardwareDeployment, describe_policy
-    from ecd_robot.sim.scenes import IMAGE_HEIGHT, IMAGE_WIDTH
+    from ecd_robot.deploy.hardware import hardware_camera, hardware_episodes
+    from ecd_robot.deploy.policies import describe_policy, policy_for_task
 
     if robot_ip is None:
         raise EcdError("--hardware needs --robot-ip (the UR5e's address)")
-    path = calibration or hardware.HARDWARE_CALIBRATION
-    camera = load_calibration(path, "scene_camera", (IMAGE_WIDTH, IMAGE_HEIGHT), rig).camera
-    act = _deploy_policy(policy, task)
+    camera = hardware_camera(calibration, rig)
+    act = policy_for_task(policy, task)
     if live and not yes:
         typer.confirm(f"This moves the real robot at {robot_ip}. Continue?", abort=True)
-    rows = []
-    for episode in range(episodes):
-        if episode and not yes:
+
+    def between_episodes(episode: int) -> None:
+        if not yes:
             typer.prompt("reset the scene, then press Enter", default="", show_default=False)
-        source = hardware.open_camera(camera_source)
-        try:
-            recording = None if record_dir is None else record_dir / f"{task}-{episode:03d}.mcap"
-            outcome = HardwareDeployment(
-                task, act, hardware.open_driver(robot_ip), source, camera, live=live,
-                max_steps=max_steps, policy_hz=policy_hz, record_path=recording,
-                policy_info={**describe_policy(policy), "robot_ip": robot_ip, "rig": rig},
-            ).run_episode()  # fmt: skip
-        finally:
-            source.close()
-        stops = sorted({e.rule for e in outcome.events if e.action == "stop"})
-        rows.append({
-            "episode": episode, "steps": outcome.steps, "ended_by": outcome.ended_by,
-            "perception_ms": round(outcome.perception_ms, 2), "stops": stops, "live": live,
-            "recording": None if recording is None else str(recording),
-        })  # fmt: skip
+
+    def print_row(row: dict) -> None:
         mode = "live" if live else "dry run: nothing sent"
         console.print(
-            f"episode {episode}: {outcome.steps} steps ({outcome.ended_by}, {mode}), perception "
-            f"{outcome.perception_ms:.1f} ms/frame"
-            + (f", stops: {', '.join(stops)}" if stops else "")
+            f"episode {row['episode']}: {row['steps']} steps ({row['ended_by']}, {mode}), "
+            f"perception {row['perception_ms']:.1f} ms/frame"
+            + (f", stops: {', '.join(row['stops'])}" if row["stops"] else "")
         )
+
+    rows = hardware_episodes(
+        task, act, robot_ip=robot_ip, camera_source=camera_source, calibration=camera,
+        live=live, episodes=episodes, max_steps=max_steps, policy_hz=policy_hz,
+        record_dir=record_dir,
+        policy_info={**describe_policy(policy), "robot_ip": robot_ip, "rig": rig},
+        between_episodes=between_episodes, on_episode=print_row,
+    )  # fmt: skip
     if json_out is not None:
         record = {"task": task, "policy": policy, "robot_ip": robot_ip, "episodes": rows}
         write_text_safely(json_out, json.dumps(record, indent=2))
-
-
-def _deploy_camera(task: str, calibration: Path | None, ground_truth: bool):
-    """The task's calibrated scene camera (refused if missing or stale), or None for the sim's
-    truth."""
-    from ecd_robot.deploy import calibrated_camera
-
-    return None if ground_truth else calibrated_camera(task, calibration)
-
-
-def _deploy_policy(policy: str, task: str):
-    """'scripted' (Meta-World's expert for `task`) or a policy checkpoint's head for `task`."""
-    from ecd_robot.deploy import checkpoint_policy, scripted_policy
-    from ecd_robot.sim.scenes import task_scene
-
-    task_scene(task)  # unknown tasks fail here, listing the supported ones
-    return scripted_policy(task) if policy == "scripted" else checkpoint_policy(policy, task)
 
 
 def _print_episode(row: dict) -> None:
@@ -1137,37 +1071,44 @@ def calibrate(
     ] = False,
     out: Annotated[
         Optional[Path],  # noqa: UP045
-        typer.Option(help="calibration YAML to write (default: calibration/<rig>.yaml)"),
+        typer.Option(
+            help="calibration YAML to write (default: <rig>.yaml in $ECD_CALIBRATION_DIR or "
+            "calibration/)"
+        ),
     ] = None,
 ) -> None:
     """Camera intrinsics (ChArUco) and eye-to-hand extrinsics (board held by the gripper): for
     the camera rig of `--task`'s scene (--sim), or a real camera (--hardware), where the
     operator moves the arm by hand (freedrive or pendant) to each view and ecd sends no motion."""
-    from ecd_robot.calibration import calibrate_from_views, extrinsic_error, simulated_views
+    from ecd_robot.perception.calibration import extrinsic_error, save_if_accepted
 
     if sim == hardware:
         raise EcdError("choose one of --sim and --hardware")
     if hardware:
-        from ecd_robot.hardware import HARDWARE_CALIBRATION
+        from ecd_robot.deploy.hardware import calibrate_hardware, hardware_calibration_path
 
-        out = output_file(out or HARDWARE_CALIBRATION)  # before the operator takes any view
-        result = _calibrate_hardware(robot_ip, camera_source, views, rig, yes)
+        out = output_file(out or hardware_calibration_path())  # before the operator takes any view
+
+        def before_each(i: int) -> None:
+            if not yes:
+                typer.prompt(f"view {i + 1}/{views}: move the arm (freedrive) so the camera sees "
+                             "the whole board, at a new angle; then press Enter", default="",
+                             show_default=False)  # fmt: skip
+
+        result = calibrate_hardware(robot_ip, camera_source, views, rig, before_each)
         console.print(
             f"{result.views_used}/{views} views used; reprojection RMS "
             f"{result.reprojection_rms_px:.3f} px"
         )
-        if result.reprojection_rms_px >= 0.5:
-            raise EcdError("reprojection RMS is 0.5 px or more: not saved (sharper, more varied "
-                           "views; check the board's printed square size)")  # fmt: skip
-        result.save(out)
+        save_if_accepted(result, out)
         console.print(f"saved {out} (rig {rig!r})")
         return
-    from ecd_robot.sim.scenes import task_scene
+    from ecd_robot.deploy.sim_calibration import calibrate_sim
+    from ecd_robot.world.tasks import task_scene
 
     rig_spec = task_scene(task).camera
-    out = output_file(out or rig_spec.calibration_path)
-    images, truth = simulated_views(task, views, seed)
-    result = calibrate_from_views(images, "scene_camera", rig_spec.describe())
+    out = output_file(out or rig_spec.calibration_output)
+    result, truth = calibrate_sim(task, views, seed)
     position, rotation = extrinsic_error(result.camera, truth)
     focal = abs(result.camera.K[0, 0] - truth.K[0, 0])
     console.print(
@@ -1175,36 +1116,8 @@ def calibrate(
         f" px; against the true camera: T_base_cam {1000 * position:.2f} mm, {rotation:.3f} deg, "
         f"focal length {focal:.2f} px"
     )
-    bounds = result.reprojection_rms_px < 0.5 and position < 0.005 and rotation < 0.5
-    if not bounds:
-        raise EcdError(
-            "calibration outside its bounds (RMS < 0.5 px, < 5 mm, < 0.5 deg): not saved"
-        )
-    result.save(out)
+    save_if_accepted(result, out, truth)
     console.print(f"saved {out} (rig {rig_spec.name})")
-
-
-def _calibrate_hardware(robot_ip: str | None, camera_source: str, views: int, rig: str, yes: bool):
-    from ecd_robot import hardware
-    from ecd_robot.calibration import calibrate_from_views, capture_views
-
-    if robot_ip is None:
-        raise EcdError("--hardware needs --robot-ip (the UR5e's address)")
-
-    def before_each(i: int) -> None:
-        if not yes:
-            typer.prompt(f"view {i + 1}/{views}: move the arm (freedrive) so the camera sees the "
-                         "whole board, at a new angle; then press Enter", default="",
-                         show_default=False)  # fmt: skip
-
-    reader = hardware.open_pose_reader(robot_ip)
-    camera = hardware.open_camera(camera_source)
-    try:
-        captured = capture_views(reader.tcp_pose, camera.read, views, before_each)
-    finally:
-        camera.close()
-        reader.close()
-    return calibrate_from_views(captured, "scene_camera", rig)
 
 
 @app.command()
@@ -1245,7 +1158,7 @@ def markers(
 ) -> None:
     """Printable ArUco markers for the real objects of a task, at true size, with where each
     goes (object, face, position) in markers.md."""
-    from ecd_robot.sim.marker_sheet import write_marker_sheets
+    from ecd_robot.world.marker_sheet import write_marker_sheets
 
     output_dir(out)
     for printed in write_marker_sheets(task, out, dpi):
@@ -1277,29 +1190,24 @@ def robot_check(
     ] = None,
 ) -> None:
     """Model summary, FK cross-check (MJCF / URDF / DH), IK round trip and loop timing (sim)."""
-    from ecd_robot.robot.check import ik_round_trip, model_summary, tracking_run
-    from ecd_robot.robot.kinematics import cross_check
+    from ecd_robot.control.check import robot_check as check_robot
 
     if json_out is not None:
         output_file(json_out, "--json")
-    summary = model_summary()
+    check = check_robot(samples, ik_targets)
+    summary, fk, ik, loop = check.model, check.fk, check.ik, check.loop
     console.print(f"[bold]model[/bold] {summary['model']}: {summary['bodies']} bodies, "
                   f"arm {summary['arm_mass_kg']} kg, TCP {summary['tcp_offset_m']} m past tool0, "
                   f"home TCP {summary['home_tcp_m']} m")  # fmt: skip
-    fk = cross_check(samples)
-    ok_fk = fk.within(0.1, 0.01)
     table = Table("FK pair", "max position error (mm)", "max rotation error (deg)")
     for key in fk.max_position_mm:
         table.add_row(key, f"{fk.max_position_mm[key]:.2e}", f"{fk.max_rotation_deg[key]:.2e}")
     console.print(table)
-    ik = ik_round_trip(ik_targets)
-    ok_ik = ik["max_error_mm"] < 1.0 and ik["within_joint_limits"]
     limits = "kept" if ik["within_joint_limits"] else "VIOLATED"
     console.print(
         f"[bold]IK[/bold] {ik['targets']} workspace targets: max error "
         f"{ik['max_error_mm']:.3f} mm, median {ik['median_error_mm']:.3f} mm, joint limits {limits}"
     )
-    loop = tracking_run()
     timing = loop["timing"]
     console.print(
         f"[bold]loop[/bold] (sim, 0.1 m/s move): 500 Hz path p50/p99/max "
@@ -1309,13 +1217,10 @@ def robot_check(
         f"{loop['tcp_error_at_rest_mm']:.3f} mm at rest, "
         f"{loop['tcp_error_moving_max_mm']:.2f} mm moving"
     )
-    report = {"model": summary, "fk": dataclasses.asdict(fk), "ik": ik, "loop": loop}
     if json_out is not None:
-        write_text_safely(json_out, json.dumps(report, indent=2))
-    if not (ok_fk and ok_ik):
-        raise EcdError(
-            "robot check failed: " + ("FK cross-check" if not ok_fk else "IK round trip")
-        )
+        write_text_safely(json_out, json.dumps(check.report(), indent=2))
+    if check.failure is not None:
+        raise EcdError(f"robot check failed: {check.failure}")
     console.print("[green]robot check passed[/green]")
 
 
@@ -1328,9 +1233,9 @@ def robot_jog(
     relative: Annotated[
         bool, typer.Option(help="x, y, z are an offset from the current TCP")
     ] = False,
-    host: Annotated[
+    robot_ip: Annotated[
         Optional[str],  # noqa: UP045 - typer needs Optional here
-        typer.Option(help="the real UR5e's IP; without it: simulation"),
+        typer.Option("--robot-ip", help="the real UR5e's IP; without it: simulation"),
     ] = None,
     live: Annotated[
         bool, typer.Option(help="real arm only: send commands (default: dry run)")
@@ -1344,13 +1249,12 @@ def robot_jog(
     """Move the TCP to a position through the full stack (safety, IK, ruckig, driver)."""
     import numpy as np
 
-    if live and host is None:
-        raise ConfigError("--live sends commands to the real arm: give its --host")
+    if live and robot_ip is None:
+        raise ConfigError("--live sends commands to the real arm: give its --robot-ip")
 
-    from ecd_robot.robot.jog import jog
-    from ecd_robot.robot.safety import SafetyConfig
+    from ecd_robot.control.jog import jog
 
-    if host is None:
+    if robot_ip is None:
         from ecd_robot.drivers.mujoco_driver import MujocoUR5eDriver
 
         driver = MujocoUR5eDriver()
@@ -1359,11 +1263,11 @@ def robot_jog(
 
         dry_run = dry_run or not live
         if not dry_run and not yes:
-            typer.confirm(f"This moves the real robot at {host}. Continue?", abort=True)
-        driver = RtdeUR5eDriver(host)
+            typer.confirm(f"This moves the real robot at {robot_ip}. Continue?", abort=True)
+        driver = RtdeUR5eDriver(robot_ip)
     with driver:
         result = jog(driver, np.array([x, y, z]), relative=relative,
-                     safety=SafetyConfig(dry_run=dry_run), timeout=timeout)  # fmt: skip
+                     dry_run=dry_run, timeout=timeout)  # fmt: skip
     if result.dry_run:
         console.print(
             f"dry run (nothing sent): TCP stays at {np.round(result.final, 4)} m; the commands "

@@ -2,7 +2,7 @@
 
 Meta-World's Sawyer reaches along +y with objects at y 0.6-0.9 and x within +-0.15. Turning that
 region 90 degrees about z lays its long side along the UR5e's long workspace side (base x) and
-puts it inside the box the IK reaches with the tool down (`robot.safety.WORKSPACE_*`):
+puts it inside the box the IK reaches with the tool down (`world.workspace`):
 p_base = R p_mw + t with R = Rz(+90 deg), t = (0.55, 0.46, 0), so MW y 0.5..0.95 -> base x
 0.05..-0.40 and MW x -0.15..0.15 -> base y 0.31..0.61. Both tables are at z = 0.
 """
@@ -10,6 +10,10 @@ p_base = R p_mw + t with R = Rz(+90 deg), t = (0.55, 0.46, 0), so MW y 0.5..0.95
 from __future__ import annotations
 
 import numpy as np
+
+# A Meta-World action moves the hand clip(a[:3], -1, 1) times this per step (its mocap scale):
+# what every policy trained there assumes, unless its checkpoint says otherwise.
+METAWORLD_ACTION_SCALE_M = 0.01
 
 R_BASE_MW = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
 T_BASE_MW_TRANSLATION = np.array([0.55, 0.46, 0.0])

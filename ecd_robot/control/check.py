@@ -2,22 +2,25 @@
 
 from __future__ import annotations
 
-from dataclasses import replace
+from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 
+from ecd_robot.control.control import ControlConfig, ControlStack
+from ecd_robot.control.ik import TcpIk
+from ecd_robot.control.safety import SafetyLayer, tcp_position
 from ecd_robot.drivers.mujoco_driver import MujocoUR5eDriver
 from ecd_robot.robot import ur5e_description as desc
-from ecd_robot.robot.control import ControlConfig, ControlStack
-from ecd_robot.robot.ik import TcpIk
 from ecd_robot.robot.kinematics import (
     HOME_Q,
     JOINT_LOWER,
     JOINT_UPPER,
+    CrossCheck,
     MujocoKinematics,
+    cross_check,
     load_mujoco_model,
 )
-from ecd_robot.robot.safety import WORKSPACE_HIGH, WORKSPACE_LOW, SafetyLayer, tcp_position
+from ecd_robot.world.workspace import WORKSPACE_HIGH, WORKSPACE_LOW
 
 
 def model_summary() -> dict:
@@ -107,3 +110,38 @@ def tracking_run(speed: float = 0.1, distance: float = 0.2, rest_s: float = 1.0)
         "timing": stack.timing.summary(),
         "safety_events": len(stack.safety.events),
     }
+
+
+# Pass criteria of `ecd robot check`: the three FK implementations agree within these, and IK
+# reaches every workspace target within IK_MAX_ERROR_MM without leaving the joint limits.
+FK_MAX_POSITION_MM, FK_MAX_ROTATION_DEG = 0.1, 0.01
+IK_MAX_ERROR_MM = 1.0
+
+
+@dataclass(frozen=True)
+class RobotCheck:
+    """`ecd robot check`'s findings: the model, the FK cross-check, the IK round trip and a
+    tracking run of the simulated loop."""
+
+    model: dict
+    fk: CrossCheck
+    ik: dict
+    loop: dict
+
+    @property
+    def failure(self) -> str | None:
+        """What failed, or None."""
+        if not self.fk.within(FK_MAX_POSITION_MM, FK_MAX_ROTATION_DEG):
+            return "FK cross-check"
+        if not (self.ik["max_error_mm"] < IK_MAX_ERROR_MM and self.ik["within_joint_limits"]):
+            return "IK round trip"
+        return None
+
+    def report(self) -> dict:
+        return {"model": self.model, "fk": asdict(self.fk), "ik": self.ik, "loop": self.loop}
+
+
+def robot_check(samples: int = 1000, ik_targets: int = 100) -> RobotCheck:
+    """The whole check: FK on `samples` random configurations, IK to `ik_targets` targets."""
+    return RobotCheck(model_summary(), cross_check(samples), ik_round_trip(ik_targets),
+                      tracking_run())  # fmt: skip

@@ -7,10 +7,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ecd_robot.control.control import ControlStack
+from ecd_robot.control.safety import SafetyConfig, SafetyEvent, SafetyLayer, tcp_position
 from ecd_robot.drivers.base import RobotDriver
 from ecd_robot.errors import ConfigError
-from ecd_robot.robot.control import ControlStack
-from ecd_robot.robot.safety import SafetyConfig, SafetyEvent, SafetyLayer, tcp_position
 
 
 @dataclass(frozen=True)
@@ -35,6 +35,7 @@ def jog(
     *,
     relative: bool = False,
     safety: SafetyConfig | None = None,
+    dry_run: bool = False,
     tolerance: float = 1e-3,
     timeout: float = 20.0,
 ) -> JogResult:
@@ -50,11 +51,11 @@ def jog(
     def remember(state, q: np.ndarray) -> None:
         last["q"] = q
 
-    stack = ControlStack(driver, layer, on_cycle=remember)
+    stack = ControlStack(driver, layer, on_cycle=remember, dry_run=dry_run)
     start = stack.start().tcp_position.copy()
     goal = start + target if relative else np.asarray(target, dtype=float)
     t0 = driver.now()
-    if layer.cfg.dry_run:  # shadow mode: run the stack for the time the move would take
+    if dry_run:  # shadow mode: run the stack for the time the move would take
         distance = float(np.linalg.norm(layer.clip_to_workspace(goal) - start))
         until, next_goal = t0 + distance / stack.cfg.tcp_speed + 1.0, t0
         while driver.now() < until:
@@ -67,5 +68,5 @@ def jog(
     commanded = tcp_position(last["q"]) if last["q"] is not None else state.tcp_position.copy()
     return JogResult(
         start, layer.clip_to_workspace(goal), state.tcp_position.copy(), commanded,
-        driver.now() - t0, layer.cfg.dry_run, list(layer.events), stack.timing.summary(),
+        driver.now() - t0, dry_run, list(layer.events), stack.timing.summary(),
     )  # fmt: skip

@@ -3,7 +3,7 @@
 One PNG per marker of the task's scene, at its true printed size for the given resolution,
 with a caption saying where it goes, plus an index (`markers.md`) with every marker's object,
 face, position on the object and sizes. Printed at 100% scale and stuck where the index says,
-the real objects carry the markers perception expects (ids, sizes and offsets in `sim.objects`).
+the real objects carry the markers perception expects (ids, sizes and offsets in `world.objects`).
 """
 
 from __future__ import annotations
@@ -15,8 +15,8 @@ import cv2
 import numpy as np
 from PIL import Image
 
-from ecd_robot.sim.markers import PLATE_CELLS, marker_side, plate_image
-from ecd_robot.sim.scenes import task_scene
+from ecd_robot.world.markers import PLATE_CELLS, marker_side, plate_image
+from ecd_robot.world.tasks import task_scene
 
 MM_PER_INCH = 25.4
 

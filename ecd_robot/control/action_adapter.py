@@ -2,7 +2,7 @@
 
 A Meta-World action moves the hand by clip(a[:3], -1, 1) * 1 cm per step (its mocap scale); one
 policy step here is one Meta-World step, so at 10 Hz a full action is 0.1 m/s. The delta is
-turned from Meta-World into base coordinates (`sim.frames`) and added to the current goal; the
+turned from Meta-World into base coordinates (`world.frames`) and added to the current goal; the
 safety layer then clips it to the workspace. a[3] drives the gripper, with hysteresis so noise
 around zero does not chatter it.
 """
@@ -14,8 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ecd_robot.errors import ConfigError
-from ecd_robot.policy import METAWORLD_ACTION_SCALE_M
-from ecd_robot.sim.frames import vector_mw_to_base
+from ecd_robot.world.frames import METAWORLD_ACTION_SCALE_M, vector_mw_to_base
 
 
 @dataclass

@@ -8,22 +8,27 @@ One loop runs every rate: the driver paces it (servoJ's initPeriod/waitPeriod on
 physics period in simulation) and owns the clock; IK runs when its period has elapsed on that
 clock. A late cycle is counted and the trajectory is sampled at the true time, so it never jerks.
 In dry-run (shadow) mode everything is computed and logged, but the driver only idles.
+
+Everything a deployment sends goes through the stack: TCP goals, the gripper, and stops. Who
+watches (a recorder) listens through `listening`: every servo cycle's command and every safety
+event, as they happen.
 """
 
 from __future__ import annotations
 
 import logging
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from ecd_robot.control.ik import IkConfig, TcpIk
+from ecd_robot.control.safety import SafetyEvent, SafetyLayer
 from ecd_robot.drivers.base import DriverError, RobotDriver, RobotState
 from ecd_robot.errors import ConfigError, EcdError
-from ecd_robot.robot.ik import IkConfig, TcpIk
 from ecd_robot.robot.kinematics import JOINT_LOWER, JOINT_UPPER
-from ecd_robot.robot.safety import SafetyLayer
 from ecd_robot.robot.trajectory import JointTrajectory, TrajectoryLimits
 from ecd_robot.robot.ur5e_description import TCP_OFFSET
 
@@ -85,6 +90,10 @@ class ControlConfig:
                 raise ConfigError(f"control {name} must be positive, got {getattr(self, name)}")
 
 
+# Called every servo cycle with the state read and the joint command computed for it.
+CycleListener = Callable[[RobotState, np.ndarray], None]
+
+
 class ControlStack:
     """Turns TCP position goals into a safe, smooth joint stream on any RobotDriver."""
 
@@ -94,13 +103,21 @@ class ControlStack:
         safety: SafetyLayer | None = None,
         cfg: ControlConfig = ControlConfig(),
         ik: TcpIk | None = None,
-        on_cycle: Callable[[RobotState, np.ndarray | None], None] | None = None,
+        on_cycle: CycleListener | None = None,
+        *,
+        dry_run: bool = False,
     ) -> None:
         self.driver = driver
         self.safety = safety if safety is not None else SafetyLayer()
         self.cfg = cfg
         self.ik = ik if ik is not None else TcpIk(cfg.ik)
         self.on_cycle = on_cycle
+        self.dry_run = dry_run  # compute and log everything, send nothing (shadow mode)
+        self._cycle_listeners: list[CycleListener] = []
+        self._event_listeners: list[Callable[[SafetyEvent], None]] = []
+        if self.safety.on_event is not None:  # whoever built the layer keeps listening
+            self._event_listeners.append(self.safety.on_event)
+        self.safety.on_event = self._safety_event
         self.timing = LoopTiming()
         self.q_sent: np.ndarray | None = None
         self.state: RobotState | None = None
@@ -162,10 +179,60 @@ class ControlStack:
         return safe
 
     def set_gripper(self, closed: bool) -> None:
-        """Open or close the gripper; in dry-run (shadow) mode it is logged, never sent."""
-        if not self.safety.cfg.dry_run:
+        """Open or close the gripper, guarded like every command: refused (`SafetyStop`) after
+        a stop. In dry-run (shadow) mode it is logged, never sent."""
+        if not self.safety.guard_gripper(bool(closed), self.driver.now()):
+            raise SafetyStop(f"safety stop: {self.safety.stop_reason}")
+        if not self.dry_run:
             self.driver.set_gripper(closed)
         self.gripper_command = bool(closed)
+
+    def stop(self, rule: str, detail: str, *, fault: bool = False) -> None:
+        """Stop the arm on the deployment's own decision (markers lost, a stale calibration),
+        with the reason in the safety log. A `fault` (e.g. an invalid action) also latches the
+        safety layer, as its own stops do: only a person's `acknowledge` clears it."""
+        now = self.driver.now()
+        if fault:
+            self.safety.trigger_stop(now, rule, detail)
+        else:
+            self.safety.note(now, rule, "stop", detail)
+        self.driver.stop()
+
+    def now(self) -> float:
+        """The driver's clock, which every stage runs on."""
+        return self.driver.now()
+
+    def cycles_per_step(self, policy_hz: float) -> int:
+        """Servo cycles in one policy step at `policy_hz`."""
+        return round(1.0 / (policy_hz * self.driver.settings.period))
+
+    @property
+    def events(self) -> list[SafetyEvent]:
+        """Every safety event so far, in order."""
+        return list(self.safety.events)
+
+    @contextmanager
+    def listening(
+        self,
+        on_cycle: CycleListener | None = None,
+        on_event: Callable[[SafetyEvent], None] | None = None,
+    ) -> Iterator[None]:
+        """While inside: `on_cycle(state, command)` every servo cycle (the command as sent, or
+        in dry run as computed) and `on_event(event)` for every safety event."""
+        added = [(self._cycle_listeners, on_cycle), (self._event_listeners, on_event)]
+        for listeners, listener in added:
+            if listener is not None:
+                listeners.append(listener)
+        try:
+            yield
+        finally:
+            for listeners, listener in added:
+                if listener is not None:
+                    listeners.remove(listener)
+
+    def _safety_event(self, event: SafetyEvent) -> None:
+        for listener in list(self._event_listeners):
+            listener(event)
 
     def _gripper_closing(self) -> bool:
         """Closing, as the driver reports it, or just commanded and not yet in the state read."""
@@ -252,7 +319,9 @@ class ControlStack:
             raise SafetyStop(f"safety stop: {self.safety.stop_reason}")
         if self.on_cycle is not None:
             self.on_cycle(state, command)
-        if self.safety.cfg.dry_run:
+        for listener in self._cycle_listeners:
+            listener(state, command)
+        if self.dry_run:
             self.driver.idle()  # shadow mode: computed and logged, never sent
         else:
             self.driver.servo_joint(command)

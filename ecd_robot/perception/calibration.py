@@ -1,30 +1,27 @@
 """Camera calibration for deployment: intrinsics from ChArUco views, eye-to-hand extrinsics
-(T_base_cam) from a board held by the gripper, saved as YAML with residuals and metadata.
+(T_base_cam) from a board held by the gripper, saved as YAML with residuals and metadata, and
+the bounds a calibration must meet to be saved.
 
-In simulation the views come from the task scene with a ChArUco board mounted on the gripper,
-the arm moved through varied joint configurations; the result is checked against the simulated
-camera's true model. The same `calibrate_from_views` takes real images and TCP poses.
+`calibrate_from_views` takes real images and TCP poses (`capture_views`, the operator moving
+the arm) or simulated ones (`deploy.sim_calibration`, where the result is also checked against
+the simulated camera's true model).
 """
 
 from __future__ import annotations
 
 import datetime
-import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
-import mujoco
 import numpy as np
 import yaml
 
 from ecd_robot.errors import ConfigError
-from ecd_robot.perception.camera import CameraModel, sim_camera_truth
-from ecd_robot.robot.ik import TcpIk
-from ecd_robot.robot.kinematics import HOME_Q, rotation_angle_deg
-from ecd_robot.robot.safety import WORKSPACE_HIGH, WORKSPACE_LOW
-from ecd_robot.sim.markers import add_image_material
+from ecd_robot.perception.camera import CameraModel
+from ecd_robot.robot.kinematics import rotation_angle_deg
+from ecd_robot.world.workspace import WORKSPACE_HIGH, WORKSPACE_LOW
 
 # A board of a different dictionary from the scene markers, so the two never confuse each other.
 BOARD_DICTIONARY = cv2.aruco.DICT_5X5_100
@@ -213,50 +210,38 @@ def calibrate_from_views(views: list[View], camera_name: str, rig: str = "") -> 
     return Calibration(camera, float(rms), len(found), camera_name, created, rig)
 
 
-def mount_board(spec: mujoco.MjSpec) -> None:
-    """A ChArUco board held by the gripper, facing the scene camera at the tool-down pose."""
-    image = board_image()
-    material = add_image_material(spec, "charuco", np.repeat(image[:, :, None], 3, axis=2))
-    half = [image.shape[1] / PIXELS_PER_M / 2, image.shape[0] / PIXELS_PER_M / 2, 0.001]
-    spec.body("gripper").add_geom(
-        name="charuco_board", type=mujoco.mjtGeom.mjGEOM_BOX, size=half,
-        pos=[0.0, -0.06, 0.06], quat=[math.cos(math.pi / 4), math.sin(math.pi / 4), 0, 0],
-        material=material, contype=0, conaffinity=0, mass=0.05,
-    )  # fmt: skip
+# What a calibration must meet to be saved (`ecd calibrate`): reprojection RMS below this on
+# every camera, and, in simulation where the true camera is known, T_base_cam within these.
+MAX_REPROJECTION_RMS_PX = 0.5
+MAX_SIM_POSITION_ERROR_M = 0.005
+MAX_SIM_ROTATION_ERROR_DEG = 0.5
 
 
-def simulated_views(task: str, count: int = 25, seed: int = 0) -> tuple[list[View], CameraModel]:
-    """Renders of the board in the task scene at varied arm configurations, and the truth."""
-    from ecd_robot.perception.camera import SimCamera
-    from ecd_robot.sim.scenes import IMAGE_HEIGHT, IMAGE_WIDTH, scene_spec
+def acceptance_problem(result: Calibration, truth: CameraModel | None = None) -> str | None:
+    """Why `result` may not be saved, in words, or None. With the `truth` (simulation), its
+    extrinsics must also lie within MAX_SIM_POSITION_ERROR_M and MAX_SIM_ROTATION_ERROR_DEG."""
+    if truth is not None:
+        position, rotation = extrinsic_error(result.camera, truth)
+        if not (
+            result.reprojection_rms_px < MAX_REPROJECTION_RMS_PX
+            and position < MAX_SIM_POSITION_ERROR_M
+            and rotation < MAX_SIM_ROTATION_ERROR_DEG
+        ):
+            return "calibration outside its bounds (RMS < 0.5 px, < 5 mm, < 0.5 deg): not saved"
+        return None
+    if result.reprojection_rms_px >= MAX_REPROJECTION_RMS_PX:
+        return ("reprojection RMS is 0.5 px or more: not saved (sharper, more varied views; "
+                "check the board's printed square size)")  # fmt: skip
+    return None
 
-    spec = scene_spec(task)
-    mount_board(spec)
-    model = spec.compile()
-    data = mujoco.MjData(model)
-    camera = SimCamera(model, "scene_camera", IMAGE_WIDTH, IMAGE_HEIGHT)
-    tool0 = model.site("tool0").id
-    rng = np.random.default_rng(seed)
-    ik = TcpIk()
-    views = []
-    try:
-        for _ in range(count):
-            mujoco.mj_resetDataKeyframe(model, data, model.key("home").id)
-            # The TCP somewhere low over the workspace, then the wrist tilted: positions and
-            # rotations both differ between views, as hand-eye calibration needs.
-            ik.reset(HOME_Q)
-            target = rng.uniform([-0.32, 0.36, 0.12], [-0.03, 0.56, 0.22])
-            q = ik.solve(target, tolerance=1e-3, max_steps=800).q_cmd
-            q[3:] += rng.uniform(-0.35, 0.35, 3)
-            data.qpos[:6] = q
-            mujoco.mj_forward(model, data)  # kinematics and camera poses; no time passes
-            pose = np.eye(4)
-            pose[:3, :3], pose[:3, 3] = data.site_xmat[tool0].reshape(3, 3), data.site_xpos[tool0]
-            views.append(View(camera.render(data), pose, q.copy()))
-        truth = sim_camera_truth(model, data, "scene_camera", IMAGE_WIDTH, IMAGE_HEIGHT)
-    finally:
-        camera.close()
-    return views, truth
+
+def save_if_accepted(result: Calibration, out: Path, truth: CameraModel | None = None) -> None:
+    """Save `result` to `out` only within the acceptance bounds; otherwise ConfigError and
+    nothing written."""
+    problem = acceptance_problem(result, truth)
+    if problem is not None:
+        raise ConfigError(problem)
+    result.save(out)
 
 
 def extrinsic_error(calibrated: CameraModel, truth: CameraModel) -> tuple[float, float]:

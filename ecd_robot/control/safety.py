@@ -20,12 +20,7 @@ import numpy as np
 
 from ecd_robot.errors import ConfigError
 from ecd_robot.robot.kinematics import JOINT_LOWER, JOINT_UPPER, dh_forward, tcp_from_tool0
-
-# Reachable with the tool pointing down (checked by the IK tests), in the UR base frame.
-# z low: the TCP is 40 mm above the fingertips, so they stay >= 10 mm above the table (and
-# Meta-World's hand floor is 0.05 too).
-WORKSPACE_LOW = (-0.40, 0.30, 0.05)
-WORKSPACE_HIGH = (0.15, 0.62, 0.40)
+from ecd_robot.world.workspace import WORKSPACE_HIGH, WORKSPACE_LOW
 
 
 @dataclass(frozen=True)
@@ -46,7 +41,6 @@ class SafetyConfig:
     stale_state_stop: float = 0.1  # s without a new robot state timestamp: stop
     watchdog_timeout: float = 0.05  # s between loop cycles before a stop
     servo_period: float = 0.002  # s; a late cycle may move at most 1.5 periods' worth
-    dry_run: bool = False  # compute and log everything, send nothing
 
     def __post_init__(self) -> None:
         low, high = np.array(self.workspace_low), np.array(self.workspace_high)
@@ -116,6 +110,19 @@ class SafetyLayer:
     def note(self, now: float, rule: str, action: str, detail: str) -> None:
         """An event from another stage whose limit acted (trajectory clamp, IK refusal)."""
         self._event(now, rule, action, detail)
+
+    def guard_gripper(self, closed: bool, now: float) -> bool:
+        """Whether a gripper command may go out: never after a stop (the log says it was
+        refused), as no other command does."""
+        if self.stopped:
+            self._event(
+                now,
+                "gripper",
+                "refuse",
+                f"{'close' if closed else 'open'} refused after a stop: {self.stop_reason}",
+            )
+            return False
+        return True
 
     def clip_to_workspace(self, p: np.ndarray) -> np.ndarray:
         return np.clip(p, self._low, self._high)

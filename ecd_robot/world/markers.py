@@ -1,9 +1,9 @@
-"""ArUco marker textures, generated with OpenCV when a scene is built (nothing is shipped)."""
+"""The ArUco markers of the task world: their dictionary, plate layout and images, generated with
+OpenCV (nothing is shipped). MuJoCo textures of them are in `sim.textures`."""
 
 from __future__ import annotations
 
 import cv2
-import mujoco
 import numpy as np
 
 DICTIONARY_ID = cv2.aruco.DICT_4X4_50
@@ -31,21 +31,3 @@ def plate_image(marker_id: int, pixels_per_cell: int = 32) -> np.ndarray:
         marker, margin, margin, margin, margin, cv2.BORDER_CONSTANT, value=255
     )
     return np.repeat(plate[:, :, None], 3, axis=2)
-
-
-def add_image_material(spec: mujoco.MjSpec, name: str, rgb: np.ndarray) -> str:
-    """A material showing `rgb` (H x W x 3 uint8) once per box face; returns its name.
-
-    Uploaded row by row as given: MuJoCo shows it on a box's +z face unmirrored (a mirrored
-    marker is not detected; tests/test_sim_perception.py renders and detects every marker)."""
-    texture = spec.add_texture(name=name, type=mujoco.mjtTexture.mjTEXTURE_2D)
-    texture.width, texture.height, texture.nchannel = rgb.shape[1], rgb.shape[0], 3
-    texture.data = np.ascontiguousarray(rgb).tobytes()
-    material = spec.add_material(name=name)
-    material.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = texture.name
-    return material.name
-
-
-def add_marker_material(spec: mujoco.MjSpec, marker_id: int) -> str:
-    """A material showing marker `marker_id` once per box face; returns its name."""
-    return add_image_material(spec, f"aruco_{marker_id}", plate_image(marker_id))

@@ -1,0 +1,1 @@
+"""The task world without MuJoCo: frames, markers, objects, tasks, camera rigs, workspace."""
