@@ -6,10 +6,10 @@ calibration): median / p90 / max object-centre and goal errors over fresh random
 share of scenes with everything seen, and per-frame time of detection + pose + observation.
 
 Usage: python bench/perception.py [--scenes 40] [--busy 1]   (each task's rig calibration,
-calibration/*.yaml). `--busy N` keeps N other cores busy (a spinning process each) while it
-measures, as a deployment shares the machine with the policy, recording and the viewer; each row
-states the per-frame bound (`frame_bound_ms`, the 10 Hz loop's 10 ms perception budget) and
-whether its p99 keeps it.
+`CameraRig.calibration_path`). `--busy N` keeps N other cores busy (a spinning process each)
+while it measures, as a deployment shares the machine with the policy, recording and the
+viewer; each row states the per-frame bound (`frame_bound_ms`, the 10 Hz loop's 10 ms
+perception budget) and whether its p99 keeps it.
 """
 
 from __future__ import annotations
