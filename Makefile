@@ -27,7 +27,8 @@ demo-train: $(STAMP)
 		--method pd --memory-size 500 --steps-per-task 1500 --eval-every 500 --eval-episodes 5 \
 		--eval-workers 0 --seed 0 --out runs/demo-train-$$(date +%Y%m%d-%H%M%S)
 
-# The viewer's end-to-end test drives Debian's headless Chromium; install it where it is missing.
+# The viewer's end-to-end test (marked `browser`) drives Debian's headless Chromium; `make test`
+# installs it where it is missing (as root). Without it: .venv/bin/python -m pytest -m 'not slow and not browser'.
 browser:
 	@command -v chromium >/dev/null 2>&1 || command -v chromium-browser >/dev/null 2>&1 || \
 		{ echo "installing chromium for the viewer's browser test"; \

@@ -99,6 +99,7 @@ def test_a_damaged_recording_opens_with_what_is_readable(recordings, tmp_path):
         viewer.close()
 
 
+@pytest.mark.browser
 def test_a_real_browser_draws_the_viewer(recordings):
     chromium = shutil.which("chromium") or shutil.which("chromium-browser")
     assert chromium, "the browser test needs Debian's chromium (make test installs it)"
