@@ -51,7 +51,7 @@ def handle_errors(fn: Callable[..., Any]) -> Callable[..., Any]:
 
     @functools.wraps(fn)
     def wrapper(*args: Any, **kwargs: Any) -> Any:
-        from ecd_robot.continual.trainer import TrainingInterrupted
+        from ecd_robot.errors import TrainingInterrupted
 
         try:
             check_options(fn.__name__, kwargs)  # every numeric option, before any work

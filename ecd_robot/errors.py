@@ -35,6 +35,10 @@ class NonFiniteLossError(EcdError):
     """A loss became NaN or inf during training; the run was checkpointed before stopping."""
 
 
+class TrainingInterrupted(EcdError):
+    """Training stopped on request (Ctrl-C, SIGTERM) after writing a checkpoint."""
+
+
 def one_line(exc: BaseException, limit: int = 200) -> str:
     """A library's error message as one line: whitespace collapsed, the middle of an overlong
     one cut (torch's weights-only refusal runs over several lines of advice)."""

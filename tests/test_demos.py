@@ -9,12 +9,12 @@ from conftest import tiny_config
 
 from ecd_robot.config import DemoConfig, SACConfig
 from ecd_robot.continual.run_dir import RunDir
-from ecd_robot.continual.trainer import Trainer, TrainingInterrupted
+from ecd_robot.continual.trainer import Trainer
 from ecd_robot.envs import demos as demos_module
 from ecd_robot.envs import resolve_sequence
 from ecd_robot.envs.demos import demo_source
 from ecd_robot.envs.expert import ExpertDataset, collect_expert_data
-from ecd_robot.errors import CheckpointError, ConfigError, UnknownNameError
+from ecd_robot.errors import CheckpointError, ConfigError, TrainingInterrupted, UnknownNameError
 from ecd_robot.policy import load_policy
 
 

@@ -11,9 +11,9 @@ from typer.testing import CliRunner
 from cli import app
 from ecd_robot.config import TrainConfig, apply_overrides
 from ecd_robot.continual.run_dir import RunDir
-from ecd_robot.continual.trainer import Trainer, TrainingInterrupted
+from ecd_robot.continual.trainer import Trainer
 from ecd_robot.envs import CW10, resolve_sequence
-from ecd_robot.errors import ConfigError, RunDirectoryError
+from ecd_robot.errors import ConfigError, RunDirectoryError, TrainingInterrupted
 from ecd_robot.experiments.sweep import (
     FINISHED,
     NEW,

@@ -6,9 +6,14 @@ import torch
 from conftest import tiny_config
 
 from ecd_robot.continual.run_dir import RunDir
-from ecd_robot.continual.trainer import Trainer, TrainingInterrupted
+from ecd_robot.continual.trainer import Trainer
 from ecd_robot.envs import resolve_sequence
-from ecd_robot.errors import CheckpointError, NonFiniteLossError, RunDirectoryError
+from ecd_robot.errors import (
+    CheckpointError,
+    NonFiniteLossError,
+    RunDirectoryError,
+    TrainingInterrupted,
+)
 from ecd_robot.policy import load_policy
 
 

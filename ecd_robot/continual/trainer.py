@@ -46,16 +46,17 @@ from ecd_robot.envs import (
     resolve_sequence,
 )
 from ecd_robot.envs.demos import demo_source
-from ecd_robot.errors import CheckpointError, ConfigError, EcdError, NonFiniteLossError
+from ecd_robot.errors import (
+    CheckpointError,
+    ConfigError,
+    NonFiniteLossError,
+    TrainingInterrupted,
+)
 from ecd_robot.policy import PolicyMeta, identity_normalisation, save_policy
 from ecd_robot.rl.bc import BehaviourCloning
 from ecd_robot.rl.networks import NetworkSpec, workspace_normalisation
 from ecd_robot.rl.replay import Batch, ReplayBuffer
 from ecd_robot.rl.sac import SAC
-
-
-class TrainingInterrupted(EcdError):
-    """Training stopped on request (Ctrl-C, SIGTERM) after writing a checkpoint."""
 
 
 @dataclass

@@ -180,7 +180,8 @@ def train_run(path: str, config: dict[str, Any], report: Callable[[dict], None])
     import os
 
     os.environ.setdefault("MUJOCO_GL", "egl")
-    from ecd_robot.continual.trainer import Trainer, TrainingInterrupted
+    from ecd_robot.continual.trainer import Trainer
+    from ecd_robot.errors import TrainingInterrupted
 
     config_obj = TrainConfig.from_dict(config)
     run = RunDir(Path(path))
