@@ -19,6 +19,7 @@ import numpy as np
 import torch
 
 from ecd_robot.envs import ContinualWorldEnv
+from ecd_robot.envs.seeding import episode_seed
 from ecd_robot.policy import Policy, PolicyMeta, identity_normalisation
 from ecd_robot.recording.metaworld import RolloutRecorders
 from ecd_robot.rl.networks import MultiHeadActor, NetworkSpec
@@ -47,11 +48,6 @@ class TaskResult:
     success: float  # stochastic policy: the number every Continual World metric uses
     success_deterministic: float
     episode_return: float
-
-
-def episode_seed(run_seed: int, eval_index: int, task_index: int, episode: int) -> int:
-    seq = np.random.SeedSequence([run_seed, eval_index, task_index, episode])
-    return int(seq.generate_state(1)[0])
 
 
 _ENV_CACHE: dict[tuple[str, str], list[ContinualWorldEnv]] = {}

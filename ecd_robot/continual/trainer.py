@@ -33,7 +33,7 @@ import torch
 
 from ecd_robot.config import CLONING_LEARNERS, TrainConfig
 from ecd_robot.continual.checkpoint import load_training_state, save_training_state
-from ecd_robot.continual.evaluation import Evaluator, episode_seed
+from ecd_robot.continual.evaluation import Evaluator
 from ecd_robot.continual.methods import ContinualMethod, TaskContext
 from ecd_robot.continual.metrics import smoothing_window, summarize
 from ecd_robot.continual.registry import make_method
@@ -46,6 +46,7 @@ from ecd_robot.envs import (
     resolve_sequence,
 )
 from ecd_robot.envs.demos import demo_source
+from ecd_robot.envs.seeding import episode_seed
 from ecd_robot.errors import (
     CheckpointError,
     ConfigError,

@@ -22,6 +22,7 @@ import numpy as np
 
 from ecd_robot.envs.expert import ExpertDataset, collect_expert_data
 from ecd_robot.envs.metaworld_env import EPISODE_STEPS, observation_dim
+from ecd_robot.envs.seeding import episode_seed
 from ecd_robot.errors import CheckpointError, ConfigError
 
 # Demonstration seeds are drawn apart from training (100_003) and evaluation (7919) streams.
@@ -165,8 +166,6 @@ class DemoSource:
         """The demonstrations of the task at position `task_index` of the sequence."""
         if self.directory is not None:
             return _concat([d for _, d in self._dir_parts(task)], self.episodes)
-        from ecd_robot.continual.evaluation import episode_seed
-
         seed = episode_seed(self.run_seed, DEMO_SEED_STREAM, task_index, 0) % 2**31
         name = f"{task}-{self.obs_layout}-e{self.episodes}-n{self.noise}-s{seed}.npz"
         path = self.cache / name
