@@ -17,48 +17,8 @@ from typing import Any
 
 from ecd_robot.distill import KRR_REDUCTIONS
 from ecd_robot.errors import ConfigError
-from ecd_robot.rl.network_constants import CONTINUAL_WORLD_NETWORK, INITS, LEGACY_NETWORK
-
-# Continual World's target entropy: act_dim * log(sigma_target * sqrt(2*pi*e)), sigma_target=0.089.
-CW_TARGET_SIGMA = 0.089
-
-
-def cw_target_entropy(action_dim: int) -> float:
-    """Continual World's per-task SAC target entropy (about -4 for the 4-D Meta-World action)."""
-    return action_dim * math.log(CW_TARGET_SIGMA * math.sqrt(2 * math.pi * math.e))
-
-
-@dataclass
-class SACConfig:
-    """SAC with Continual World's settings (reference note §2) as defaults."""
-
-    hidden_size: int = 256  # width of each of the 4 trunk layers
-    hidden_layers: int = 4
-    lr: float = 1e-3  # one learning rate for actor, critics and alpha (CW uses a single Adam)
-    batch_size: int = 128
-    gamma: float = 0.99
-    polyak: float = 0.995
-    init_log_alpha: float = 1.0  # CW initialises log alpha to 1 (alpha ~ 2.72)
-    target_entropy: float | None = None  # None: Continual World's value, about -4
-    log_std_min: float = -20.0
-    log_std_max: float = 2.0
-    # Continual World's network constants (rl/network_constants.py): leaky ReLU slope 0.2,
-    # LayerNorm epsilon 1e-3, Glorot-uniform kernels and zero biases ("glorot"). Runs recorded
-    # before these fields had torch's (0.01, 1e-5, "torch"); `TrainConfig.from_record`.
-    leaky_slope: float = CONTINUAL_WORLD_NETWORK["leaky_slope"]
-    layer_norm_eps: float = CONTINUAL_WORLD_NETWORK["layer_norm_eps"]
-    network_init: str = CONTINUAL_WORLD_NETWORK["init"]
-    start_steps: int = 10_000  # uniform-random actions at the start of every task
-    update_after: int = 1_000  # counted per task
-    update_every: int = 50  # ... and then `update_every` gradient steps each time
-    replay_size: int = 1_000_000
-    reset_optimizer_on_task_change: bool = True
-    reset_critic_on_task_change: bool = False
-    # How an update's gradients are computed: autograd; "manual" (the same gradients written out,
-    # ecd_robot/rl/manual_grad.py); or "compiled" (manual, fused by torch.compile: ~1.5x the
-    # updates/s of autograd on the 2-core CPU; ~20 s of compilation once per machine, ~3 s per
-    # process after).
-    update_backend: str = "autograd"
+from ecd_robot.rl.network_constants import INITS, LEGACY_NETWORK
+from ecd_robot.rl.settings import UPDATE_BACKENDS, SACConfig
 
 
 @dataclass
@@ -111,7 +71,6 @@ LEARNERS = ("sac", "bc", "dagger")
 BC_LABELS = ("expert", "executed")
 CLONING_LEARNERS = ("bc", "dagger")  # learners whose steps are cloning steps on a demo buffer
 KL_DIRECTIONS = ("old_new", "new_old")
-UPDATE_BACKENDS = ("autograd", "manual", "compiled")
 
 
 @dataclass

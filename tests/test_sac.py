@@ -4,11 +4,11 @@ import numpy as np
 import pytest
 import torch
 
-from ecd_robot.config import SACConfig, cw_target_entropy
 from ecd_robot.errors import NonFiniteLossError
 from ecd_robot.rl.networks import MultiHeadActor, NetworkSpec, select_heads
 from ecd_robot.rl.replay import Batch, ReplayBuffer
 from ecd_robot.rl.sac import SAC
+from ecd_robot.rl.settings import SACConfig, cw_target_entropy
 
 
 def make_batch(n: int, task: int, seed: int = 0, obs_dim: int = 12) -> Batch:

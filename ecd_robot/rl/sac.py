@@ -15,7 +15,6 @@ from typing import Protocol
 import numpy as np
 import torch
 
-from ecd_robot.config import SACConfig, cw_target_entropy
 from ecd_robot.errors import ConfigError, NonFiniteLossError
 from ecd_robot.rl.manual_grad import (
     Layout,
@@ -27,6 +26,7 @@ from ecd_robot.rl.manual_grad import (
 from ecd_robot.rl.networks import MultiHeadActor, MultiHeadCritic, NetworkSpec
 from ecd_robot.rl.optim import adam_step
 from ecd_robot.rl.replay import Batch
+from ecd_robot.rl.settings import SACConfig, cw_target_entropy
 
 log = logging.getLogger(__name__)
 
