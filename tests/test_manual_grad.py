@@ -67,8 +67,8 @@ def test_manual_gradients_equal_autograd(task, clamped):
         torch.testing.assert_close(m, w, rtol=1e-4, atol=1e-6)
 
 
-def pd_hooks(sac: SAC) -> PolicyDistillation:
-    method = PolicyDistillation(TrainConfig(sequence="cw10", method="pd"), SPEC.num_tasks)
+def pd_hooks(sac: SAC, cls: type[PolicyDistillation] = PolicyDistillation) -> PolicyDistillation:
+    method = cls(TrainConfig(sequence="cw10", method="pd"), SPEC.num_tasks)
     obs = torch.randn(50, 12, generator=torch.Generator().manual_seed(3))
     with torch.no_grad():
         mu, log_std = sac.actor(obs, torch.zeros(50, dtype=torch.long))
@@ -107,6 +107,66 @@ def test_backends_train_like_autograd_including_a_methods_kl_term(backend, tasks
         assert other.last_stats[key] == pytest.approx(value, rel=1e-4, abs=1e-5), key
 
 
+class KlAndExtraTerm(PolicyDistillation):
+    """A method with both actor hooks: the pd KL and another actor term (through autograd)."""
+
+    name = "pd_plus"
+
+    def actor_loss(self, sac, batch):
+        mu, _ = sac.actor(batch.obs, batch.task)
+        return 0.1 * mu.square().mean()
+
+
+@pytest.mark.parametrize("backend", ["manual", "compiled"])
+def test_every_backend_applies_actor_kl_and_actor_loss_together(backend):
+    torch.manual_seed(0)
+    start = SAC(SPEC, SACConfig()).state_dict()
+
+    def trained(backend: str, cls: type[PolicyDistillation]) -> tuple[SAC, dict[str, float]]:
+        sac = SAC(SPEC, dataclasses.replace(SACConfig(), update_backend=backend))
+        sac.load_state_dict(start)
+        method = pd_hooks(sac, cls)
+        torch.manual_seed(7)
+        for step in range(3):
+            stats = sac.update(batch(32, torch.full((32,), 1), seed=step), method).as_floats()
+        return sac, stats
+
+    reference, want = trained("autograd", KlAndExtraTerm)
+    other, got = trained(backend, KlAndExtraTerm)
+    for p, q in zip(reference.actor.parameters(), other.actor.parameters(), strict=True):
+        torch.testing.assert_close(q, p, rtol=1e-4, atol=1e-5)
+    # The reported term is the KL plus the other term, summed as autograd sums them ...
+    assert got["method_actor_loss"] == pytest.approx(want["method_actor_loss"], rel=1e-4)
+    # ... and the other term moved the actor: the KL alone trains it elsewhere.
+    kl_only, _ = trained(backend, PolicyDistillation)
+    assert not torch.allclose(kl_only.actor.mu.weight, other.actor.mu.weight, atol=1e-6)
+    assert KlAndExtraTerm.implemented_hooks() == {"actor_kl", "actor_loss"}
+
+
+def test_a_hook_a_learner_cannot_apply_is_refused_when_the_method_is_made(tmp_path):
+    from ecd_robot.config import DemoConfig
+    from ecd_robot.continual.methods import Finetune
+    from ecd_robot.continual.registry import METHODS
+
+    class CriticTerm(Finetune):
+        name = "critic_term"
+
+        def critic_loss(self, sac, batch):
+            return None
+
+    demo = DemoConfig(demos=1, demo_cache=str(tmp_path))
+    with pytest.raises(ConfigError, match="critic_term implements critic_loss, which the bc "):
+        CriticTerm.check_config(TrainConfig(sequence="push-v3", learner="bc", demo=demo))
+    warm = DemoConfig(demos=1, demo_cache=str(tmp_path), bc_warm_start=5)
+    with pytest.raises(ConfigError, match="the cloning steps of --bc-warm-start"):
+        CriticTerm.check_config(TrainConfig(sequence="push-v3", demo=warm))
+    for backend in ("autograd", "manual", "compiled"):  # every SAC backend applies every hook
+        CriticTerm.check_config(TrainConfig(sac=SACConfig(update_backend=backend)))
+    assert METHODS["finetune"].implemented_hooks() == frozenset()
+    assert METHODS["pd"].implemented_hooks() == {"actor_kl"}
+    assert METHODS["agem"].implemented_hooks() == {"actor_kl", "adjust_gradients"}
+
+
 def test_manual_backend_catches_a_non_finite_loss_before_the_step():
     sac = SAC(SPEC, dataclasses.replace(SACConfig(), update_backend="manual"))
     b = batch(16, torch.zeros(16, dtype=torch.long))
@@ -125,8 +185,8 @@ def test_unknown_backend_is_a_config_error():
 
 @pytest.mark.parametrize("direction", ["old_new", "new_old"])
 def test_manual_kl_gradients_equal_autograd(direction):
-    from ecd_robot.distill.policy_distillation import KlTerm
     from ecd_robot.rl.manual_grad import kl_gradients
+    from ecd_robot.rl.policy_kl import KlTerm
 
     torch.manual_seed(0)
     sac = SAC(SPEC, SACConfig())

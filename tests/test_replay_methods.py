@@ -8,11 +8,11 @@ from ecd_robot.continual.memory import MemoryBank, TaskMemory
 from ecd_robot.continual.replay_methods import AGEM
 from ecd_robot.continual.run_dir import RunDir
 from ecd_robot.continual.trainer import Trainer
-from ecd_robot.distill.policy_distillation import distillation_loss, gaussian_kl
 from ecd_robot.distill.selection import herding, k_center_greedy, random_subset
 from ecd_robot.envs import resolve_sequence
 from ecd_robot.errors import CheckpointError, ConfigError, TrainingInterrupted
 from ecd_robot.rl.networks import MultiHeadActor, NetworkSpec
+from ecd_robot.rl.policy_kl import distillation_loss, gaussian_kl
 from ecd_robot.rl.sac import SAC
 
 

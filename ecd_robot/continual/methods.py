@@ -3,9 +3,12 @@
 A method decides what is kept from each finished task and how it is replayed. The trainer calls
 its hooks at fixed points; a method never edits the trainer:
 
+- `check_config(config)` (a classmethod): refuse a config the method cannot run, before any
+  work starts (`registry.make_method` and `registry.check_train_config` call it);
 - `on_task_start(ctx)` / `on_task_end(ctx)`: before the first and after the last step of a task;
-- `sample_batch(ctx)`: the batch for each SAC update (mix memories into it here);
-- `actor_loss` / `critic_loss` / `adjust_gradients`: the SAC `UpdateHooks`;
+- `sample_batch(ctx)`: the batch for each update (mix memories into it here);
+- `actor_kl` / `actor_loss` / `critic_loss` / `adjust_gradients`: the learner's `UpdateHooks`
+  (rl/hooks.py), each with one meaning on every learner and update backend;
 - `memory_sizes()`: transitions kept per finished task (the paper's per-task buffer size);
 - `state_arrays()` / `load_state_arrays()`: the method's own state for checkpoints (numpy only).
 """
@@ -13,14 +16,19 @@ its hooks at fixed points; a method never edits the trainer:
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 import torch
 
-from ecd_robot.config import TrainConfig
+from ecd_robot.config import CLONING_LEARNERS, TrainConfig
 from ecd_robot.continual.memory import TaskMemory
+from ecd_robot.errors import ConfigError
+from ecd_robot.rl.bc import CLONING_HOOKS
+from ecd_robot.rl.hooks import HOOKS
+from ecd_robot.rl.policy_kl import KlTerm
 from ecd_robot.rl.replay import Batch, ReplayBuffer
-from ecd_robot.rl.sac import SAC
+from ecd_robot.rl.sac import BACKEND_HOOKS, SAC
 
 
 @dataclass
@@ -36,11 +44,43 @@ class TaskContext:
     config: TrainConfig
 
 
-class ContinualMethod:
-    """Base class and the fine-tuning behaviour: nothing is kept, the buffer is reset per task."""
+def _hook_appliers(config: TrainConfig) -> list[tuple[str, frozenset[str]]]:
+    """(what updates the policy, the hooks it applies) for every learner a run of `config`
+    trains with: the sac learner's update backend, plus cloning steps under --bc-warm-start."""
+    if config.learner in CLONING_LEARNERS:
+        return [(f"the {config.learner} learner", CLONING_HOOKS)]
+    backend = config.sac.update_backend
+    # An unknown backend is refused by TrainConfig.validate, not here.
+    out = [(f"the {backend} update backend", BACKEND_HOOKS.get(backend, frozenset(HOOKS)))]
+    if config.demo.bc_warm_start:
+        out.append(("the cloning steps of --bc-warm-start", CLONING_HOOKS))
+    return out
 
-    name = "finetune"
-    resets_buffer_on_task_change = True
+
+class ContinualMethod:
+    """Base class: every hook the trainer and the learners call, each defaulting to "nothing
+    extra" (no term, no memory), and the buffer reset at every task change."""
+
+    name: ClassVar[str]  # the method's name in configs and in the paper's tables
+    resets_buffer_on_task_change: ClassVar[bool] = True
+
+    @classmethod
+    def check_config(cls, config: TrainConfig) -> None:
+        """Raise ConfigError if this method cannot run `config`. Here: every update hook the
+        method implements must be applied by the learner that runs it, never left out."""
+        implemented = cls.implemented_hooks()
+        for who, applied in _hook_appliers(config):
+            missing = sorted(implemented - applied)
+            if missing:
+                raise ConfigError(
+                    f"method {cls.name} implements {', '.join(missing)}, which {who} does not "
+                    "apply: it would be left out of every update"
+                )
+
+    @classmethod
+    def implemented_hooks(cls) -> frozenset[str]:
+        """The update hooks (rl/hooks.py) this method overrides: the ones that add something."""
+        return frozenset(h for h in HOOKS if getattr(cls, h) is not getattr(ContinualMethod, h))
 
     def __init__(self, config: TrainConfig, num_tasks: int) -> None:
         self.config = config
@@ -65,13 +105,21 @@ class ContinualMethod:
     def sample_batch(self, ctx: TaskContext) -> Batch:
         return ctx.buffer.sample(ctx.rng, self.batch_size(), ctx.sac.device)
 
+    def actor_kl(self, sac: SAC, batch: Batch) -> KlTerm | None:
+        """This update's policy-distillation KL term, given as data (the manual backends
+        differentiate it by hand); None: no KL."""
+        return None
+
     def actor_loss(self, sac: SAC, batch: Batch) -> torch.Tensor | None:
+        """Any other extra term of the actor loss (added to the KL); None: none."""
         return None
 
     def critic_loss(self, sac: SAC, batch: Batch) -> torch.Tensor | None:
+        """An extra term of the critic loss; None: none."""
         return None
 
     def adjust_gradients(self, sac: SAC, batch: Batch) -> None:
+        """Rewrite the gradients in `.grad` before the optimiser step; default: leave them."""
         return None
 
     def memory_sizes(self) -> dict[int, int]:
@@ -94,7 +142,8 @@ class ContinualMethod:
 
 
 class Finetune(ContinualMethod):
-    """Plain sequential SAC: the lower bound (Continual World's fine-tuning)."""
+    """Plain sequential SAC, the lower bound (Continual World's fine-tuning): nothing is kept,
+    the buffer is reset per task."""
 
     name = "finetune"
 

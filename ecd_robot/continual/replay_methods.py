@@ -19,8 +19,8 @@ import torch
 from ecd_robot.config import CLONING_LEARNERS
 from ecd_robot.continual.memory import MemoryBank, TaskMemory
 from ecd_robot.continual.methods import ContinualMethod, TaskContext
-from ecd_robot.distill.policy_distillation import KlTerm
 from ecd_robot.distill.selection import herding, random_subset, select_memory
+from ecd_robot.rl.policy_kl import KlTerm
 from ecd_robot.rl.replay import Batch
 from ecd_robot.rl.sac import SAC
 
@@ -107,10 +107,6 @@ class MemoryMethod(ContinualMethod):
         if self.config.learner in CLONING_LEARNERS:
             return self.config.demo.bc_kl_weight
         return self.replay.kl_weight
-
-    def actor_loss(self, sac: SAC, batch: Batch) -> torch.Tensor | None:
-        term = self.actor_kl(sac, batch)
-        return None if term is None else term.loss(sac.actor)
 
     def state_arrays(self) -> dict[str, np.ndarray]:
         return {**super().state_arrays(), **self.bank.state_arrays()}

@@ -25,14 +25,18 @@ import math
 import torch
 
 from ecd_robot.errors import NonFiniteLossError
+from ecd_robot.rl.hooks import UpdateHooks, autograd_actor_term
 from ecd_robot.rl.replay import Batch
-from ecd_robot.rl.sac import SAC, UpdateHooks
+from ecd_robot.rl.sac import SAC
 
 # A scripted expert saturates most actions at exactly +-1, where tanh(mu) only gets as mu runs
 # off to infinity: the heads' weights grow without end and drag the shared trunk with them.
 # Targets are held inside the box (tanh(mu) = 0.97 at mu = 2.1), 3% of a full step.
 TARGET_LIMIT = 0.97
 LOG_STD_FLOOR = -5.0  # the KL's default floor on a stored log sigma (ReplayConfig)
+# The method hooks a cloning step applies (rl/hooks.py): it trains the actor alone, so there is
+# no critic loss for `critic_loss` to add to.
+CLONING_HOOKS = frozenset({"actor_kl", "actor_loss", "adjust_gradients"})
 
 
 def bc_losses(sac: SAC, batch: Batch) -> tuple[torch.Tensor, torch.Tensor]:
@@ -90,7 +94,7 @@ class BehaviourCloning:
         total = mean_loss + spread_loss
         extra = {"bc_loss": mean_loss.detach(), "bc_spread_loss": spread_loss.detach()}
         if hooks is not None:
-            method_loss = hooks.actor_loss(self, batch)
+            method_loss = autograd_actor_term(hooks, self, batch)
             if method_loss is not None:
                 extra["method_actor_loss"] = method_loss.detach()
                 total = total + method_loss

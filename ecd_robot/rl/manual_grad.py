@@ -28,6 +28,7 @@ import torch
 from torch import nn
 
 from ecd_robot.rl.networks import LOG_2, LOG_SQRT_2PI, NetworkSpec
+from ecd_robot.rl.policy_kl import KlTerm
 from ecd_robot.rl.replay import Batch
 
 aten = torch.ops.aten
@@ -435,7 +436,7 @@ def sac_gradients(sac, batch, next_noise: torch.Tensor, noise: torch.Tensor) -> 
 
 @torch.no_grad()
 def kl_gradients_of(
-    layout: Layout, actor_params: list[torch.Tensor], term, single_head: torch.Tensor | None
+    layout: Layout, actor_params: list[torch.Tensor], term: KlTerm, single_head: torch.Tensor | None
 ) -> tuple[torch.Tensor, list[torch.Tensor]]:
     """`term.loss(actor)` (a KlTerm) and its gradient for every actor parameter, by hand."""
     n = len(term.obs)
@@ -461,7 +462,7 @@ def kl_gradients_of(
     return term.weight * kl.sum(-1).mean(), grads
 
 
-def kl_gradients(sac, term) -> tuple[torch.Tensor, list[torch.Tensor]]:
+def kl_gradients(sac, term: KlTerm) -> tuple[torch.Tensor, list[torch.Tensor]]:
     """`kl_gradients_of` for a SAC's actor, uncompiled."""
     return kl_gradients_of(sac.layout, sac.actor_params, term, Heads.single_head(term.task))
 
@@ -483,7 +484,7 @@ def compiled_sac_gradients(sac, batch, next_noise, noise) -> Gradients:
     return fn(sac.layout, sac_inputs(sac, batch, next_noise, noise))
 
 
-def compiled_kl_gradients(sac, term) -> tuple[torch.Tensor, list[torch.Tensor]]:
+def compiled_kl_gradients(sac, term: KlTerm) -> tuple[torch.Tensor, list[torch.Tensor]]:
     """`kl_gradients`, compiled."""
     fn = _compiled("kl", kl_gradients_of)
     return fn(sac.layout, sac.actor_params, term, Heads.single_head(term.task))

@@ -2,7 +2,8 @@
 
 All three losses are computed from the same pre-update parameters, as Continual World's single
 gradient tape does. A continual method can add loss terms and rewrite gradients through
-`UpdateHooks` without touching this file.
+`UpdateHooks` (rl/hooks.py) without touching this file; every update backend applies all four
+hooks with the same meaning.
 """
 
 from __future__ import annotations
@@ -10,12 +11,12 @@ from __future__ import annotations
 import copy
 import logging
 from dataclasses import dataclass, field
-from typing import Protocol
 
 import numpy as np
 import torch
 
 from ecd_robot.errors import ConfigError, NonFiniteLossError
+from ecd_robot.rl.hooks import HOOKS, UpdateHooks, autograd_actor_term
 from ecd_robot.rl.manual_grad import (
     Layout,
     compiled_kl_gradients,
@@ -26,9 +27,14 @@ from ecd_robot.rl.manual_grad import (
 from ecd_robot.rl.networks import MultiHeadActor, MultiHeadCritic, NetworkSpec
 from ecd_robot.rl.optim import adam_step
 from ecd_robot.rl.replay import Batch
-from ecd_robot.rl.settings import SACConfig, cw_target_entropy
+from ecd_robot.rl.settings import UPDATE_BACKENDS, SACConfig, cw_target_entropy
 
 log = logging.getLogger(__name__)
+
+# The method hooks `SAC.update` applies under each backend: all of them, with one meaning
+# (rl/hooks.py). The manual/compiled backends differentiate `actor_kl` by hand, the rest of the
+# terms through autograd.
+BACKEND_HOOKS: dict[str, frozenset[str]] = {b: frozenset(HOOKS) for b in UPDATE_BACKENDS}
 
 
 def _accumulate(grads: list[torch.Tensor], more) -> None:
@@ -36,26 +42,6 @@ def _accumulate(grads: list[torch.Tensor], more) -> None:
     for i, g in enumerate(more):
         if g is not None:
             grads[i] = grads[i] + g
-
-
-class UpdateHooks(Protocol):
-    """What a continual method may contribute to one SAC update."""
-
-    def actor_loss(self, sac: SAC, batch: Batch) -> torch.Tensor | None:
-        """An extra term added to the actor loss (e.g. a KL to an old policy)."""
-        ...
-
-    def critic_loss(self, sac: SAC, batch: Batch) -> torch.Tensor | None:
-        """An extra term added to the critic loss."""
-        ...
-
-    def adjust_gradients(self, sac: SAC, batch: Batch) -> None:
-        """Called with gradients in `.grad`, before the optimiser step (e.g. A-GEM's projection)."""
-        ...
-
-    # Optional: `actor_kl(sac, batch) -> KlTerm | None`. A method whose actor term is the policy
-    # distillation KL may give it as data; the manual/compiled backends then differentiate it
-    # by hand (and call it instead of `actor_loss`), the autograd backend uses `actor_loss`.
 
 
 @dataclass
@@ -164,7 +150,7 @@ class SAC:
         extra: dict[str, torch.Tensor] = {}
         total_actor, total_critic = actor_loss, critic_loss
         if hooks is not None:
-            extra_actor = hooks.actor_loss(self, batch)
+            extra_actor = autograd_actor_term(hooks, self, batch)
             if extra_actor is not None:
                 extra["method_actor_loss"] = extra_actor.detach()
                 total_actor = total_actor + extra_actor
@@ -233,20 +219,17 @@ class SAC:
         return UpdateStats(grads.critic_loss, grads.actor_loss, grads.alpha_loss, extra)
 
     def _add_method_terms(self, hooks, batch, actor_grads, critic_grads, extra) -> None:
-        """A method's extra loss terms, added to the manual gradients in place. A KL term given
-        as data (`actor_kl`) is differentiated by hand too; any other term through autograd."""
-        actor_loss = None
-        if hasattr(hooks, "actor_kl"):
-            term = hooks.actor_kl(self, batch)
-            if term is not None:
-                compiled = self.config.update_backend == "compiled" and self._compiled_ok
-                kl = compiled_kl_gradients if compiled else kl_gradients
-                extra["method_actor_loss"], more = kl(self, term)
-                _accumulate(actor_grads, more)
-        else:
-            actor_loss = hooks.actor_loss(self, batch)
+        """A method's extra loss terms, added to the manual gradients in place: the KL term
+        (`actor_kl`, given as data) differentiated by hand, `actor_loss` and `critic_loss`
+        through autograd. The same hooks, called in the same order, as the autograd backend."""
+        term = hooks.actor_kl(self, batch)
+        if term is not None:
+            compiled = self.config.update_backend == "compiled" and self._compiled_ok
+            kl = compiled_kl_gradients if compiled else kl_gradients
+            extra["method_actor_loss"], more = kl(self, term)
+            _accumulate(actor_grads, more)
         for name, loss, params, grads in (
-            ("method_actor_loss", actor_loss, self.actor_params, actor_grads),
+            ("method_actor_loss", hooks.actor_loss(self, batch), self.actor_params, actor_grads),
             (
                 "method_critic_loss",
                 hooks.critic_loss(self, batch),
@@ -255,7 +238,8 @@ class SAC:
             ),
         ):
             if loss is not None:
-                extra[name] = loss.detach()
+                # The KL's value and an actor_loss add up, as they do under autograd.
+                extra[name] = extra[name] + loss.detach() if name in extra else loss.detach()
                 _accumulate(grads, torch.autograd.grad(loss, params, allow_unused=True))
 
     def _manual_gradients(self, batch: Batch, next_noise: torch.Tensor, noise: torch.Tensor):

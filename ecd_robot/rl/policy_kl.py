@@ -1,9 +1,13 @@
-"""Uncertainty-based policy distillation (paper Eqs. 6-10).
+"""Uncertainty-based policy distillation (paper Eqs. 6-10): the KL to an old policy.
 
 The new policy is pulled towards the old one on memory states by the closed-form KL between
 their pre-tanh diagonal Gaussians. KL is invariant under the shared tanh squashing, so this is
 the exact KL of the squashed action distributions too. The old Gaussian is stored with the
 memory, so old networks need not be kept.
+
+Here in `rl/`, not `distill/`, because the term is part of the update contract (`rl/hooks.py`):
+every learner applies a method's `KlTerm`, and the manual backend differentiates it by hand
+(`manual_grad.kl_gradients`).
 """
 
 from __future__ import annotations
