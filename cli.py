@@ -163,7 +163,9 @@ def _resolve_config(config_file: Path | None, flags: dict[str, Any]) -> TrainCon
     if config_file is not None:
         config = apply_overrides(config, load_config_file(config_file))
     config = apply_overrides(config, _overrides_from_flags(flags))
-    config.validate()
+    from ecd_robot.continual.registry import check_train_config
+
+    check_train_config(config)
     return config
 
 

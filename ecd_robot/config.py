@@ -101,16 +101,13 @@ class TrainConfig:
     demo: DemoConfig = field(default_factory=DemoConfig)
 
     def validate(self) -> None:
-        """Raise ConfigError naming the first invalid field."""
-        from ecd_robot.continual.registry import METHODS
+        """Raise ConfigError naming the first invalid field: types, ranges and choices, each
+        field on its own. What a method needs of the other fields (and its name) is the
+        method's own check: `continual.registry.check_train_config` runs both, before any work."""
         from ecd_robot.envs import observation_dim, resolve_sequence
 
         resolve_sequence(self.sequence)
         observation_dim(self.obs_layout)
-        if self.method not in METHODS:
-            from ecd_robot.errors import UnknownNameError
-
-            raise UnknownNameError("method", self.method, sorted(METHODS))
         positive = {
             "steps_per_task": self.steps_per_task,
             "eval_every": self.eval_every,
@@ -176,21 +173,6 @@ class TrainConfig:
             raise ConfigError(
                 f"replay.kl_direction must be one of {', '.join(KL_DIRECTIONS)}, "
                 f"got {self.replay.kl_direction!r}"
-            )
-        if self.method in ("pd_krr", "ecd") and self.obs_layout != "cw12":
-            raise ConfigError(
-                f"method {self.method} completes distilled states in the env, which works on the "
-                "12-D cw12 layout only; use --obs-layout cw12"
-            )
-        kept = self._kept_per_task()
-        # Checked now, not after a whole task: distillation also holds out 5% for validation.
-        # (A bc run's tasks supply their demonstrations instead: checked with them below.)
-        sac = self.learner == "sac"
-        if sac and self.method in kept and kept[self.method] > 0.95 * self.steps_per_task:
-            raise ConfigError(
-                f"method {self.method} keeps {kept[self.method]} transitions per task, more than "
-                f"a task of {self.steps_per_task} steps can supply (with 5% held out); lower "
-                "--memory-size / --agem-memory-size or raise --steps-per-task"
             )
         if self.replay.frechet_weight < 0:
             raise ConfigError("replay.frechet_weight must be >= 0")
@@ -262,14 +244,6 @@ class TrainConfig:
                     f"--learner dagger asks the scripted expert to label the policy's states; "
                     f"{', '.join(missing)} has none (use --learner bc)"
                 )
-        kept = self._kept_per_task()
-        supply = self.cloning_rows_per_task(source.transitions_bound(tasks))
-        if cloning and self.method in kept and kept[self.method] > 0.95 * supply:
-            raise ConfigError(
-                f"method {self.method} keeps {kept[self.method]} transitions per task, more than "
-                f"the {supply} demonstration transitions of a task can supply (with 5% held "
-                "out); lower --memory-size / --agem-memory-size or raise --demos"
-            )
 
     def cloning_rows_per_task(self, demo_rows: int) -> int:
         """The most rows a cloning learner's buffer gets from one task: its demonstrations plus,
@@ -279,12 +253,6 @@ class TrainConfig:
         if self.learner != "dagger":
             return demo_rows
         return demo_rows + self.demo.dagger_rounds * self.demo.dagger_episodes * EPISODE_STEPS
-
-    def _kept_per_task(self) -> dict[str, int]:
-        """What each memory method keeps of a finished task."""
-        r = self.replay
-        same = ("pd", "coreset", "icarl", "pd_krr", "ecd")
-        return {**dict.fromkeys(same, r.memory_size), "agem": r.agem_memory_size}
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)

@@ -191,8 +191,9 @@ def test_help_for_every_command(command):
 @pytest.mark.parametrize("path", sorted(Path(__file__).parent.parent.glob("configs/*.yaml")))
 def test_shipped_configs_are_valid(path):
     from ecd_robot.config import TrainConfig, apply_overrides, load_config_file
+    from ecd_robot.continual.registry import check_train_config
 
-    apply_overrides(TrainConfig(), load_config_file(path)).validate()
+    check_train_config(apply_overrides(TrainConfig(), load_config_file(path)))
 
 
 def test_collect_expert_data(tmp_path):

@@ -8,6 +8,7 @@ import torch
 from conftest import tiny_config
 
 from ecd_robot.config import DemoConfig, SACConfig
+from ecd_robot.continual.registry import check_train_config
 from ecd_robot.continual.run_dir import RunDir
 from ecd_robot.continual.trainer import Trainer
 from ecd_robot.envs import demos as demos_module
@@ -193,8 +194,8 @@ def test_bad_demonstrations_are_refused_before_anything_trains(tmp_path, monkeyp
     with pytest.raises(ConfigError, match="demo_noise"):
         bc_config(tmp_path, demo=DemoConfig(demos=2, demo_noise=float("nan"))).validate()
     with pytest.raises(ConfigError, match="more than the 400 demonstration transitions"):
-        bc_config(tmp_path, method="pd", replay=dataclasses.replace(
-            tiny_config().replay, memory_size=1000)).validate()  # fmt: skip
+        check_train_config(bc_config(tmp_path, method="pd", replay=dataclasses.replace(
+            tiny_config().replay, memory_size=1000)))  # fmt: skip
     monkeypatch.setattr(demos_module, "has_scripted_expert", lambda task: task != "push-v3")
     with pytest.raises(ConfigError, match="no scripted expert for push-v3"):
         bc_config(tmp_path, sequence="push-v3,hammer-v3").validate()

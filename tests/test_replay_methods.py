@@ -5,6 +5,7 @@ from conftest import tiny_config
 
 from ecd_robot.config import SACConfig
 from ecd_robot.continual.memory import MemoryBank, TaskMemory
+from ecd_robot.continual.registry import check_train_config
 from ecd_robot.continual.replay_methods import AGEM
 from ecd_robot.continual.run_dir import RunDir
 from ecd_robot.continual.trainer import Trainer
@@ -171,12 +172,29 @@ def test_memory_larger_than_a_task_is_refused_up_front():
     config = tiny_config(method="pd")
     config.replay.memory_size = 5000
     with pytest.raises(ConfigError, match="memory-size"):
-        config.validate()
+        check_train_config(config)
 
 
 def test_distilled_methods_need_the_12d_layout():
     with pytest.raises(ConfigError, match="cw12"):
-        tiny_config(method="ecd", obs_layout="full39").validate()
+        check_train_config(tiny_config(method="ecd", obs_layout="full39"))
+
+
+def test_each_method_checks_what_it_needs_of_the_config():
+    from ecd_robot.continual.registry import make_method
+    from ecd_robot.errors import UnknownNameError
+
+    # The method's name first, before any field, as TrainConfig.validate once checked it.
+    with pytest.raises(UnknownNameError, match="unknown method 'ewc'; valid methods: agem"):
+        check_train_config(tiny_config(method="ewc", steps_per_task=-1))
+    tiny_config(method="ewc").validate()  # the config's own check knows fields, not methods
+    # A-GEM keeps agem_memory_size (10,000), more than a 1000-step task: refused when made too.
+    with pytest.raises(ConfigError, match="method agem keeps 10000 transitions per task"):
+        make_method(tiny_config(method="agem"), 2)
+    full = tiny_config(method="full")
+    full.replay.memory_size = 5000  # full keeps every transition: no memory size to check
+    check_train_config(full)
+    assert type(make_method(full, 2)).name == "full"
 
 
 def test_pd_resume_reaches_the_same_result(tmp_path):

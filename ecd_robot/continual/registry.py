@@ -1,4 +1,5 @@
-"""The method registry: every continual method by the name used in the paper's tables."""
+"""The method registry: every continual method by the name used in the paper's tables, and the
+one full check of a run's config (its fields, then its method's own requirements)."""
 
 from __future__ import annotations
 
@@ -12,7 +13,24 @@ METHODS: dict[str, type[ContinualMethod]] = {
 }
 
 
+def method_class(name: str) -> type[ContinualMethod]:
+    """The method called `name`; UnknownNameError lists the known ones."""
+    if name not in METHODS:
+        raise UnknownNameError("method", name, sorted(METHODS))
+    return METHODS[name]
+
+
+def check_train_config(config: TrainConfig) -> None:
+    """Raise ConfigError naming the first problem of a run's config, before any work starts:
+    the method's name, every field (`TrainConfig.validate`), then what the method needs of
+    them (`check_config`). Every caller that used to rely on `validate()` alone calls this."""
+    method = method_class(config.method)  # first, as the config's own check once did
+    config.validate()
+    method.check_config(config)
+
+
 def make_method(config: TrainConfig, num_tasks: int) -> ContinualMethod:
-    if config.method not in METHODS:
-        raise UnknownNameError("method", config.method, sorted(METHODS))
-    return METHODS[config.method](config, num_tasks)
+    """The run's method, after its own check of the config."""
+    method = method_class(config.method)
+    method.check_config(config)
+    return method(config, num_tasks)

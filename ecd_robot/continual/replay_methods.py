@@ -16,10 +16,13 @@ import json
 import numpy as np
 import torch
 
-from ecd_robot.config import CLONING_LEARNERS
+from ecd_robot.config import CLONING_LEARNERS, TrainConfig
 from ecd_robot.continual.memory import MemoryBank, TaskMemory
 from ecd_robot.continual.methods import ContinualMethod, TaskContext
 from ecd_robot.distill.selection import herding, random_subset, select_memory
+from ecd_robot.envs import resolve_sequence
+from ecd_robot.envs.demos import demo_source
+from ecd_robot.errors import ConfigError
 from ecd_robot.rl.policy_kl import KlTerm
 from ecd_robot.rl.replay import Batch
 from ecd_robot.rl.sac import SAC
@@ -31,7 +34,40 @@ class MemoryMethod(ContinualMethod):
     uses_kl = True  # add the policy-distillation KL to the actor loss
     replays_transitions = False  # mix memory transitions into SAC batches
 
-    def __init__(self, config, num_tasks: int) -> None:
+    @classmethod
+    def memory_size_for(cls, config: TrainConfig) -> int | None:
+        """Transitions this method keeps of each finished task under `config`; None: all."""
+        return config.replay.memory_size
+
+    @classmethod
+    def check_config(cls, config: TrainConfig) -> None:
+        """Also: a task must be able to supply the memory. Checked now, not after a whole
+        task; distillation also holds out 5% for validation."""
+        super().check_config(config)
+        kept = cls.memory_size_for(config)
+        if kept is None:
+            return
+        if config.learner == "sac" and kept > 0.95 * config.steps_per_task:
+            raise ConfigError(
+                f"method {cls.name} keeps {kept} transitions per task, more than a task of "
+                f"{config.steps_per_task} steps can supply (with 5% held out); lower "
+                "--memory-size / --agem-memory-size or raise --steps-per-task"
+            )
+        source = demo_source(config)
+        # A cloning run's tasks supply their demonstrations instead (a cloning learner without
+        # any is refused by TrainConfig.validate).
+        if config.learner not in CLONING_LEARNERS or not source.enabled:
+            return
+        bound = source.transitions_bound(resolve_sequence(config.sequence))
+        supply = config.cloning_rows_per_task(bound)
+        if kept > 0.95 * supply:
+            raise ConfigError(
+                f"method {cls.name} keeps {kept} transitions per task, more than the {supply} "
+                "demonstration transitions of a task can supply (with 5% held out); lower "
+                "--memory-size / --agem-memory-size or raise --demos"
+            )
+
+    def __init__(self, config: TrainConfig, num_tasks: int) -> None:
         super().__init__(config, num_tasks)
         self.bank = MemoryBank()
         self.replay = config.replay
@@ -41,7 +77,11 @@ class MemoryMethod(ContinualMethod):
         self.projections = 0  # A-GEM: updates whose gradient was projected
 
     def memory_size(self) -> int:
-        return self.replay.memory_size
+        """Transitions to keep of each finished task (`memory_size_for` this run's config)."""
+        size = self.memory_size_for(self.config)
+        if size is None:
+            raise TypeError(f"method {self.name} keeps every transition: it has no memory size")
+        return size
 
     def select(self, arrays: dict[str, np.ndarray], ctx: TaskContext) -> np.ndarray:
         """Indices into the task's transitions (oldest first) to keep."""
@@ -130,6 +170,10 @@ class FullReplayDistillation(MemoryMethod):
 
     name = "full"
 
+    @classmethod
+    def memory_size_for(cls, config: TrainConfig) -> int | None:
+        return None  # every transition: nothing to check against the task's supply
+
     def select(self, arrays: dict[str, np.ndarray], ctx: TaskContext) -> np.ndarray:
         return np.arange(len(arrays["obs"]))
 
@@ -168,10 +212,21 @@ class DistilledMemory(MemoryMethod):
 
     name = "ecd"
 
+    @classmethod
+    def check_config(cls, config: TrainConfig) -> None:
+        """Also: distilled states are completed into tuples in the env (`complete_tuples`),
+        which sets the 12-D layout's state only."""
+        if config.obs_layout != "cw12":
+            raise ConfigError(
+                f"method {cls.name} completes distilled states in the env, which works on the "
+                "12-D cw12 layout only; use --obs-layout cw12"
+            )
+        super().check_config(config)
+
     def frechet_weight(self) -> float:
         return self.replay.frechet_weight
 
-    def __init__(self, config, num_tasks: int) -> None:
+    def __init__(self, config: TrainConfig, num_tasks: int) -> None:
         super().__init__(config, num_tasks)
         self.stats: dict[int, dict[str, float]] = {}
 
@@ -241,8 +296,9 @@ class AGEM(MemoryMethod):
     name = "agem"
     uses_kl = False
 
-    def memory_size(self) -> int:
-        return self.replay.agem_memory_size
+    @classmethod
+    def memory_size_for(cls, config: TrainConfig) -> int | None:
+        return config.replay.agem_memory_size
 
     def select(self, arrays: dict[str, np.ndarray], ctx: TaskContext) -> np.ndarray:
         return random_subset(len(arrays["obs"]), self.memory_size(), ctx.rng)

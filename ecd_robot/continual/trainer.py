@@ -36,7 +36,7 @@ from ecd_robot.continual.checkpoint import load_training_state, save_training_st
 from ecd_robot.continual.evaluation import Evaluator
 from ecd_robot.continual.methods import ContinualMethod, TaskContext
 from ecd_robot.continual.metrics import smoothing_window, summarize
-from ecd_robot.continual.registry import make_method
+from ecd_robot.continual.registry import check_train_config, make_method
 from ecd_robot.continual.run_dir import RunDir
 from ecd_robot.envs import (
     ACTION_DIM,
@@ -134,7 +134,7 @@ class Trainer:
         progress: ProgressCallback | None = None,
         reference_aucs: list[float | None] | None = None,
     ) -> None:
-        config.validate()
+        check_train_config(config)
         self.config = config
         self.run_dir = run
         self.progress = progress

@@ -189,6 +189,8 @@ def load_spec(path: Path) -> SweepSpec:
 
 def expand(spec: SweepSpec) -> list[PlannedRun]:
     """The grid's cartesian product in file order; every config validated, names unique."""
+    from ecd_robot.continual.registry import check_train_config  # torch: only when expanding
+
     try:
         base = apply_overrides(TrainConfig(), spec.base)
     except ConfigError as exc:
@@ -208,7 +210,7 @@ def expand(spec: SweepSpec) -> list[PlannedRun]:
         seen[name] = values
         config = apply_overrides(base, data)
         try:
-            config.validate()
+            check_train_config(config)
         except ConfigError as exc:
             raise ConfigError(f"sweep run {name}: {exc}") from None
         runs.append(PlannedRun(name, values, config))
