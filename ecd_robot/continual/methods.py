@@ -9,7 +9,7 @@ its hooks at fixed points; a method never edits the trainer:
 - `sample_batch(ctx)`: the batch for each update (mix memories into it here);
 - `actor_kl` / `actor_loss` / `critic_loss` / `adjust_gradients`: the learner's `UpdateHooks`
   (rl/hooks.py), each with one meaning on every learner and update backend;
-- `memory_sizes()`: transitions kept per finished task (the paper's per-task buffer size);
+- `buffer_size_per_task()`: transitions kept of each finished task (the paper's metric);
 - `state_arrays()` / `load_state_arrays()`: the method's own state for checkpoints (numpy only).
 """
 
@@ -122,9 +122,11 @@ class ContinualMethod:
         """Rewrite the gradients in `.grad` before the optimiser step; default: leave them."""
         return None
 
-    def memory_sizes(self) -> dict[int, int]:
-        """Transitions kept for each finished task (task index -> count)."""
-        return dict.fromkeys(self._finished, 0)
+    def buffer_size_per_task(self) -> dict[int, int]:
+        """Transitions kept of each finished task (task index -> count): the paper's per-task
+        buffer size, `buffer_size_per_task` in summary.json (`kept_per_task` in metrics rows).
+        Every method says what it keeps: there is no default."""
+        raise NotImplementedError
 
     def memory_stats(self) -> dict[int, dict[str, float]]:
         """Scalars about each finished task's memory (e.g. distillation losses) for metrics."""
@@ -146,6 +148,9 @@ class Finetune(ContinualMethod):
     the buffer is reset per task."""
 
     name = "finetune"
+
+    def buffer_size_per_task(self) -> dict[int, int]:
+        return dict.fromkeys(self._finished, 0)
 
 
 class PerfectMemory(ContinualMethod):
@@ -171,7 +176,7 @@ class PerfectMemory(ContinualMethod):
         super().on_task_end(ctx)
         self._kept[ctx.index] = int(np.count_nonzero(ctx.buffer.arrays()["task"] == ctx.index))
 
-    def memory_sizes(self) -> dict[int, int]:
+    def buffer_size_per_task(self) -> dict[int, int]:
         return {i: self._kept.get(i, self.config.steps_per_task) for i in self._finished}
 
     def state_arrays(self) -> dict[str, np.ndarray]:

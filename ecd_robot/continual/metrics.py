@@ -26,6 +26,10 @@ from typing import Any
 
 import numpy as np
 
+# The key of the per-task buffer size (the method's `buffer_size_per_task()`, summary.json's
+# `buffer_size_per_task`) in an evaluation row of metrics.jsonl. It keeps the name rows were first
+# written with: committed results and released policies' metrics.jsonl are read by it.
+ROW_BUFFER_SIZE_PER_TASK = "kept_per_task"
 LAST_K = 5  # Continual World smooths over the last 5 evaluations (100k steps at the default)
 CW_EVALUATIONS_PER_TASK = 50  # 1M steps per task / an evaluation every 20k
 
@@ -97,7 +101,7 @@ def forward_transfer(
 def summarize(
     rows: Sequence[dict[str, Any]],
     tasks: Sequence[str],
-    memory_sizes: dict[int, int],
+    buffer_size_per_task: dict[int, int],
     reference_aucs: Sequence[float | None] | None = None,
     last_k: int = LAST_K,
 ) -> dict[str, Any]:
@@ -116,9 +120,9 @@ def summarize(
         "forgetting": forg,
         "forgetting_per_task": forg_tasks,
         # A list aligned with `tasks` (CW20 repeats names); None for tasks not finished yet.
-        "buffer_size_per_task": [memory_sizes.get(i) for i in range(len(tasks))],
+        "buffer_size_per_task": [buffer_size_per_task.get(i) for i in range(len(tasks))],
         "mean_buffer_size_per_task": (
-            float(np.mean(list(memory_sizes.values()))) if memory_sizes else 0.0
+            float(np.mean(list(buffer_size_per_task.values()))) if buffer_size_per_task else 0.0
         ),
     }
     if reference_aucs is not None:

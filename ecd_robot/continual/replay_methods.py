@@ -119,7 +119,7 @@ class MemoryMethod(ContinualMethod):
     def task_memory(self, index: int) -> TaskMemory | None:
         return next((m for m in self.bank.memories if m.task_index == index), None)
 
-    def memory_sizes(self) -> dict[int, int]:
+    def buffer_size_per_task(self) -> dict[int, int]:
         return {m.task_index: len(m) for m in self.bank.memories}
 
     def sample_batch(self, ctx: TaskContext) -> Batch:

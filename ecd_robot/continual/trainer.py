@@ -35,7 +35,7 @@ from ecd_robot.config import CLONING_LEARNERS, TrainConfig
 from ecd_robot.continual.checkpoint import load_training_state, save_training_state
 from ecd_robot.continual.evaluation import Evaluator
 from ecd_robot.continual.methods import ContinualMethod, TaskContext
-from ecd_robot.continual.metrics import smoothing_window, summarize
+from ecd_robot.continual.metrics import ROW_BUFFER_SIZE_PER_TASK, smoothing_window, summarize
 from ecd_robot.continual.registry import check_train_config, make_method
 from ecd_robot.continual.run_dir import RunDir
 from ecd_robot.envs import (
@@ -273,7 +273,7 @@ class Trainer:
         if self.config.record_eval:
             record = self.run_dir.path / "recordings" / f"eval-{s.eval_index:03d}"
         results = self.evaluator.evaluate(self.sac.actor, seed, record_dir=record)
-        sizes = self.method.memory_sizes()
+        buffer_size_per_task = self.method.buffer_size_per_task()
         row: dict[str, Any] = {
             "step": s.global_step,
             "train_task": s.task_index,
@@ -285,7 +285,7 @@ class Trainer:
             "success_deterministic": [r.success_deterministic for r in results],
             "return": [r.episode_return for r in results],
             "alpha": self.sac.log_alpha.detach().exp().cpu().tolist(),
-            "kept_per_task": [sizes.get(i) for i in range(len(self.tasks))],
+            ROW_BUFFER_SIZE_PER_TASK: [buffer_size_per_task.get(i) for i in range(len(self.tasks))],
             "memory_build_s": list(s.memory_build_s),
             "memory_stats": {str(k): v for k, v in self.method.memory_stats().items()},
             "train": self._acc.row(),
@@ -301,7 +301,7 @@ class Trainer:
         summary = summarize(
             self.run_dir.read_metrics(),
             self.tasks,
-            self.method.memory_sizes(),
+            self.method.buffer_size_per_task(),
             self.reference_aucs,
             smoothing_window(cfg.steps_per_task, cfg.eval_every),
         )

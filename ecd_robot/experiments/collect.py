@@ -36,7 +36,7 @@ class RunResult:
     commit: str
     metaworld_version: str
     finished: bool
-    buffer_sizes: list[int | None]
+    buffer_size_per_task: list[int | None]
     average_success: float = math.nan
     forgetting: float = math.nan
     forward_transfer: float = math.nan
@@ -51,8 +51,8 @@ class RunResult:
         return str(self.config["method"])
 
     @property
-    def mean_buffer_size(self) -> float:
-        kept = [n for n in self.buffer_sizes if n is not None]
+    def mean_buffer_size_per_task(self) -> float:
+        kept = [n for n in self.buffer_size_per_task if n is not None]
         return float(sum(kept) / len(kept)) if kept else 0.0
 
 
@@ -92,7 +92,9 @@ def load_run(path: Path) -> RunResult:
         )
     summary = run.read_summary()
     tasks = tuple(record["tasks"])
-    sizes = rows[-1].get("kept_per_task") or summary.get("buffer_size_per_task") or []
+    row_sizes = rows[-1].get(metrics.ROW_BUFFER_SIZE_PER_TASK)
+    buffer_size_per_task = list(row_sizes or summary.get("buffer_size_per_task") or [])
+    unfinished = [None] * (len(tasks) - len(buffer_size_per_task))
     return RunResult(
         path=path,
         config=flatten(record["config"]),
@@ -102,7 +104,7 @@ def load_run(path: Path) -> RunResult:
         + ("+dirty" if record.get("git_dirty") else ""),
         metaworld_version=str(record.get("versions", {}).get("metaworld", "unknown")),
         finished=bool(summary.get("finished")),
-        buffer_sizes=list(sizes) + [None] * (len(tasks) - len(sizes)),
+        buffer_size_per_task=buffer_size_per_task + unfinished,
     )
 
 

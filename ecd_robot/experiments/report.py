@@ -53,7 +53,7 @@ class Row:
     name: str
     variant: Variant
     average_success: Estimate
-    buffer_size: float
+    buffer_size_per_task: float  # the variant's runs' mean over finished tasks
     forgetting: Estimate
     forward_transfer: Estimate
 
@@ -64,7 +64,7 @@ def variant_row(name: str, variant: Variant) -> Row:
         name=name,
         variant=variant,
         average_success=bootstrap_ci([r.average_success for r in runs]),
-        buffer_size=sum(r.mean_buffer_size for r in runs) / len(runs),
+        buffer_size_per_task=sum(r.mean_buffer_size_per_task for r in runs) / len(runs),
         forgetting=bootstrap_ci([r.forgetting for r in runs]),
         forward_transfer=bootstrap_ci([r.forward_transfer for r in runs]),
     )
@@ -99,7 +99,7 @@ def markdown_table(rows: list[Row], with_ft: bool) -> str:
         cells = [
             row.name,
             row.average_success.text(),
-            _buffer_text(row.buffer_size),
+            _buffer_text(row.buffer_size_per_task),
             row.forgetting.text(),
         ]
         if with_ft:
@@ -122,7 +122,7 @@ def write_csv(rows: list[Row], path: Path) -> Path:
             writer.writerow(
                 [row.name, row.variant.label, " ".join(str(s) for s in row.variant.seeds)]
                 + [_num(x) for x in _triple(row.average_success)]
-                + [_num(row.buffer_size)]
+                + [_num(row.buffer_size_per_task)]
                 + [_num(x) for x in _triple(row.forgetting)]
                 + [_num(x) for x in _triple(row.forward_transfer)]
             )
