@@ -96,9 +96,37 @@ class Policy:
     def sample(self, obs: torch.Tensor, head: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
         """tanh(mu + sigma * noise) for a batch of raw observations, row i through head[i];
         a zero noise row is that row's deterministic action. Everything that runs a trained
-        policy (`act`, evaluation) goes through here, normalisation included."""
+        policy (`act`, `act_batch`, evaluation) goes through here, normalisation included."""
         mu, log_std = self.actor((obs - self._mean) / self._std, head)
         return torch.tanh(mu + log_std.exp() * noise)
+
+    @torch.no_grad()
+    def act_batch(
+        self,
+        obs: np.ndarray,
+        task: str | int,
+        stochastic: bool | torch.Tensor = False,
+        generator: torch.Generator | None = None,
+    ) -> np.ndarray:
+        """Actions (N, action_dim) for raw observations (N, obs_dim), all through one task's head.
+
+        `stochastic`: False, every row's mean action (no noise is drawn); True, every row
+        sampled; or an (N, 1) mask of 0/1, the noise of every row drawn and the rows of 0 made
+        deterministic, so a sampled row's noise does not depend on which others are (how
+        evaluation runs its stochastic and deterministic episodes in lockstep). The noise comes
+        from `generator` (torch's global one when None). The observations are not checked:
+        `act` checks what a user passes.
+        """
+        batch = torch.from_numpy(np.asarray(obs, dtype=np.float32))
+        head = torch.full((batch.shape[0],), self.head_index(task), dtype=torch.long)
+        shape = (batch.shape[0], self.meta.spec.action_dim)
+        if stochastic is False:
+            noise = torch.zeros(shape)
+        else:
+            noise = torch.randn(shape, generator=generator)
+            if stochastic is not True:
+                noise = noise * stochastic
+        return self.sample(batch, head, noise).numpy()
 
     @torch.no_grad()
     def act(self, obs: np.ndarray, task: str | int, deterministic: bool = True) -> np.ndarray:
@@ -111,11 +139,7 @@ class Policy:
             )
         if not np.all(np.isfinite(obs)):
             raise ConfigError("observation contains NaN or inf")
-        batch = torch.from_numpy(obs).reshape(-1, dim)
-        head = torch.full((batch.shape[0],), self.head_index(task), dtype=torch.long)
-        shape = (batch.shape[0], self.meta.spec.action_dim)
-        noise = torch.zeros(shape) if deterministic else torch.randn(shape)
-        out = self.sample(batch, head, noise).numpy()
+        out = self.act_batch(obs.reshape(-1, dim), task, stochastic=not deterministic)
         return out[0] if obs.ndim == 1 else out
 
 

@@ -76,16 +76,14 @@ def run_job(spec: NetworkSpec, actor_state: dict[str, np.ndarray], job: EvalJob)
     for i, env in enumerate(envs):
         env.reseed(episode_seed(job.seed, 0, job.task_index, i))
     obs = np.stack([env.reset() for env in envs])
-    stochastic = torch.zeros(n, 1)
+    stochastic = torch.zeros(n, 1)  # the first n_stochastic rows sample, the rest act on mu
     stochastic[: job.n_stochastic] = 1.0
     generator = torch.Generator().manual_seed(episode_seed(job.seed, 1, job.task_index, 0))
-    head = torch.full((n,), job.task_index, dtype=torch.long)
     returns = np.zeros(n)
     alive = np.ones(n, dtype=bool)
     recorders = None if job.record_dir is None else RolloutRecorders(job, envs)
     while alive.any():
-        noise = torch.randn((n, spec.action_dim), generator=generator) * stochastic
-        actions = policy.sample(torch.from_numpy(obs), head, noise).numpy()
+        actions = policy.act_batch(obs, job.task_index, stochastic, generator)
         for i in np.flatnonzero(alive):
             seen = obs[i].copy()
             step = envs[i].step(actions[i])
