@@ -17,48 +17,8 @@ from typing import Any
 
 from ecd_robot.distill import KRR_REDUCTIONS
 from ecd_robot.errors import ConfigError
-from ecd_robot.rl.network_constants import CONTINUAL_WORLD_NETWORK, INITS, LEGACY_NETWORK
-
-# Continual World's target entropy: act_dim * log(sigma_target * sqrt(2*pi*e)), sigma_target=0.089.
-CW_TARGET_SIGMA = 0.089
-
-
-def cw_target_entropy(action_dim: int) -> float:
-    """Continual World's per-task SAC target entropy (about -4 for the 4-D Meta-World action)."""
-    return action_dim * math.log(CW_TARGET_SIGMA * math.sqrt(2 * math.pi * math.e))
-
-
-@dataclass
-class SACConfig:
-    """SAC with Continual World's settings (reference note §2) as defaults."""
-
-    hidden_size: int = 256  # width of each of the 4 trunk layers
-    hidden_layers: int = 4
-    lr: float = 1e-3  # one learning rate for actor, critics and alpha (CW uses a single Adam)
-    batch_size: int = 128
-    gamma: float = 0.99
-    polyak: float = 0.995
-    init_log_alpha: float = 1.0  # CW initialises log alpha to 1 (alpha ~ 2.72)
-    target_entropy: float | None = None  # None: Continual World's value, about -4
-    log_std_min: float = -20.0
-    log_std_max: float = 2.0
-    # Continual World's network constants (rl/network_constants.py): leaky ReLU slope 0.2,
-    # LayerNorm epsilon 1e-3, Glorot-uniform kernels and zero biases ("glorot"). Runs recorded
-    # before these fields had torch's (0.01, 1e-5, "torch"); `TrainConfig.from_record`.
-    leaky_slope: float = CONTINUAL_WORLD_NETWORK["leaky_slope"]
-    layer_norm_eps: float = CONTINUAL_WORLD_NETWORK["layer_norm_eps"]
-    network_init: str = CONTINUAL_WORLD_NETWORK["init"]
-    start_steps: int = 10_000  # uniform-random actions at the start of every task
-    update_after: int = 1_000  # counted per task
-    update_every: int = 50  # ... and then `update_every` gradient steps each time
-    replay_size: int = 1_000_000
-    reset_optimizer_on_task_change: bool = True
-    reset_critic_on_task_change: bool = False
-    # How an update's gradients are computed: autograd; "manual" (the same gradients written out,
-    # ecd_robot/rl/manual_grad.py); or "compiled" (manual, fused by torch.compile: ~1.5x the
-    # updates/s of autograd on the 2-core CPU; ~20 s of compilation once per machine, ~3 s per
-    # process after).
-    update_backend: str = "autograd"
+from ecd_robot.rl.network_constants import INITS, LEGACY_NETWORK
+from ecd_robot.rl.settings import UPDATE_BACKENDS, SACConfig
 
 
 @dataclass
@@ -111,7 +71,6 @@ LEARNERS = ("sac", "bc", "dagger")
 BC_LABELS = ("expert", "executed")
 CLONING_LEARNERS = ("bc", "dagger")  # learners whose steps are cloning steps on a demo buffer
 KL_DIRECTIONS = ("old_new", "new_old")
-UPDATE_BACKENDS = ("autograd", "manual", "compiled")
 
 
 @dataclass
@@ -142,16 +101,13 @@ class TrainConfig:
     demo: DemoConfig = field(default_factory=DemoConfig)
 
     def validate(self) -> None:
-        """Raise ConfigError naming the first invalid field."""
-        from ecd_robot.continual.registry import METHODS
+        """Raise ConfigError naming the first invalid field: types, ranges and choices, each
+        field on its own. What a method needs of the other fields (and its name) is the
+        method's own check: `continual.registry.check_train_config` runs both, before any work."""
         from ecd_robot.envs import observation_dim, resolve_sequence
 
         resolve_sequence(self.sequence)
         observation_dim(self.obs_layout)
-        if self.method not in METHODS:
-            from ecd_robot.errors import UnknownNameError
-
-            raise UnknownNameError("method", self.method, sorted(METHODS))
         positive = {
             "steps_per_task": self.steps_per_task,
             "eval_every": self.eval_every,
@@ -217,21 +173,6 @@ class TrainConfig:
             raise ConfigError(
                 f"replay.kl_direction must be one of {', '.join(KL_DIRECTIONS)}, "
                 f"got {self.replay.kl_direction!r}"
-            )
-        if self.method in ("pd_krr", "ecd") and self.obs_layout != "cw12":
-            raise ConfigError(
-                f"method {self.method} completes distilled states in the env, which works on the "
-                "12-D cw12 layout only; use --obs-layout cw12"
-            )
-        kept = self._kept_per_task()
-        # Checked now, not after a whole task: distillation also holds out 5% for validation.
-        # (A bc run's tasks supply their demonstrations instead: checked with them below.)
-        sac = self.learner == "sac"
-        if sac and self.method in kept and kept[self.method] > 0.95 * self.steps_per_task:
-            raise ConfigError(
-                f"method {self.method} keeps {kept[self.method]} transitions per task, more than "
-                f"a task of {self.steps_per_task} steps can supply (with 5% held out); lower "
-                "--memory-size / --agem-memory-size or raise --steps-per-task"
             )
         if self.replay.frechet_weight < 0:
             raise ConfigError("replay.frechet_weight must be >= 0")
@@ -303,14 +244,6 @@ class TrainConfig:
                     f"--learner dagger asks the scripted expert to label the policy's states; "
                     f"{', '.join(missing)} has none (use --learner bc)"
                 )
-        kept = self._kept_per_task()
-        supply = self.cloning_rows_per_task(source.transitions_bound(tasks))
-        if cloning and self.method in kept and kept[self.method] > 0.95 * supply:
-            raise ConfigError(
-                f"method {self.method} keeps {kept[self.method]} transitions per task, more than "
-                f"the {supply} demonstration transitions of a task can supply (with 5% held "
-                "out); lower --memory-size / --agem-memory-size or raise --demos"
-            )
 
     def cloning_rows_per_task(self, demo_rows: int) -> int:
         """The most rows a cloning learner's buffer gets from one task: its demonstrations plus,
@@ -320,12 +253,6 @@ class TrainConfig:
         if self.learner != "dagger":
             return demo_rows
         return demo_rows + self.demo.dagger_rounds * self.demo.dagger_episodes * EPISODE_STEPS
-
-    def _kept_per_task(self) -> dict[str, int]:
-        """What each memory method keeps of a finished task."""
-        r = self.replay
-        same = ("pd", "coreset", "icarl", "pd_krr", "ecd")
-        return {**dict.fromkeys(same, r.memory_size), "agem": r.agem_memory_size}
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)

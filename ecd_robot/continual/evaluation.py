@@ -19,6 +19,7 @@ import numpy as np
 import torch
 
 from ecd_robot.envs import ContinualWorldEnv
+from ecd_robot.envs.seeding import episode_seed
 from ecd_robot.policy import Policy, PolicyMeta, identity_normalisation
 from ecd_robot.recording.metaworld import RolloutRecorders
 from ecd_robot.rl.networks import MultiHeadActor, NetworkSpec
@@ -49,11 +50,6 @@ class TaskResult:
     episode_return: float
 
 
-def episode_seed(run_seed: int, eval_index: int, task_index: int, episode: int) -> int:
-    seq = np.random.SeedSequence([run_seed, eval_index, task_index, episode])
-    return int(seq.generate_state(1)[0])
-
-
 _ENV_CACHE: dict[tuple[str, str], list[ContinualWorldEnv]] = {}
 
 
@@ -80,16 +76,14 @@ def run_job(spec: NetworkSpec, actor_state: dict[str, np.ndarray], job: EvalJob)
     for i, env in enumerate(envs):
         env.reseed(episode_seed(job.seed, 0, job.task_index, i))
     obs = np.stack([env.reset() for env in envs])
-    stochastic = torch.zeros(n, 1)
+    stochastic = torch.zeros(n, 1)  # the first n_stochastic rows sample, the rest act on mu
     stochastic[: job.n_stochastic] = 1.0
     generator = torch.Generator().manual_seed(episode_seed(job.seed, 1, job.task_index, 0))
-    head = torch.full((n,), job.task_index, dtype=torch.long)
     returns = np.zeros(n)
     alive = np.ones(n, dtype=bool)
     recorders = None if job.record_dir is None else RolloutRecorders(job, envs)
     while alive.any():
-        noise = torch.randn((n, spec.action_dim), generator=generator) * stochastic
-        actions = policy.sample(torch.from_numpy(obs), head, noise).numpy()
+        actions = policy.act_batch(obs, job.task_index, stochastic, generator)
         for i in np.flatnonzero(alive):
             seen = obs[i].copy()
             step = envs[i].step(actions[i])

@@ -33,10 +33,10 @@ import torch
 
 from ecd_robot.config import CLONING_LEARNERS, TrainConfig
 from ecd_robot.continual.checkpoint import load_training_state, save_training_state
-from ecd_robot.continual.evaluation import Evaluator, episode_seed
+from ecd_robot.continual.evaluation import Evaluator
 from ecd_robot.continual.methods import ContinualMethod, TaskContext
-from ecd_robot.continual.metrics import smoothing_window, summarize
-from ecd_robot.continual.registry import make_method
+from ecd_robot.continual.metrics import ROW_BUFFER_SIZE_PER_TASK, smoothing_window, summarize
+from ecd_robot.continual.registry import check_train_config, make_method
 from ecd_robot.continual.run_dir import RunDir
 from ecd_robot.envs import (
     ACTION_DIM,
@@ -46,16 +46,18 @@ from ecd_robot.envs import (
     resolve_sequence,
 )
 from ecd_robot.envs.demos import demo_source
-from ecd_robot.errors import CheckpointError, ConfigError, EcdError, NonFiniteLossError
+from ecd_robot.envs.seeding import episode_seed
+from ecd_robot.errors import (
+    CheckpointError,
+    ConfigError,
+    NonFiniteLossError,
+    TrainingInterrupted,
+)
 from ecd_robot.policy import PolicyMeta, identity_normalisation, save_policy
 from ecd_robot.rl.bc import BehaviourCloning
 from ecd_robot.rl.networks import NetworkSpec, workspace_normalisation
 from ecd_robot.rl.replay import Batch, ReplayBuffer
 from ecd_robot.rl.sac import SAC
-
-
-class TrainingInterrupted(EcdError):
-    """Training stopped on request (Ctrl-C, SIGTERM) after writing a checkpoint."""
 
 
 @dataclass
@@ -132,7 +134,7 @@ class Trainer:
         progress: ProgressCallback | None = None,
         reference_aucs: list[float | None] | None = None,
     ) -> None:
-        config.validate()
+        check_train_config(config)
         self.config = config
         self.run_dir = run
         self.progress = progress
@@ -271,7 +273,7 @@ class Trainer:
         if self.config.record_eval:
             record = self.run_dir.path / "recordings" / f"eval-{s.eval_index:03d}"
         results = self.evaluator.evaluate(self.sac.actor, seed, record_dir=record)
-        sizes = self.method.memory_sizes()
+        buffer_size_per_task = self.method.buffer_size_per_task()
         row: dict[str, Any] = {
             "step": s.global_step,
             "train_task": s.task_index,
@@ -283,7 +285,7 @@ class Trainer:
             "success_deterministic": [r.success_deterministic for r in results],
             "return": [r.episode_return for r in results],
             "alpha": self.sac.log_alpha.detach().exp().cpu().tolist(),
-            "kept_per_task": [sizes.get(i) for i in range(len(self.tasks))],
+            ROW_BUFFER_SIZE_PER_TASK: [buffer_size_per_task.get(i) for i in range(len(self.tasks))],
             "memory_build_s": list(s.memory_build_s),
             "memory_stats": {str(k): v for k, v in self.method.memory_stats().items()},
             "train": self._acc.row(),
@@ -299,7 +301,7 @@ class Trainer:
         summary = summarize(
             self.run_dir.read_metrics(),
             self.tasks,
-            self.method.memory_sizes(),
+            self.method.buffer_size_per_task(),
             self.reference_aucs,
             smoothing_window(cfg.steps_per_task, cfg.eval_every),
         )
