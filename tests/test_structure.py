@@ -2,7 +2,9 @@
 
 `import_graph` builds the graph once for every rule here; a rule is a function of that graph
 (a set of layers that must not form an import cycle, or a layer that must not reach another).
-The learning half's rules come first; the deployment half's join them in this file.
+The whole package is layered (the README's Layout section lists the same layers): a module
+imports only from its own layer or one below, and there is no import cycle anywhere. The task
+world needs no MuJoCo, and the real-arm path never reaches the MuJoCo scene building.
 """
 
 from __future__ import annotations
@@ -31,6 +33,31 @@ BELOW = {
     "ecd_robot.distill": ("ecd_robot.config", "ecd_robot.continual"),
     "ecd_robot.envs": ("ecd_robot.continual",),
 }
+
+# Every layer of the package, bottom to top; a module belongs to the layer one of whose
+# prefixes it starts with (the package's own `__init__` is the base).
+LAYERS: list[tuple[str, tuple[str, ...]]] = [
+    ("base", ("ecd_robot.errors", "ecd_robot.outputs", "ecd_robot.option_limits")),
+    ("world", ("ecd_robot.world",)),
+    ("robot", ("ecd_robot.robot",)),
+    ("perception", ("ecd_robot.perception", "ecd_robot.recording")),
+    ("drivers", ("ecd_robot.drivers",)),
+    ("sim", ("ecd_robot.sim",)),
+    ("control", ("ecd_robot.control",)),
+    ("learning", (*LEARNING, "ecd_robot.policy")),
+    ("deploy", ("ecd_robot.deploy",)),
+    ("apps", ("ecd_robot.release", "ecd_robot.viewer", "ecd_robot.experiments")),
+    ("cli", ("ecd_robot.cli",)),
+]
+
+
+def layer_of(module: str) -> int:
+    if module == "ecd_robot":
+        return 0
+    for rank, (_, prefixes) in enumerate(LAYERS):
+        if in_layer(module, prefixes):
+            return rank
+    raise AssertionError(f"{module} belongs to no layer: add it to LAYERS and the README")
 
 
 def module_name(root: Path, path: Path) -> str:
@@ -159,6 +186,33 @@ def test_lower_layers_never_import_higher_ones(graph, layer):
             if chain:
                 chains.append(" -> ".join(chain))
     assert chains == [], f"{layer} reaches {', '.join(BELOW[layer])}: {chains}"
+
+
+def test_every_module_has_a_layer_and_imports_only_downwards(graph):
+    name = lambda module: f"{module} ({LAYERS[layer_of(module)][0]})"  # noqa: E731
+    upward = [
+        f"{name(module)} imports {name(dep)}"
+        for module, deps in sorted(graph.items())
+        for dep in sorted(deps)
+        if layer_of(dep) > layer_of(module)
+    ]
+    assert upward == [], "\n".join(upward)
+
+
+def test_there_is_no_import_cycle_anywhere(graph):
+    assert [sorted(c) for c in import_cycles(graph)] == []
+
+
+def test_the_task_world_needs_no_mujoco():
+    for path in (PACKAGE / "world").rglob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Import | ast.ImportFrom):
+                names = _imported_names(node, "ecd_robot.world")
+                assert not any(n.split(".")[0] == "mujoco" for n in names), path
+
+
+def test_the_real_arm_path_never_reaches_the_scene_building(graph):
+    assert import_path(graph, "ecd_robot.deploy.hardware", ("ecd_robot.sim",)) == []
 
 
 def test_the_graph_counts_function_level_and_relative_imports(tmp_path):
