@@ -22,7 +22,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 import numpy as np
 
-from ecd_robot.deploy.policies import checkpoint_policy, scripted_policy
+from ecd_robot.deploy.policies import open_policy
 from ecd_robot.deploy.sim import SimDeployment, calibrated_camera
 from ecd_robot.drivers.mujoco_driver import MujocoUR5eDriver
 from ecd_robot.world.frames import base_to_mw
@@ -45,7 +45,7 @@ def rounded(values, digits: int = 4) -> list[float]:
 
 
 def trace(task: str, seeds: list[int], policy: str, ground_truth: bool) -> None:
-    act = scripted_policy(task) if policy == "scripted" else checkpoint_policy(policy, task)
+    act = open_policy(policy).head(task)
     camera = None if ground_truth else calibrated_camera(task)
     deployment = SimDeployment(task, act, calibration=camera)
     deployment._new_driver = lambda: ForceProbe(

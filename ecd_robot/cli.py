@@ -411,7 +411,7 @@ def eval_cmd(
     (--robot ur5e-sim) on the simulated UR5e through the full deployment pipeline next to
     Meta-World on the same seeds, Table IV's two rows."""
     from ecd_robot.continual.evaluation import Evaluator
-    from ecd_robot.policy import load_policy, resolve_policy
+    from ecd_robot.policy import load_policy
 
     if (target is None) == (policy_opt is None):
         raise ConfigError("give the policy once: as the argument or as --policy")
@@ -424,8 +424,8 @@ def eval_cmd(
         raise ConfigError(f"unknown robot {robot!r}; valid: metaworld, ur5e-sim")
     if source == "scripted":
         raise ConfigError("--policy scripted is for --robot ur5e-sim (the deployment pipeline)")
-    path = resolve_policy(source, checkpoint)
-    policy = load_policy(path)
+    policy = load_policy(source, checkpoint)
+    path = policy.path
     indices = list(range(len(policy.tasks)))
     if tasks:
         indices = [policy.head_index(name.strip()) for name in tasks.split(",")]
@@ -905,7 +905,7 @@ def deploy(
     """Run a policy on the UR5e through the full pipeline: camera, ArUco perception, 12-D
     observation, policy, action adapter, IK, ruckig, safety, driver. Every episode is recorded
     to MCAP (Foxglove and Rerun open the files; `ecd_robot.recording.load_episode` reads them)."""
-    from ecd_robot.deploy.policies import describe_policy, policy_for_task
+    from ecd_robot.deploy.policies import open_policy
     from ecd_robot.deploy.sim import default_record_dir, deployment_camera, ur5e_sim_table
 
     if sim == hardware:
@@ -919,13 +919,14 @@ def deploy(
         _deploy_hardware(task, policy, robot_ip, camera_source, calibration, rig, live, yes,
                          episodes, max_steps, policy_hz, json_out, record_dir)  # fmt: skip
         return
-    act = policy_for_task(policy, task)
+    chosen = open_policy(policy)
+    act = chosen.head(task)
     camera = deployment_camera(task, calibration, ground_truth_calibration)
     seeds = list(range(seed, seed + episodes))
     record = ur5e_sim_table(
         task, act, seeds, camera=camera, compare=compare, max_steps=max_steps,
         policy_hz=policy_hz, on_episode=_print_episode, record_dir=record_dir,
-        policy_info=describe_policy(policy),
+        policy_info=chosen.info,
     )  # fmt: skip
     if record_dir is not None:
         console.print(f"recordings: {record_dir}/ (MCAP: Foxglove and Rerun open them)")
@@ -966,7 +967,9 @@ def demo(
     plan = plan_table_iv(policy, tasks=chosen)  # every task, head and calibration checked first
     record_dir = record_dir or Path("recordings") / f"{time.strftime('%Y%m%d-%H%M%S')}-demo"
     output_dir(record_dir, "--record-dir")
-    console.print(f"policy {plan.policy} on the simulated UR5e, {episodes} episode(s) per task")
+    console.print(
+        f"policy {plan.policy.name} on the simulated UR5e, {episodes} episode(s) per task"
+    )
     result = run_table_iv(
         plan, list(range(seed, seed + episodes)), compare=False, max_steps=max_steps,
         record_dir=record_dir, on_task=lambda task: console.print(f"[bold]{task}[/bold]"),
@@ -996,12 +999,13 @@ def _deploy_hardware(
 ) -> None:
     """`ecd deploy --hardware`: the real UR5e and camera, dry run unless --live."""
     from ecd_robot.deploy.hardware import hardware_camera, hardware_episodes
-    from ecd_robot.deploy.policies import describe_policy, policy_for_task
+    from ecd_robot.deploy.policies import open_policy
 
     if robot_ip is None:
         raise EcdError("--hardware needs --robot-ip (the UR5e's address)")
     camera = hardware_camera(calibration, rig)
-    act = policy_for_task(policy, task)
+    chosen = open_policy(policy)
+    act = chosen.head(task)
     if live and not yes:
         typer.confirm(f"This moves the real robot at {robot_ip}. Continue?", abort=True)
 
@@ -1021,7 +1025,7 @@ def _deploy_hardware(
         task, act, robot_ip=robot_ip, camera_source=camera_source, calibration=camera,
         live=live, episodes=episodes, max_steps=max_steps, policy_hz=policy_hz,
         record_dir=record_dir,
-        policy_info={**describe_policy(policy), "robot_ip": robot_ip, "rig": rig},
+        policy_info={**chosen.info, "robot_ip": robot_ip, "rig": rig},
         between_episodes=between_episodes, on_episode=print_row,
     )  # fmt: skip
     if json_out is not None:

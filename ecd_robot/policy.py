@@ -8,6 +8,8 @@ only, so it loads with `weights_only=True` and never runs code.
 from __future__ import annotations
 
 import dataclasses
+import hashlib
+import io
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -71,9 +73,17 @@ def save_policy(path: Path, actor: MultiHeadActor, meta: PolicyMeta) -> None:
 class Policy:
     """A loaded policy: `act(obs, task)` maps one observation to one action in [-1, 1]^4."""
 
-    def __init__(self, actor: MultiHeadActor, meta: PolicyMeta) -> None:
+    def __init__(
+        self,
+        actor: MultiHeadActor,
+        meta: PolicyMeta,
+        path: Path | None = None,
+        sha256: str | None = None,
+    ) -> None:
         self.actor = actor.eval()
         self.meta = meta
+        self.path = path  # the file it was loaded from, and that file's SHA-256 (load_policy)
+        self.sha256 = sha256
         self._mean = torch.tensor(meta.obs_mean, dtype=torch.float32)
         self._std = torch.tensor(meta.obs_std, dtype=torch.float32)
 
@@ -191,13 +201,18 @@ def resolve_policy(ref: str | Path, checkpoint: Path | None = None) -> Path:
     )
 
 
-def load_policy(path: Path) -> Policy:
-    """Load a policy checkpoint; errors name the file and what is wrong with it."""
-    path = Path(path)
-    if not path.is_file():
-        raise CheckpointError(f"policy checkpoint {path} does not exist")
+def load_policy(ref: str | Path, checkpoint: Path | None = None) -> Policy:
+    """Load the policy a user means: anything `resolve_policy` takes (a policy.pt, a run
+    directory, a released policy folder or its name; `checkpoint` overrides). The file is read
+    once; its path and SHA-256 stay with the policy (`Policy.path`, `Policy.sha256`), for the
+    records that say which policy ran. Errors name the file and what is wrong with it."""
+    path = resolve_policy(ref, checkpoint)
     try:
-        blob = torch.load(path, map_location="cpu", weights_only=True)
+        data = path.read_bytes()
+    except OSError as exc:
+        raise CheckpointError(f"policy checkpoint {path} cannot be read: {one_line(exc)}") from exc
+    try:
+        blob = torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
     except Exception as exc:  # torch raises many types for truncated/corrupt files
         raise CheckpointError(
             f"policy checkpoint {path} is corrupt or not a checkpoint: {one_line(exc)}"
@@ -215,4 +230,4 @@ def load_policy(path: Path) -> Policy:
         actor.load_state_dict(blob["actor"])
     except (KeyError, TypeError, ValueError, RuntimeError) as exc:
         raise CheckpointError(f"policy checkpoint {path} is inconsistent: {exc}") from exc
-    return Policy(actor, meta)
+    return Policy(actor, meta, path=path, sha256=hashlib.sha256(data).hexdigest())

@@ -84,19 +84,12 @@ def ur5e_rows(
     """Table IV: the policy on the simulated UR5e through the full pipeline (rendered camera,
     ArUco, calibration, IK, ruckig, safety, simulated driver) and in Meta-World on the same
     seeds, for each of its tasks that has a UR5e scene; every failure's cause with it."""
-    from ecd_robot.deploy.policies import checkpoint_policy
-    from ecd_robot.deploy.sim import calibrated_camera, ur5e_sim_table
-    from ecd_robot.world.tasks import TASKS
+    from ecd_robot.deploy.table_iv import plan_table_iv, run_table_iv
 
-    path = run / POLICY_FILE
-    tasks = [t for t in load_policy(path).tasks if t in TASKS]
-    seeds = list(range(seed, seed + episodes))
+    plan = plan_table_iv(str(run / POLICY_FILE))  # each scene task of the policy, calibrated
+    table = run_table_iv(plan, list(range(seed, seed + episodes)), on_episode=on_episode)
     rows = []
-    for task in dict.fromkeys(tasks):
-        record = ur5e_sim_table(
-            task, checkpoint_policy(path, task), seeds, camera=calibrated_camera(task),
-            on_episode=on_episode, policy_info={"policy": str(path), "policy_sha256": sha256(path)},
-        )  # fmt: skip
+    for record in table["tasks"]:
         failures = [
             {"seed": e["seed"], "ended_by": e["ended_by"], "steps": e["steps"], "stops": e["stops"],
              "final_distance_m": e["final_distance_m"]}

@@ -89,7 +89,7 @@ def test_deployment_moves_by_the_checkpoints_action_scale(tmp_path):
     import numpy as np
 
     from ecd_robot.control.action_adapter import ActionAdapter
-    from ecd_robot.deploy.policies import checkpoint_policy
+    from ecd_robot.deploy.policies import open_policy
     from ecd_robot.policy import PolicyMeta, identity_normalisation, save_policy
     from ecd_robot.rl.networks import MultiHeadActor, NetworkSpec
 
@@ -97,7 +97,7 @@ def test_deployment_moves_by_the_checkpoints_action_scale(tmp_path):
     mean, std = identity_normalisation(12)
     meta = PolicyMeta(("push-v3",), "cw12", spec, mean, std, action_scale_m=0.02)
     save_policy(tmp_path / "policy.pt", MultiHeadActor(spec), meta)
-    head = checkpoint_policy(tmp_path, "push-v3")  # a folder resolves to its policy.pt
+    head = open_policy(str(tmp_path)).head("push-v3")  # a folder resolves to its policy.pt
     assert head.action_scale_m == 0.02 and head(np.zeros(12)).shape == (4,)
     goal = ActionAdapter(scale_m=head.action_scale_m)(np.array([1.0, 0, 0, 0]), np.zeros(3))
     assert abs(np.linalg.norm(goal) - 0.02) < 1e-12  # a full action: the checkpoint's 2 cm

@@ -6,13 +6,18 @@ from __future__ import annotations
 import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ecd_robot.envs.metaworld_env import OBS12_INDICES
 from ecd_robot.errors import ConfigError
 from ecd_robot.world.frames import METAWORLD_ACTION_SCALE_M
-from ecd_robot.world.tasks import task_scene
+from ecd_robot.world.tasks import TASKS, task_scene
+
+if TYPE_CHECKING:  # torch loads only for a checkpoint: the scripted experts never need it
+    from ecd_robot.policy import Policy
 
 ActionFn = Callable[[np.ndarray], np.ndarray]  # 12-D observation -> 4-D action
 
@@ -46,42 +51,48 @@ def scripted_policy(task: str) -> PolicyHead:
     return PolicyHead(act)
 
 
-def checkpoint_policy(ref, task: str) -> PolicyHead:
-    """A trained policy's deterministic action through `task`'s head; `ref` is anything
-    `resolve_policy` takes (a policy.pt, a run directory, a released policy or its name)."""
-    from ecd_robot.policy import load_policy, resolve_policy
-
-    path = resolve_policy(ref)
-    policy = load_policy(path)
+def checkpoint_policy(policy: Policy, task: str) -> PolicyHead:
+    """A loaded policy's deterministic action through `task`'s head, refused where it has no
+    such head or expects another observation layout than the UR5e scenes build."""
     if task not in policy.meta.tasks:
-        raise ConfigError(
-            f"policy {path} has no head for {task}; its tasks: {', '.join(policy.meta.tasks)}"
-        )
+        raise ConfigError(f"policy {policy.path} has no head for {task}; its tasks: "
+                          f"{', '.join(policy.meta.tasks)}")  # fmt: skip
     if policy.meta.obs_layout != "cw12":
         raise ConfigError(
-            f"policy {path} expects observation layout {policy.meta.obs_layout!r}; the UR5e "
-            "scenes build the 12-D cw12 layout"
+            f"policy {policy.path} expects observation layout {policy.meta.obs_layout!r}; the "
+            "UR5e scenes build the 12-D cw12 layout"
         )
     head = policy.meta.tasks.index(task)
     act = lambda obs: policy.act(obs, head, deterministic=True)  # noqa: E731
     return PolicyHead(act, policy.meta.action_scale_m)
 
 
-def describe_policy(policy: str) -> dict[str, str]:
-    """What recordings say of a policy: 'scripted', or a checkpoint's path and SHA-256."""
-    if policy == "scripted":
-        return {"policy": "scripted (Meta-World's expert)"}
-    import hashlib
+@dataclass(frozen=True)
+class DeployPolicy:
+    """What `--policy` names, opened once: Meta-World's scripted experts or a checkpoint."""
 
-    from ecd_robot.policy import resolve_policy
+    name: str  # "scripted", or the checkpoint's path
+    tasks: tuple[str, ...]  # the tasks it has a head for
+    info: dict[str, str]  # what recordings say of it: its path and SHA-256
+    checkpoint: Policy | None = None  # None: the scripted experts
 
-    checkpoint = resolve_policy(policy)
-    digest = hashlib.sha256(checkpoint.read_bytes()).hexdigest()
-    return {"policy": str(checkpoint), "policy_sha256": digest}
+    def head(self, task: str) -> PolicyHead:
+        """The policy for `task` as the loop runs it; an unknown task fails first, listing the
+        scene tasks."""
+        task_scene(task)
+        if self.checkpoint is None:
+            return scripted_policy(task)
+        return checkpoint_policy(self.checkpoint, task)
 
 
-def policy_for_task(policy: str, task: str) -> PolicyHead:
-    """'scripted' (Meta-World's expert for `task`) or a policy checkpoint's head for `task`;
-    an unknown task fails first, listing the supported ones."""
-    task_scene(task)
-    return scripted_policy(task) if policy == "scripted" else checkpoint_policy(policy, task)
+def open_policy(ref: str, checkpoint: Path | None = None) -> DeployPolicy:
+    """'scripted' (Meta-World's expert for every scene task) or anything `load_policy` takes;
+    the checkpoint file is read and hashed once."""
+    if ref == "scripted":
+        info = {"policy": "scripted (Meta-World's expert)"}
+        return DeployPolicy("scripted", tuple(sorted(TASKS)), info)
+    from ecd_robot.policy import load_policy
+
+    policy = load_policy(ref, checkpoint)
+    info = {"policy": str(policy.path), "policy_sha256": policy.sha256}
+    return DeployPolicy(str(policy.path), policy.tasks, info, policy)

@@ -1,7 +1,8 @@
 """Table IV on the simulated UR5e: a policy's success per task through the full deployment
-pipeline, next to Meta-World on the same seeds (`ecd eval --robot ur5e-sim`, `ecd demo`).
+pipeline, next to Meta-World on the same seeds (`ecd eval --robot ur5e-sim`, `ecd demo`,
+`ecd release`).
 
-Everything a run could refuse (task names, heads, calibrations, the output paths) is checked by
+Everything a run could refuse (the policy, task names, heads, calibrations) is checked by
 `plan_table_iv` before the first episode, so a late refusal never throws finished episodes away.
 """
 
@@ -11,23 +12,24 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from ecd_robot.deploy.policies import PolicyHead, describe_policy, policy_for_task
+from ecd_robot.deploy.policies import DeployPolicy, PolicyHead, open_policy
 from ecd_robot.deploy.sim import deployment_camera, ur5e_sim_table
 from ecd_robot.errors import ConfigError
 from ecd_robot.perception.camera import CameraModel
-from ecd_robot.world.tasks import TASKS, task_scene
+from ecd_robot.world.tasks import TASKS
 
 
 @dataclass(frozen=True)
 class TableIVPlan:
-    policy: str  # "scripted", or the checkpoint's path
+    policy: DeployPolicy
     tasks: list[str]
     cameras: dict[str, CameraModel | None]  # per task; None: the simulated camera's truth
     heads: dict[str, PolicyHead]  # per task: the policy as the loop runs it
 
     @property
     def checkpoint(self) -> Path | None:
-        return None if self.policy == "scripted" else Path(self.policy)
+        """The checkpoint file; None for the scripted experts."""
+        return None if self.policy.checkpoint is None else self.policy.checkpoint.path
 
 
 def plan_table_iv(
@@ -37,30 +39,20 @@ def plan_table_iv(
     calibration: Path | None = None,
     ground_truth: bool = False,
 ) -> TableIVPlan:
-    """Resolve the policy (`scripted`, or anything `resolve_policy` takes) and check every
-    task (default: the policy's tasks that have a UR5e scene), its head and its camera's
+    """Open the policy (`scripted`, or anything `load_policy` takes) and check every task
+    (default: the policy's tasks that have a UR5e scene, each once), its head and its camera's
     calibration, before any episode."""
-    policy_tasks = sorted(TASKS)
-    policy = source
-    if source != "scripted":
-        from ecd_robot.policy import load_policy, resolve_policy
-
-        path = resolve_policy(source, checkpoint)
-        policy, policy_tasks = str(path), list(load_policy(path).meta.tasks)
-    chosen = list(tasks) if tasks else [t for t in policy_tasks if t in TASKS]
+    policy = open_policy(source, checkpoint)
+    chosen = list(dict.fromkeys(tasks or [t for t in policy.tasks if t in TASKS]))
     if not chosen:
         raise ConfigError(
-            f"none of the policy's tasks ({', '.join(policy_tasks)}) has a UR5e scene; "
+            f"none of the policy's tasks ({', '.join(policy.tasks)}) has a UR5e scene; "
             f"scenes: {', '.join(sorted(TASKS))}"
         )
     cameras, heads = {}, {}
     for task in chosen:
-        task_scene(task)
+        heads[task] = policy.head(task)  # unknown tasks, heads and layouts refused here
         cameras[task] = deployment_camera(task, calibration, ground_truth)
-        if task not in policy_tasks:
-            raise ConfigError(f"policy {policy} has no head for {task}; its tasks: "
-                              f"{', '.join(policy_tasks)}")  # fmt: skip
-        heads[task] = policy_for_task(policy, task)  # its observation layout checked too
     return TableIVPlan(policy, chosen, cameras, heads)
 
 
@@ -83,7 +75,7 @@ def run_table_iv(
         table = ur5e_sim_table(
             task, plan.heads[task], seeds, camera=plan.cameras[task], compare=compare,
             max_steps=max_steps, on_episode=on_episode, record_dir=record_dir,
-            policy_info=describe_policy(plan.policy),
+            policy_info=plan.policy.info,
         )  # fmt: skip
         records.append(table)
-    return {"robot": "ur5e-sim", "policy": plan.policy, "seeds": seeds, "tasks": records}
+    return {"robot": "ur5e-sim", "policy": plan.policy.name, "seeds": seeds, "tasks": records}
