@@ -709,25 +709,9 @@ def summary(
     ] = None,
 ) -> None:
     """Recompute and print a run's Continual World metrics (forward transfer with references)."""
-    from ecd_robot.continual.metrics import reference_aucs, smoothing_window, summarize
-    from ecd_robot.continual.run_dir import RunDir
+    from ecd_robot.continual.metrics import summarize_run
 
-    run = RunDir.open(run_path)
-    record = run.read_record()
-    tasks = tuple(record["tasks"])
-    rows = run.read_metrics()
-    if not rows:
-        raise ConfigError(f"{run_path} has no evaluations yet (metrics.jsonl is empty)")
-    # Memory sizes are the method's to report; the trainer saved them after every task.
-    saved = run.read_summary()
-    kept = saved.get("buffer_size_per_task") or []
-    sizes = {i: n for i, n in enumerate(kept) if n is not None}
-    config = record["config"]
-    refs = reference_aucs(reference, tasks, config["steps_per_task"])
-    last_k = smoothing_window(config["steps_per_task"], config["eval_every"])
-    result = summarize(rows, tasks, sizes, refs, last_k)
-    result["method"] = config["method"]
-    _print_summary(result)
+    _print_summary(summarize_run(run_path, reference))
 
 
 @app.command()

@@ -84,9 +84,13 @@ def ur5e_rows(
     """Table IV: the policy on the simulated UR5e through the full pipeline (rendered camera,
     ArUco, calibration, IK, ruckig, safety, simulated driver) and in Meta-World on the same
     seeds, for each of its tasks that has a UR5e scene; every failure's cause with it."""
-    from ecd_robot.deploy.table_iv import plan_table_iv, run_table_iv
+    from ecd_robot.deploy.policies import open_policy
+    from ecd_robot.deploy.table_iv import plan_for_policy, run_table_iv, scene_tasks
 
-    plan = plan_table_iv(str(run / POLICY_FILE))  # each scene task of the policy, calibrated
+    policy = open_policy(str(run / POLICY_FILE))
+    if not scene_tasks(policy):  # nothing of it runs on the UR5e: no Table IV rows
+        return []
+    plan = plan_for_policy(policy)  # each scene task, its head and calibration checked first
     table = run_table_iv(plan, list(range(seed, seed + episodes)), on_episode=on_episode)
     rows = []
     for record in table["tasks"]:

@@ -165,6 +165,27 @@ def reference_aucs(
     return [float(np.mean(by_task[t])) if t in by_task else None for t in tasks]
 
 
+def summarize_run(run_path: Path, references: Sequence[Path] | None = None) -> dict[str, Any]:
+    """A run's Continual World metrics recomputed from its records (`ecd summary`), forward
+    transfer included when single-task `references` are given; the method's name with them.
+    The memory sizes are the method's to report: the trainer saved them after every task."""
+    from ecd_robot.continual.run_dir import RunDir
+    from ecd_robot.errors import ConfigError
+
+    run = RunDir.open(run_path)
+    record = run.read_record()
+    tasks = tuple(record["tasks"])
+    rows = run.read_metrics()
+    if not rows:
+        raise ConfigError(f"{run_path} has no evaluations yet (metrics.jsonl is empty)")
+    kept = run.read_summary().get("buffer_size_per_task") or []
+    sizes = {i: n for i, n in enumerate(kept) if n is not None}
+    config = record["config"]
+    refs = reference_aucs(references, tasks, config["steps_per_task"])
+    last_k = smoothing_window(config["steps_per_task"], config["eval_every"])
+    return summarize(rows, tasks, sizes, refs, last_k) | {"method": config["method"]}
+
+
 def check_reference_length(name: str, reference_steps: int, steps_per_task: int) -> None:
     if reference_steps < steps_per_task:
         from ecd_robot.errors import ConfigError

@@ -39,11 +39,25 @@ def plan_table_iv(
     calibration: Path | None = None,
     ground_truth: bool = False,
 ) -> TableIVPlan:
-    """Open the policy (`scripted`, or anything `load_policy` takes) and check every task
-    (default: the policy's tasks that have a UR5e scene, each once), its head and its camera's
+    """Open the policy (`scripted`, or anything `load_policy` takes) and plan its Table IV
+    (`plan_for_policy`)."""
+    return plan_for_policy(open_policy(source, checkpoint), tasks, calibration, ground_truth)
+
+
+def scene_tasks(policy: DeployPolicy) -> list[str]:
+    """The policy's tasks that have a UR5e scene, each once, in its head order."""
+    return list(dict.fromkeys(t for t in policy.tasks if t in TASKS))
+
+
+def plan_for_policy(
+    policy: DeployPolicy,
+    tasks: list[str] | None = None,
+    calibration: Path | None = None,
+    ground_truth: bool = False,
+) -> TableIVPlan:
+    """Check every task (default: `scene_tasks(policy)`), its head and its camera's
     calibration, before any episode."""
-    policy = open_policy(source, checkpoint)
-    chosen = list(dict.fromkeys(tasks or [t for t in policy.tasks if t in TASKS]))
+    chosen = list(dict.fromkeys(tasks)) if tasks else scene_tasks(policy)
     if not chosen:
         raise ConfigError(
             f"none of the policy's tasks ({', '.join(policy.tasks)}) has a UR5e scene; "
