@@ -111,6 +111,32 @@ def test_dry_run_computes_but_never_moves_the_arm():
     assert np.abs(stack.driver.read_state().q - HOME_Q).max() < 1e-6  # ...and none was sent
 
 
+def test_the_stack_is_the_one_way_to_the_arm():
+    """Deployment stops, gripper commands and what a recording hears all go through the stack:
+    a stop of the deployment's own is logged and stops the driver; a fault latches, and the
+    gripper is then refused like every other command; listeners hear only while listening."""
+    stack = make_stack()
+    cycles, events = [], []
+    with stack.listening(on_cycle=lambda state, command: cycles.append(command),
+                         on_event=events.append):  # fmt: skip
+        for _ in range(5):
+            stack.set_goal(tcp_position(HOME_Q))
+            stack.cycle()
+        stack.stop("perception", "markers [1] not seen")
+    stack.cycle()  # after listening: heard by nobody
+    assert len(cycles) == 5 and all(c.shape == (6,) for c in cycles)
+    assert [(e.rule, e.action) for e in events] == [("perception", "stop")]
+    assert not stack.safety.stopped  # the deployment's own stop ends an episode, latches nothing
+    stack.set_gripper(True)
+    assert stack.driver.read_state().gripper_closing  # sent: the fingers travel
+    stack.stop("invalid_action", "policy action must be 4 finite numbers", fault=True)
+    assert stack.safety.stopped
+    with pytest.raises(SafetyStop, match="policy action must be 4 finite"):
+        stack.set_gripper(False)  # refused after a stop: the fingers stay as they were
+    assert stack.gripper_command is True
+    assert stack.events[-1].rule == "gripper" and stack.events[-1].action == "refuse"
+
+
 def test_a_latency_spike_is_a_late_cycle_not_a_jerk():
     stack = make_stack(faults=FaultInjection(latency_spikes={60: 0.02}))
     goal = tcp_position(HOME_Q) + np.array([0.05, 0.0, 0.0])
