@@ -35,6 +35,8 @@ def installed(tmp_path_factory) -> tuple[Path, Path]:
     shutil.copytree(
         ROOT / "ecd_robot", source / "ecd_robot", ignore=shutil.ignore_patterns("__pycache__")
     )
+    # No build isolation: the build backend is requirements.lock's setuptools (nothing is
+    # downloaded); a fresh venv's own setuptools 65 cannot build wheels without `wheel`.
     wheels = tmp / "wheels"
     _run([sys.executable, "-m", "pip", "wheel", "--quiet", "--disable-pip-version-check",
           "--no-deps", "--no-build-isolation", "-w", str(wheels), str(source)], tmp)  # fmt: skip
