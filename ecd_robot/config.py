@@ -67,6 +67,17 @@ class DemoConfig:
     dagger_episodes: int = 10  # dagger learner: episodes of the current policy per round
 
 
+@dataclass
+class RegularizationConfig:
+    """Penalties that hold the actor's shared trunk near its values at the end of every finished
+    task (methods `l2`, `ewc`), with Continual World's settings."""
+
+    l2_coef: float = 1e5  # l2: coefficient of sum (theta - theta_old)^2, weights 1 per task
+    ewc_coef: float = 1e4  # ewc: coefficient of sum F (theta - theta_old)^2
+    fisher_batches: int = 10  # ewc: batches of the finished task's data the Fisher averages
+    fisher_batch_size: int = 256
+
+
 LEARNERS = ("sac", "bc", "dagger")
 BC_LABELS = ("expert", "executed")
 CLONING_LEARNERS = ("bc", "dagger")  # learners whose steps are cloning steps on a demo buffer
@@ -99,6 +110,7 @@ class TrainConfig:
     sac: SACConfig = field(default_factory=SACConfig)
     replay: ReplayConfig = field(default_factory=ReplayConfig)
     demo: DemoConfig = field(default_factory=DemoConfig)
+    reg: RegularizationConfig = field(default_factory=RegularizationConfig)
 
     def validate(self) -> None:
         """Raise ConfigError naming the first invalid field: types, ranges and choices, each
@@ -127,6 +139,8 @@ class TrainConfig:
             "replay.agem_memory_size": self.replay.agem_memory_size,
             "replay.distill_iterations": self.replay.distill_iterations,
             "replay.state_pool": self.replay.state_pool,
+            "reg.fisher_batches": self.reg.fisher_batches,
+            "reg.fisher_batch_size": self.reg.fisher_batch_size,
         }
         for name, value in positive.items():
             if value <= 0:
@@ -178,6 +192,10 @@ class TrainConfig:
             raise ConfigError("replay.frechet_weight must be >= 0")
         if self.replay.kl_weight < 0:
             raise ConfigError(f"replay.kl_weight must be >= 0, got {self.replay.kl_weight}")
+        for name in ("l2_coef", "ewc_coef"):
+            value = getattr(self.reg, name)
+            if not (math.isfinite(value) and value >= 0):
+                raise ConfigError(f"reg.{name} must be a finite number >= 0, got {value}")
         if self.device not in ("cpu", "cuda"):
             raise ConfigError(f"device must be cpu or cuda, got {self.device!r}")
         self._validate_demos(resolve_sequence(self.sequence))
@@ -275,7 +293,7 @@ class TrainConfig:
         return cls.from_dict(filled)
 
 
-SECTIONS = ("sac", "replay", "demo")  # nested dataclass fields of TrainConfig
+SECTIONS = ("sac", "replay", "demo", "reg")  # nested dataclass fields of TrainConfig
 
 # Fields added after runs were recorded, with the behaviour those runs had (see from_record).
 RECORDED_BEFORE = {

@@ -5,11 +5,12 @@ from __future__ import annotations
 
 from ecd_robot.config import TrainConfig
 from ecd_robot.continual.methods import ContinualMethod, Finetune, PerfectMemory
+from ecd_robot.continual.regularizers import REGULARIZERS
 from ecd_robot.continual.replay_methods import REPLAY_METHODS
 from ecd_robot.errors import UnknownNameError
 
 METHODS: dict[str, type[ContinualMethod]] = {
-    cls.name: cls for cls in (Finetune, PerfectMemory, *REPLAY_METHODS)
+    cls.name: cls for cls in (Finetune, PerfectMemory, *REPLAY_METHODS, *REGULARIZERS)
 }
 
 

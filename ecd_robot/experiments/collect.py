@@ -282,6 +282,10 @@ _METHOD_FIELDS = {
     "replay.distill_iterations": {"pd_krr", "ecd"},
     "replay.distill_init": {"pd_krr", "ecd"},
     "replay.agem_memory_size": {"agem"},
+    "reg.l2_coef": {"l2"},
+    "reg.ewc_coef": {"ewc"},
+    "reg.fisher_batches": {"ewc"},
+    "reg.fisher_batch_size": {"ewc"},
     "perfect_memory_batch_size": {"perfect_memory"},
 }
 

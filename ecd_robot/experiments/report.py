@@ -45,7 +45,7 @@ TABLE_I = (
 )
 TABLE_II = (("pd", "Random"), ("ecd", "Ours"), ("full", "Full"))
 TABLE_III = (("pd", "PD"), ("pd_krr", "PD+KRR"), ("ecd", "PD+KRR+FID"))
-METHOD_ORDER = [m for m, _ in TABLE_I] + ["pd", "pd_krr"]
+METHOD_ORDER = [m for m, _ in TABLE_I] + ["pd", "pd_krr", "l2", "ewc"]
 
 
 @dataclass
