@@ -185,9 +185,10 @@ def test_each_method_checks_what_it_needs_of_the_config():
     from ecd_robot.errors import UnknownNameError
 
     # The method's name first, before any field, as TrainConfig.validate once checked it.
-    with pytest.raises(UnknownNameError, match="unknown method 'ewc'; valid methods: agem"):
-        check_train_config(tiny_config(method="ewc", steps_per_task=-1))
-    tiny_config(method="ewc").validate()  # the config's own check knows fields, not methods
+    unknown = "no_such_method"
+    with pytest.raises(UnknownNameError, match=f"unknown method '{unknown}'; valid methods: agem"):
+        check_train_config(tiny_config(method=unknown, steps_per_task=-1))
+    tiny_config(method=unknown).validate()  # the config's own check knows fields, not methods
     # A-GEM keeps agem_memory_size (10,000), more than a 1000-step task: refused when made too.
     with pytest.raises(ConfigError, match="method agem keeps 10000 transitions per task"):
         make_method(tiny_config(method="agem"), 2)
