@@ -68,6 +68,9 @@ def test_the_fisher_is_the_gaussian_one_computed_state_by_state():
                     reference[n] += factor * g.square() / sigma[0, j].detach() ** 2
     for n in params:
         torch.testing.assert_close(ours[n], reference[n] / len(obs), rtol=1e-4, atol=1e-8)
+    # Detached: an autograd graph through the heads once chained every chunk's Jacobian
+    # together and kept them all (an 18 GB out-of-memory kill on Continual World's network).
+    assert not any(value.requires_grad for value in ours.values())
 
 
 @pytest.mark.parametrize("name", ["l2", "ewc"])

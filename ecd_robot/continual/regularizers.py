@@ -46,11 +46,14 @@ def gaussian_fisher_diagonal(
     """Mean over `obs` of the diagonal Fisher of the policy of `head` with respect to the trunk:
     sum over action dimensions of (dmu/dtheta^2 + 2 dsigma/dtheta^2) / sigma^2, per state."""
     trunk = {name: p.detach() for name, p in trunk_parameters(actor).items()}
+    # Every other parameter detached too: an output that required grad would chain every
+    # chunk's Jacobian into one autograd graph, kept alive to the end (18 GB on CW's network).
+    fixed = {name: p.detach() for name, p in actor.named_parameters()}
 
     def mu_and_sigma(params: dict[str, torch.Tensor], state: torch.Tensor) -> torch.Tensor:
-        full = {f"trunk.{name}": value for name, value in params.items()}
+        full = {**fixed, **{f"trunk.{name}": value for name, value in params.items()}}
         task = torch.full((1,), head, dtype=torch.long)
-        mu, log_std = functional_call(actor, full, (state[None], task), strict=False)
+        mu, log_std = functional_call(actor, full, (state[None], task))
         return torch.cat([mu[0], log_std[0].exp()])
 
     total = {name: torch.zeros_like(p) for name, p in trunk.items()}
@@ -63,7 +66,7 @@ def gaussian_fisher_diagonal(
         scale = torch.cat([sigma.pow(-2), 2 * sigma.pow(-2)], dim=1)  # (N, 2A)
         for name, jac in jacobians.items():  # (N, 2A, *shape)
             weights = scale.reshape(*scale.shape, *([1] * (jac.dim() - 2)))
-            total[name] += (jac.square() * weights).sum(dim=(0, 1))
+            total[name] += (jac.detach().square() * weights).sum(dim=(0, 1))
     return {name: value / obs.shape[0] for name, value in total.items()}
 
 
