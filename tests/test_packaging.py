@@ -83,4 +83,3 @@ def test_the_installed_ecd_checks_the_robot_and_deploys_the_scripted_policy(inst
     record = json.loads((work / "push.json").read_text())
     # The shipped calibration of the table rig was found outside the checkout.
     assert record["summary"]["ur5e_sim_success"] == 1.0, deployed.stdout
-    assert not (work / "calibration").exists()

@@ -50,18 +50,18 @@ def gaussian_fisher_diagonal(
     # chunk's Jacobian into one autograd graph, kept alive to the end (18 GB on CW's network).
     fixed = {name: p.detach() for name, p in actor.named_parameters()}
 
-    def mu_and_sigma(params: dict[str, torch.Tensor], state: torch.Tensor) -> torch.Tensor:
+    def mu_and_sigma(params: dict[str, torch.Tensor], state: torch.Tensor):
+        """(mu and sigma, the outputs differentiated; sigma again, as the Fisher's scale)."""
         full = {**fixed, **{f"trunk.{name}": value for name, value in params.items()}}
         task = torch.full((1,), head, dtype=torch.long)
         mu, log_std = functional_call(actor, full, (state[None], task))
-        return torch.cat([mu[0], log_std[0].exp()])
+        sigma = log_std[0].exp()
+        return torch.cat([mu[0], sigma]), sigma.detach()
 
     total = {name: torch.zeros_like(p) for name, p in trunk.items()}
     for start in range(0, obs.shape[0], FISHER_CHUNK):
         chunk = obs[start : start + FISHER_CHUNK]
-        with torch.no_grad():
-            sigma = actor(chunk, torch.full((chunk.shape[0],), head, dtype=torch.long))[1].exp()
-        jacobians = vmap(jacrev(mu_and_sigma), in_dims=(None, 0))(trunk, chunk)
+        jacobians, sigma = vmap(jacrev(mu_and_sigma, has_aux=True), in_dims=(None, 0))(trunk, chunk)
         # Per state: (dmu^2 + 2 dsigma^2) / sigma^2, summed over the action dimensions.
         scale = torch.cat([sigma.pow(-2), 2 * sigma.pow(-2)], dim=1)  # (N, 2A)
         for name, jac in jacobians.items():  # (N, 2A, *shape)

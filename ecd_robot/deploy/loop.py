@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 import time
 from collections.abc import Callable
+from contextlib import AbstractContextManager, nullcontext
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -142,23 +143,39 @@ def closed_loop(
     simulator's ground-truth test; a real deployment has none and runs to the step limit.
     With a `recorder`, every servo cycle's joints, every safety event, every frame and every
     step go to MCAP (queued, never waited for)."""
+    with _recording(stack, recorder):
+        return _loop(stack, grab_frame, camera, detector, builder, policy, max_steps,
+                     policy_hz, succeeded, stop_at_success, recorder)  # fmt: skip
+
+
+def _recording(stack: ControlStack, recorder: EpisodeRecorder | None) -> AbstractContextManager:
+    """While inside, the stack's servo cycles and safety events go to `recorder` (the start's
+    events first: those of the move to the start pose); nothing without one."""
     if recorder is None:
-        return _loop(stack, grab_frame, camera, detector, builder, policy, max_steps, policy_hz,
-                     succeeded, stop_at_success, None)  # fmt: skip
-    for event in stack.events:  # those of the start (the move to the start pose)
+        return nullcontext()
+    for event in stack.events:
         recorder.event(event.time, event.rule, event.action, event.detail)
-    with stack.listening(
+    return stack.listening(
         on_cycle=lambda state, command: recorder.joint_state(
             state.timestamp, state.q, state.qd, command
         ),
         on_event=lambda e: recorder.event(e.time, e.rule, e.action, e.detail),
-    ):
-        return _loop(stack, grab_frame, camera, detector, builder, policy, max_steps, policy_hz,
-                     succeeded, stop_at_success, recorder)  # fmt: skip
+    )
 
 
-def _loop(stack, grab_frame, camera, detector, builder, policy, max_steps, policy_hz,
-          succeeded, stop_at_success, recorder) -> LoopOutcome:  # fmt: skip
+def _loop(
+    stack: ControlStack,
+    grab_frame: Callable[[], np.ndarray],
+    camera: CameraModel,
+    detector: MarkerDetector,
+    builder: ObservationBuilder,
+    policy: ActionFn,
+    max_steps: int,
+    policy_hz: float,
+    succeeded: Callable[[], bool] | None,
+    stop_at_success: bool,
+    recorder: EpisodeRecorder | None,
+) -> LoopOutcome:
     # A PolicyHead carries its checkpoint's action scale; a bare callable acts at Meta-World's.
     adapter = ActionAdapter(scale_m=getattr(policy, "action_scale_m", METAWORLD_ACTION_SCALE_M))
     cycles = stack.cycles_per_step(policy_hz)

@@ -227,11 +227,15 @@ def acceptance_problem(result: Calibration, truth: CameraModel | None = None) ->
             and position < MAX_SIM_POSITION_ERROR_M
             and rotation < MAX_SIM_ROTATION_ERROR_DEG
         ):
-            return "calibration outside its bounds (RMS < 0.5 px, < 5 mm, < 0.5 deg): not saved"
+            return (
+                f"calibration outside its bounds (RMS < {MAX_REPROJECTION_RMS_PX:g} px, "
+                f"< {1000 * MAX_SIM_POSITION_ERROR_M:g} mm, < {MAX_SIM_ROTATION_ERROR_DEG:g} deg): "
+                "not saved"
+            )
         return None
     if result.reprojection_rms_px >= MAX_REPROJECTION_RMS_PX:
-        return ("reprojection RMS is 0.5 px or more: not saved (sharper, more varied views; "
-                "check the board's printed square size)")  # fmt: skip
+        return (f"reprojection RMS is {MAX_REPROJECTION_RMS_PX:g} px or more: not saved (sharper, "
+                "more varied views; check the board's printed square size)")  # fmt: skip
     return None
 
 
