@@ -41,6 +41,9 @@ class ReplayConfig:
     # ("sum"), or half the mean ("mean", how runs before this field distilled)
     krr_reduction: str = "sum"
     state_pool: int = 300  # pd_krr/ecd: task resets searched when realising distilled states
+    # clonex: deterministic episodes each earlier head runs on a new task, to pick the one that
+    # explores it (sac learner); 0: explore uniformly at random, as every other method
+    clonex_probe_episodes: int = 3
 
 
 @dataclass
@@ -69,13 +72,20 @@ class DemoConfig:
 
 @dataclass
 class RegularizationConfig:
-    """Penalties that hold the actor's shared trunk near its values at the end of every finished
-    task (methods `l2`, `ewc`), with Continual World's settings."""
+    """The methods that protect the weights instead of replaying data: penalties that hold the
+    actor's trunk near its values at the end of every finished task (`l2`, `ewc`), pruning
+    (`packnet`) and gradient projection (`gpm`), with Continual World's / the papers' settings."""
 
     l2_coef: float = 1e5  # l2: coefficient of sum (theta - theta_old)^2, weights 1 per task
     ewc_coef: float = 1e4  # ewc: coefficient of sum F (theta - theta_old)^2
     fisher_batches: int = 10  # ewc: batches of the finished task's data the Fisher averages
     fisher_batch_size: int = 256
+    # packnet: updates of the kept weights after pruning, as a share of steps_per_task
+    # (Continual World: 1e5 retraining steps after 1e6 training steps)
+    packnet_retrain_fraction: float = 0.1
+    gpm_threshold: float = 0.97  # gpm: energy of a layer's inputs its basis keeps, task 0 ...
+    gpm_threshold_step: float = 0.003  # ... rising by this per task (Saha et al.), capped at 1
+    gpm_samples: int = 125  # gpm: states of the finished task whose activations are kept
 
 
 LEARNERS = ("sac", "bc", "dagger")
@@ -141,6 +151,7 @@ class TrainConfig:
             "replay.state_pool": self.replay.state_pool,
             "reg.fisher_batches": self.reg.fisher_batches,
             "reg.fisher_batch_size": self.reg.fisher_batch_size,
+            "reg.gpm_samples": self.reg.gpm_samples,
         }
         for name, value in positive.items():
             if value <= 0:
@@ -151,6 +162,7 @@ class TrainConfig:
             "eval_deterministic_episodes": self.eval_deterministic_episodes,
             "sac.start_steps": self.sac.start_steps,
             "sac.update_after": self.sac.update_after,
+            "replay.clonex_probe_episodes": self.replay.clonex_probe_episodes,
         }
         for name, value in non_negative.items():
             if value < 0:
@@ -196,6 +208,17 @@ class TrainConfig:
             value = getattr(self.reg, name)
             if not (math.isfinite(value) and value >= 0):
                 raise ConfigError(f"reg.{name} must be a finite number >= 0, got {value}")
+        if not 0 < self.reg.gpm_threshold <= 1:
+            raise ConfigError(f"reg.gpm_threshold must be in (0, 1], got {self.reg.gpm_threshold}")
+        if not 0 <= self.reg.gpm_threshold_step < 1:
+            raise ConfigError(
+                f"reg.gpm_threshold_step must be in [0, 1), got {self.reg.gpm_threshold_step}"
+            )
+        if not 0 <= self.reg.packnet_retrain_fraction <= 1:
+            raise ConfigError(
+                "reg.packnet_retrain_fraction must be in [0, 1], got "
+                f"{self.reg.packnet_retrain_fraction}"
+            )
         if self.device not in ("cpu", "cuda"):
             raise ConfigError(f"device must be cpu or cuda, got {self.device!r}")
         self._validate_demos(resolve_sequence(self.sequence))

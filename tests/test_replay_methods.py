@@ -140,7 +140,9 @@ def test_agem_projection_removes_interference():
     assert norm < 1e-3  # -g projected onto the half-space g . g_ref >= 0 is ~0
 
 
-@pytest.mark.parametrize("name", ["pd", "pd_krr", "ecd", "full", "coreset", "icarl", "agem"])
+@pytest.mark.parametrize(
+    "name", ["pd", "pd_krr", "ecd", "full", "coreset", "icarl", "agem", "clonex"]
+)
 def test_each_method_trains_two_tasks_end_to_end(tmp_path, name):
     config = tiny_config(method=name)
     config.replay.memory_size = 50
@@ -158,8 +160,8 @@ def test_each_method_trains_two_tasks_end_to_end(tmp_path, name):
     assert len(saved) == expected and saved.mu_old.shape == (expected, 4)
     rows = run.read_metrics()
     assert rows[-1]["kept_per_task"] == [expected, None]  # task 1's memory comes after its eval
-    if name in ("pd", "pd_krr", "ecd", "full", "coreset"):
-        assert "method_actor_loss" in rows[-1]["train"]  # the KL term ran on task 1
+    if name in ("pd", "pd_krr", "ecd", "full", "coreset", "clonex"):
+        assert "method_actor_loss" in rows[-1]["train"]  # the KL (clonex: cloning) term ran
     if name in ("pd_krr", "ecd"):
         stats = summary["memory_stats"]["0"]
         assert stats["krr_final"] <= stats["krr_initial"]
@@ -214,3 +216,51 @@ def test_pd_resume_reaches_the_same_result(tmp_path):
     b = torch.load(run_b.policy_path, weights_only=True)["actor"]
     for k in a:
         torch.testing.assert_close(a[k], b[k], rtol=0, atol=0)
+
+
+def test_clonex_clones_the_old_outputs_by_squared_error():
+    from ecd_robot.continual.replay_methods import ClonEx
+
+    config = tiny_config(method="clonex")
+    method = ClonEx(config, 2)
+    torch.manual_seed(0)
+    sac = SAC(NetworkSpec(12, 4, 2, hidden_size=16, hidden_layers=2), SACConfig())
+    obs = torch.randn(30, 12)
+    with torch.no_grad():
+        mu, log_std = sac.actor(obs, torch.zeros(30, dtype=torch.long))
+    method.bank.add(TaskMemory(0, "window-close-v3", obs.numpy(), np.zeros((30, 4), np.float32),
+                               obs.numpy(), np.zeros(30, np.float32), np.zeros(30, np.float32),
+                               (mu + 0.5).numpy(), (log_std - 0.25).numpy()))  # fmt: skip
+    method._rng = np.random.default_rng(0)
+    loss = method.actor_loss(sac, None)
+    # Every row's error is 4 x 0.5^2 + 4 x 0.25^2, whatever the old sigma: no precision weight.
+    torch.testing.assert_close(
+        loss, torch.tensor(config.replay.kl_weight * (4 * 0.25 + 4 * 0.0625))
+    )
+
+
+def test_clonex_explores_a_new_task_with_the_best_earlier_head(tmp_path, monkeypatch):
+    from ecd_robot.continual import replay_methods
+    from ecd_robot.continual.evaluation import TaskResult
+
+    def scored(spec, state, job):  # head 0 succeeds more on every probe
+        success = 1.0 if job.task_index == 0 else 0.0
+        return TaskResult(job.task_index, job.task_name, float("nan"), success, 0.0)
+
+    monkeypatch.setattr("ecd_robot.continual.evaluation.run_job", scored)
+    config = tiny_config(method="clonex", sequence="window-close-v3,faucet-close-v3,push-v3")
+    config.replay.memory_size, config.steps_per_task = 50, 600
+    run = RunDir.create(tmp_path / "c", config, resolve_sequence(config.sequence))
+    trainer = Trainer(config, run)
+    heads = []
+    act = trainer.sac.act
+    monkeypatch.setattr(
+        trainer.sac, "act", lambda obs, task, **kw: heads.append(task) or act(obs, task, **kw)
+    )
+    trainer.run()
+    start = config.sac.start_steps
+    # Task 0 explores uniformly (no earlier head); tasks 1 and 2 with head 0 for start_steps.
+    assert heads.count(0) >= 2 * start
+    assert heads[:start] == [0] * start  # task 1's first steps, the first act calls at all
+    ranked = replay_methods.best_earlier_head(trainer._context(2), episodes=1)
+    assert ranked == 0

@@ -7,7 +7,8 @@ its hooks at fixed points; a method never edits the trainer:
   work starts (`registry.make_method` and `registry.check_train_config` call it);
 - `on_task_start(ctx)` / `on_task_end(ctx)`: before the first and after the last step of a task;
 - `sample_batch(ctx)`: the batch for each update (mix memories into it here);
-- `actor_kl` / `actor_loss` / `critic_loss` / `adjust_gradients`: the learner's `UpdateHooks`
+- `actor_kl` / `actor_loss` / `critic_loss` / `adjust_gradients` / `after_step`: the learner's
+  `UpdateHooks`
   (rl/hooks.py), each with one meaning on every learner and update backend;
 - `buffer_size_per_task()`: transitions kept of each finished task (the paper's metric);
 - `state_arrays()` / `load_state_arrays()`: the method's own state for checkpoints (numpy only).
@@ -63,6 +64,8 @@ class ContinualMethod:
 
     name: ClassVar[str]  # the method's name in configs and in the paper's tables
     resets_buffer_on_task_change: ClassVar[bool] = True
+    # The networks carry a per-weight owner task (PackNet): NetworkSpec.weight_owners.
+    weight_owners: ClassVar[bool] = False
 
     @classmethod
     def check_config(cls, config: TrainConfig) -> None:
@@ -105,6 +108,11 @@ class ContinualMethod:
     def sample_batch(self, ctx: TaskContext) -> Batch:
         return ctx.buffer.sample(ctx.rng, self.batch_size(), ctx.sac.device)
 
+    def exploration_head(self) -> int | None:
+        """The head that acts in the sac learner's first `start_steps` steps of a task instead
+        of uniform random actions (ClonEx's best earlier policy); None: uniform random."""
+        return None
+
     def actor_kl(self, sac: SAC, batch: Batch) -> KlTerm | None:
         """This update's policy-distillation KL term, given as data (the manual backends
         differentiate it by hand); None: no KL."""
@@ -120,6 +128,10 @@ class ContinualMethod:
 
     def adjust_gradients(self, sac: SAC, batch: Batch) -> None:
         """Rewrite the gradients in `.grad` before the optimiser step; default: leave them."""
+        return None
+
+    def after_step(self, sac: SAC) -> None:
+        """Constrain the optimiser's step just taken (rewrite the weights); default: keep it."""
         return None
 
     def buffer_size_per_task(self) -> dict[int, int]:

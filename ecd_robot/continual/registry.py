@@ -4,13 +4,15 @@ one full check of a run's config (its fields, then its method's own requirements
 from __future__ import annotations
 
 from ecd_robot.config import TrainConfig
+from ecd_robot.continual.gpm import GPM
 from ecd_robot.continual.methods import ContinualMethod, Finetune, PerfectMemory
+from ecd_robot.continual.packnet import PackNet
 from ecd_robot.continual.regularizers import REGULARIZERS
 from ecd_robot.continual.replay_methods import REPLAY_METHODS
 from ecd_robot.errors import UnknownNameError
 
 METHODS: dict[str, type[ContinualMethod]] = {
-    cls.name: cls for cls in (Finetune, PerfectMemory, *REPLAY_METHODS, *REGULARIZERS)
+    cls.name: cls for cls in (Finetune, PerfectMemory, *REPLAY_METHODS, *REGULARIZERS, PackNet, GPM)
 }
 
 

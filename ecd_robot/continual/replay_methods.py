@@ -6,7 +6,9 @@
 - `full`: every transition of every old task + KL (the paper's upper bound);
 - `coreset`: k-center greedy in standardised [s; a] space + KL;
 - `icarl`: herding-selected exemplars (old policy's features), replayed in SAC batches;
-- `agem`: A-GEM, 10k random transitions per task, gradient projection.
+- `agem`: A-GEM, 10k random transitions per task, gradient projection;
+- `clonex`: 1000 random states per task with the old head's outputs, cloned (squared error),
+  and exploration with the best earlier head (ClonEx-SAC).
 """
 
 from __future__ import annotations
@@ -325,6 +327,89 @@ class AGEM(MemoryMethod):
                 offset += n
 
 
+class ClonEx(MemoryMethod):
+    """`clonex`: behaviour-cloning replay with exploration, in the spirit of ClonEx-SAC
+    (Wolczyk et al., NeurIPS 2022). Two parts:
+
+    - **Cloning the old policies.** Each finished task keeps `memory_size` uniform random
+      states with its own head's outputs there; every later update adds the squared error of
+      the new outputs against them, through the row's head: ||mu - mu_old||^2 +
+      ||log sigma - log sigma_old||^2 per state, averaged over a batch of `kl_batch_size`
+      memory rows, with the weight `pd`'s KL has on the same learner (`replay.kl_weight` under
+      sac, `demo.bc_kl_weight` under cloning), so the two differ in the loss alone.
+    - **Exploring with the best earlier policy.** At the start of each task after the first,
+      every earlier head runs `clonex_probe_episodes` deterministic episodes of the new task;
+      the most successful (then the highest return) acts, stochastically, in the sac learner's
+      first `start_steps` steps instead of uniform random actions. The cloning learners do not
+      explore (dagger's rounds run the current policy, as DAgger needs): there clonex is the
+      cloning replay alone.
+
+    How it differs from `pd`: pd's KL(old || new) weighs each state's mean error by the old
+    policy's precision, 1/sigma_old^2, and its spread through the log-ratio of the sigmas, so
+    states the old policy was sure about dominate; ClonEx's cloning loss weighs every state and
+    both outputs alike. pd also explores uniformly at random.
+    """
+
+    name = "clonex"
+    uses_kl = False
+
+    def __init__(self, config: TrainConfig, num_tasks: int) -> None:
+        super().__init__(config, num_tasks)
+        self._explorer: int | None = None  # the current task's exploring head
+
+    def select(self, arrays: dict[str, np.ndarray], ctx: TaskContext) -> np.ndarray:
+        return random_subset(len(arrays["obs"]), self.memory_size(), ctx.rng)
+
+    def actor_loss(self, sac: SAC, batch: Batch) -> torch.Tensor | None:
+        weight = self.kl_weight()
+        if not self.bank.memories or weight == 0:
+            return None
+        rows = self.bank.sample(self._rng, self.replay.kl_batch_size, sac.device)
+        mu, log_std = sac.actor(rows["obs"], rows["task"])
+        error = (mu - rows["mu_old"]).square() + (log_std - rows["log_std_old"]).square()
+        return weight * error.sum(-1).mean()
+
+    def on_task_start(self, ctx: TaskContext) -> None:
+        super().on_task_start(ctx)
+        self._explorer = None
+        episodes = self.replay.clonex_probe_episodes
+        if ctx.index == 0 or episodes == 0 or self.config.learner in CLONING_LEARNERS:
+            return
+        self._explorer = best_earlier_head(ctx, episodes)
+
+    def exploration_head(self) -> int | None:
+        return self._explorer
+
+    def state_arrays(self) -> dict[str, np.ndarray]:
+        explorer = -1 if self._explorer is None else self._explorer
+        return {**super().state_arrays(), "explorer": np.asarray(explorer, dtype=np.int64)}
+
+    def load_state_arrays(self, arrays: dict[str, np.ndarray]) -> None:
+        super().load_state_arrays(arrays)
+        explorer = int(arrays.get("explorer", -1))
+        self._explorer = None if explorer < 0 else explorer
+
+
+PROBE_SEED_STREAM = 400_009  # apart from training, evaluation, demonstration and dagger seeds
+
+
+def best_earlier_head(ctx: TaskContext, episodes: int) -> int:
+    """The earlier head that does best on task `ctx.index` in `episodes` deterministic
+    episodes: highest success, then highest return; ties go to the latest head."""
+    from ecd_robot.continual.evaluation import EvalJob, run_job
+    from ecd_robot.envs.seeding import episode_seed
+
+    actor = ctx.sac.actor
+    state = {k: v.detach().cpu().numpy() for k, v in actor.state_dict().items()}
+    seed = episode_seed(ctx.config.seed, PROBE_SEED_STREAM, ctx.index, 0)
+    scores = []
+    for head in range(ctx.index):
+        job = EvalJob(ctx.tasks, head, ctx.name, ctx.config.obs_layout, 0, episodes, seed)
+        result = run_job(actor.spec, state, job)
+        scores.append((result.success_deterministic, result.episode_return, head))
+    return max(scores)[2]
+
+
 REPLAY_METHODS: tuple[type[MemoryMethod], ...] = (
     PolicyDistillation,
     KRRDistilledMemory,
@@ -333,4 +418,5 @@ REPLAY_METHODS: tuple[type[MemoryMethod], ...] = (
     CoresetDistillation,
     ICaRL,
     AGEM,
+    ClonEx,
 )

@@ -36,7 +36,7 @@ from ecd_robot.continual.checkpoint import load_training_state, save_training_st
 from ecd_robot.continual.evaluation import Evaluator
 from ecd_robot.continual.methods import ContinualMethod, TaskContext
 from ecd_robot.continual.metrics import ROW_BUFFER_SIZE_PER_TASK, smoothing_window, summarize
-from ecd_robot.continual.registry import check_train_config, make_method
+from ecd_robot.continual.registry import check_train_config, make_method, method_class
 from ecd_robot.continual.run_dir import RunDir
 from ecd_robot.envs import (
     ACTION_DIM,
@@ -156,6 +156,7 @@ class Trainer:
             leaky_slope=config.sac.leaky_slope,
             layer_norm_eps=config.sac.layer_norm_eps,
             init=config.sac.network_init,
+            weight_owners=method_class(config.method).weight_owners,
         )
         self.cloning = config.learner in CLONING_LEARNERS
         if self.cloning:  # cloning needs cm-scale input differences resolved
@@ -480,7 +481,11 @@ class Trainer:
                 obs = self.env.reset()
                 episode_return = 0.0
             if s.task_step < sac_cfg.start_steps:
-                action = self.rng.uniform(-1.0, 1.0, ACTION_DIM).astype(np.float32)
+                head = self.method.exploration_head()
+                if head is None:
+                    action = self.rng.uniform(-1.0, 1.0, ACTION_DIM).astype(np.float32)
+                else:
+                    action = self.sac.act(obs, head)
             else:
                 action = self.sac.act(obs, i)
             step = self.env.step(action)

@@ -277,7 +277,8 @@ def _one_per_seed(runs: list[RunResult]) -> list[RunResult]:
 
 # Fields that only some methods read: shown in a label only where they change something.
 _METHOD_FIELDS = {
-    "replay.memory_size": {"pd", "pd_krr", "ecd", "coreset", "icarl"},
+    "replay.memory_size": {"pd", "pd_krr", "ecd", "coreset", "icarl", "clonex"},
+    "replay.clonex_probe_episodes": {"clonex"},
     "replay.frechet_weight": {"ecd"},
     "replay.distill_iterations": {"pd_krr", "ecd"},
     "replay.distill_init": {"pd_krr", "ecd"},
@@ -286,6 +287,10 @@ _METHOD_FIELDS = {
     "reg.ewc_coef": {"ewc"},
     "reg.fisher_batches": {"ewc"},
     "reg.fisher_batch_size": {"ewc"},
+    "reg.packnet_retrain_fraction": {"packnet"},
+    "reg.gpm_threshold": {"gpm"},
+    "reg.gpm_threshold_step": {"gpm"},
+    "reg.gpm_samples": {"gpm"},
     "perfect_memory_batch_size": {"perfect_memory"},
 }
 

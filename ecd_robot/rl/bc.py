@@ -36,7 +36,7 @@ TARGET_LIMIT = 0.97
 LOG_STD_FLOOR = -5.0  # the KL's default floor on a stored log sigma (ReplayConfig)
 # The method hooks a cloning step applies (rl/hooks.py): it trains the actor alone, so there is
 # no critic loss for `critic_loss` to add to.
-CLONING_HOOKS = frozenset({"actor_kl", "actor_loss", "adjust_gradients"})
+CLONING_HOOKS = frozenset({"actor_kl", "actor_loss", "adjust_gradients", "after_step"})
 
 
 def bc_losses(sac: SAC, batch: Batch) -> tuple[torch.Tensor, torch.Tensor]:
@@ -108,4 +108,6 @@ class BehaviourCloning:
             hooks.adjust_gradients(self, batch)
         # Adam skips the critics and alphas: they have no gradient here.
         self.sac.optimizer.step()
+        if hooks is not None:
+            hooks.after_step(self)
         return BcStats(extra)

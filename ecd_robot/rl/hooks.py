@@ -1,6 +1,6 @@
 """The contract between a learner (SAC's update, behaviour cloning) and a continual method.
 
-A method contributes to each update through four hooks, each with one meaning whichever learner
+A method contributes to each update through five hooks, each with one meaning whichever learner
 and update backend runs it (None: no extra term):
 
 - `actor_kl(learner, batch) -> KlTerm | None`: the policy-distillation KL to an old policy,
@@ -11,6 +11,9 @@ and update backend runs it (None: no extra term):
 - `critic_loss(learner, batch) -> Tensor | None`: an extra term of the critic loss.
 - `adjust_gradients(learner, batch)`: called with every gradient in `.grad`, before the
   optimiser step (A-GEM's projection).
+- `after_step(learner)`: called right after the optimiser step, to constrain the step itself
+  (PackNet restores the weights other tasks own; GPM projects Adam's step, which a projected
+  gradient alone does not keep off the old tasks' subspace: Adam rescales each coordinate).
 
 A learner lists the hooks it applies (`sac.BACKEND_HOOKS` per update backend, `bc.CLONING_HOOKS`);
 a method that implements one its learner does not apply is refused when it is made
@@ -27,7 +30,7 @@ from ecd_robot.rl.networks import MultiHeadActor
 from ecd_robot.rl.policy_kl import KlTerm
 from ecd_robot.rl.replay import Batch
 
-HOOKS = ("actor_kl", "actor_loss", "critic_loss", "adjust_gradients")
+HOOKS = ("actor_kl", "actor_loss", "critic_loss", "adjust_gradients", "after_step")
 
 
 class Learner(Protocol):
@@ -52,6 +55,8 @@ class UpdateHooks(Protocol):
     def critic_loss(self, learner: Learner, batch: Batch) -> torch.Tensor | None: ...
 
     def adjust_gradients(self, learner: Learner, batch: Batch) -> None: ...
+
+    def after_step(self, learner: Learner) -> None: ...
 
 
 def autograd_actor_term(hooks: UpdateHooks, learner: Learner, batch: Batch) -> torch.Tensor | None:

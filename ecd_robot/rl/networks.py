@@ -41,6 +41,9 @@ class NetworkSpec:
     # `workspace_normalisation`. Part of the spec, so every checkpoint rebuilds it.
     obs_shift: tuple[float, ...] | None = None
     obs_scale: tuple[float, ...] | None = None
+    # PackNet (continual/packnet.py): every trunk kernel weight has an owner task, kept in the
+    # network's state dict, and task k's rows see only the weights that tasks <= k own.
+    weight_owners: bool = False
 
     def __post_init__(self) -> None:
         if self.init not in INITS:
@@ -89,6 +92,50 @@ def initialise(module: nn.Module, init: str) -> None:
             nn.init.zeros_(layer.bias)
 
 
+FREE_OWNER = 255  # a weight no task owns (pruned, zero): seen by no task
+MAX_OWNED_TASKS = FREE_OWNER  # owners are uint8 task indices below the free mark
+
+
+def register_owners(module: nn.Module, trunk: nn.Sequential) -> list[str]:
+    """One uint8 owner buffer per Linear kernel of `trunk`, all owned by task 0 at the start;
+    returns their names, in layer order."""
+    names = []
+    for i, layer in enumerate(trunk):
+        if isinstance(layer, nn.Linear):
+            name = f"owner_{i}"
+            module.register_buffer(name, torch.zeros(layer.weight.shape, dtype=torch.uint8))
+            names.append(name)
+    return names
+
+
+def run_trunk(module: nn.Module, trunk: nn.Sequential, x: torch.Tensor, task) -> torch.Tensor:
+    """`trunk(x)`, where `module` has owner buffers: each row through the kernels masked to
+    the weights its task may see (owner <= task), one pass per task present in the batch."""
+    owners: list[str] = module.owner_names
+    if not owners:
+        return trunk(x)
+    if task is None:
+        raise ValueError("a network with per-task weight owners needs the rows' task indices")
+    tasks = torch.unique(task)
+    if len(tasks) == 1:
+        return _masked_pass(module, trunk, x, int(tasks[0]))
+    out = torch.empty(x.shape[0], module.spec.hidden_size, dtype=x.dtype, device=x.device)
+    for t in tasks.tolist():
+        rows = task == t
+        out[rows] = _masked_pass(module, trunk, x[rows], t)
+    return out
+
+
+def _masked_pass(module: nn.Module, trunk: nn.Sequential, x: torch.Tensor, task: int):
+    for i, layer in enumerate(trunk):
+        if isinstance(layer, nn.Linear):
+            seen = getattr(module, f"owner_{i}") <= task
+            x = nn.functional.linear(x, layer.weight * seen, layer.bias)
+        else:
+            x = layer(x)
+    return x
+
+
 def select_heads(out: torch.Tensor, task: torch.Tensor, width: int) -> torch.Tensor:
     """Pick, for each row, the `width` outputs of that row's task head from all heads."""
     rows = torch.arange(out.shape[0], device=out.device)
@@ -105,6 +152,7 @@ class MultiHeadActor(nn.Module):
         self.mu = nn.Linear(spec.hidden_size, spec.action_dim * spec.num_tasks)
         self.log_std = nn.Linear(spec.hidden_size, spec.action_dim * spec.num_tasks)
         initialise(self, spec.init)
+        self.owner_names = register_owners(self, self.trunk) if spec.weight_owners else []
         self.normalises = spec.obs_shift is not None
         if self.normalises:
             # Not persistent: the spec carries the values, so state dicts stay the same keys.
@@ -112,15 +160,16 @@ class MultiHeadActor(nn.Module):
             self.register_buffer("obs_shift", shift, persistent=False)
             self.register_buffer("obs_scale", scale, persistent=False)
 
-    def features(self, obs: torch.Tensor) -> torch.Tensor:
-        """The trunk's output (shared by every head) for raw observations."""
+    def features(self, obs: torch.Tensor, task: torch.Tensor | None = None) -> torch.Tensor:
+        """The trunk's output (shared by every head) for raw observations; `task` is needed
+        only by a network with weight owners (PackNet), whose trunk differs per task."""
         if self.normalises:
             obs = (obs - self.obs_shift) * self.obs_scale
-        return self.trunk(obs)
+        return run_trunk(self, self.trunk, obs, task)
 
     def forward(self, obs: torch.Tensor, task: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Pre-tanh Gaussian parameters (mu, log sigma) of each row's task head."""
-        h = self.features(obs)
+        h = self.features(obs, task)
         a = self.spec.action_dim
         mu = select_heads(self.mu(h), task, a)
         log_std = select_heads(self.log_std(h), task, a)
@@ -157,7 +206,8 @@ class MultiHeadCritic(nn.Module):
         self.trunk = make_trunk(spec.obs_dim + spec.action_dim, spec)
         self.head = nn.Linear(spec.hidden_size, spec.num_tasks)
         initialise(self, spec.init)
+        self.owner_names = register_owners(self, self.trunk) if spec.weight_owners else []
 
     def forward(self, obs: torch.Tensor, action: torch.Tensor, task: torch.Tensor) -> torch.Tensor:
-        out = self.head(self.trunk(torch.cat([obs, action], dim=-1)))
+        out = self.head(run_trunk(self, self.trunk, torch.cat([obs, action], dim=-1), task))
         return select_heads(out, task, 1).squeeze(-1)

@@ -2,7 +2,7 @@
 
 All three losses are computed from the same pre-update parameters, as Continual World's single
 gradient tape does. A continual method can add loss terms and rewrite gradients through
-`UpdateHooks` (rl/hooks.py) without touching this file; every update backend applies all four
+`UpdateHooks` (rl/hooks.py) without touching this file; every update backend applies all five
 hooks with the same meaning.
 """
 
@@ -176,6 +176,8 @@ class SAC:
         if hooks is not None:
             hooks.adjust_gradients(self, batch)
         self.optimizer.step()
+        if hooks is not None:
+            hooks.after_step(self)
         with torch.no_grad():
             targets = self._target_params
             torch._foreach_lerp_(targets, self.critic_params, 1.0 - self.config.polyak)
@@ -214,6 +216,8 @@ class SAC:
         if hooks is not None:
             hooks.adjust_gradients(self, batch)
         adam_step(self.optimizer)
+        if hooks is not None:
+            hooks.after_step(self)
         with torch.no_grad():
             torch._foreach_lerp_(self._target_params, self.critic_params, 1.0 - self.config.polyak)
         return UpdateStats(grads.critic_loss, grads.actor_loss, grads.alpha_loss, extra)
