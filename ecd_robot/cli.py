@@ -22,7 +22,7 @@ from rich.table import Table
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 from ecd_robot.config import SECTIONS, TrainConfig, apply_overrides, load_config_file
-from ecd_robot.errors import ConfigError, EcdError
+from ecd_robot.errors import ConfigError, EcdError, UnknownNameError
 from ecd_robot.option_limits import check_options
 from ecd_robot.outputs import output_dir, output_file, write_text_safely
 
@@ -786,21 +786,47 @@ def distill(
     task_index: Annotated[
         Optional[int], typer.Option(help="buffer source: which task's rows")  # noqa: UP045
     ] = None,
+    rule: Annotated[
+        str,
+        typer.Option(
+            help="krr (the paper's Eqs. 1-5), mtt (trajectory matching) or ofss (the real "
+            "data's validation loss through unrolled training)"
+        ),
+    ] = "krr",
 ) -> None:
-    """Distill a task's experience into a small synthetic set (KRR + Frechet, Eqs. 1-5)."""
+    """Distill a task's experience into a small synthetic set (KRR + Frechet, Eqs. 1-5, or an
+    unrolled-training rule: --rule mtt / ofss)."""
     import torch
 
     from ecd_robot.distill.experience import DistillConfig, distill_experience, load_source
+    from ecd_robot.distill.unrolled import UNROLLED_RULES, UnrolledConfig, distill_unrolled
 
+    rules = ("krr", *UNROLLED_RULES)
+    if rule not in rules:
+        raise UnknownNameError("distillation rule", rule, list(rules))
+    if rule != "krr" and (frechet_weight != 1.0 or krr_reduction != "sum"):
+        raise ConfigError("--frechet-weight and --krr-reduction belong to --rule krr")
     if out.exists():
         raise ConfigError(f"{out} exists; choose another --out")
     output_file(out)
     obs, action, described = load_source(source, task_index)
+    torch.set_num_threads(1)  # measured: small float64 solves are fastest single-threaded
+    if rule != "krr":
+        ucfg = UnrolledConfig(rule=rule, size=size, iterations=iterations, seed=seed, init=init)
+        result = distill_unrolled(obs, action, ucfg)
+        result.log.update(described)
+        result.save(out)
+        first, last = result.log["initial"], result.log["final"]
+        console.print(
+            f"{len(obs):,} → {size} pairs by {rule} in {result.log['seconds']:.1f} s (best at "
+            f"iteration {result.log['best_iteration']}); held-out cloning error "
+            f"{first['val_mse']:.4f} → {last['val_mse']:.4f}; written {out}"
+        )
+        return
     cfg = DistillConfig(
         size=size, frechet_weight=frechet_weight, iterations=iterations, seed=seed, init=init,
         krr_reduction=krr_reduction,
     )  # fmt: skip
-    torch.set_num_threads(1)  # measured: small float64 solves are fastest single-threaded
 
     def show(iteration: int, row: dict[str, float]) -> None:
         console.print(

@@ -229,6 +229,27 @@ def test_distill_an_expert_dataset(tmp_path):
     distilled = DistilledSet.load(out)
     assert distilled.obs.shape == (40, 12) and distilled.action.shape == (40, 4)
     assert distilled.log["source"] == str(data)
+    mtt = invoke("distill", str(data), "--out", str(tmp_path / "m.npz"), "--size", "40",
+                 "--iterations", "5", "--rule", "mtt")  # fmt: skip
+    assert mtt.exit_code == 0, mtt.output
+    assert "by mtt" in mtt.output and DistilledSet.load(tmp_path / "m.npz").obs.shape == (40, 12)
+    assert_clean_error(
+        invoke("distill", str(data), "--out", str(tmp_path / "k.npz"), "--rule", "kip"),
+        "unknown distillation rule 'kip'",
+    )
+    assert_clean_error(
+        invoke(
+            "distill",
+            str(data),
+            "--out",
+            str(tmp_path / "f.npz"),
+            "--rule",
+            "ofss",
+            "--frechet-weight",
+            "2",
+        ),
+        "belong to --rule krr",
+    )
     too_big = invoke("distill", str(data), "--out", str(tmp_path / "x.npz"), "--size", "5000")
     assert_clean_error(too_big, "5000", "smaller --size")
     assert_clean_error(

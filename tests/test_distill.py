@@ -99,3 +99,86 @@ def test_an_unknown_krr_reduction_is_refused_by_name():
     obs, action = synthetic(500)
     with pytest.raises(ConfigError, match="KRR reduction"):
         distill_experience(obs, action, DistillConfig(krr_reduction="median", **SMALL))
+
+
+# ----------------------------------------------------------------------------- mtt, ofss
+def unrolled_small(rule: str, **over):
+    from ecd_robot.distill.unrolled import UnrolledConfig
+
+    base = dict(rule=rule, size=40, iterations=60, width=32, depth=2, syn_batch=40,
+                experts=2, trajectory_epochs=6, expert_epochs=2, max_start_epoch=3,
+                eval_steps=100, val_every=20, lr_data=3e-2)  # fmt: skip
+    return UnrolledConfig(**{**base, **over})
+
+
+def test_mtt_brings_the_students_steps_closer_to_the_experts_trajectory():
+    import torch
+
+    from ecd_robot.distill.experience import SourceData
+    from ecd_robot.distill.unrolled import (
+        distill_unrolled,
+        expert_trajectories,
+        init_params,
+        sgd_steps,
+        unflatten,
+    )
+
+    obs, action = synthetic(2000)
+    cfg = unrolled_small("mtt")
+    result = distill_unrolled(obs, action, cfg)
+    # The matching loss from the same expert start, before and after: the distilled set's N
+    # steps land nearer the expert's M epochs later.
+    rng = np.random.default_rng(cfg.seed)
+    src = SourceData(obs, action, cfg.val_fraction, cfg.val_rows, rng)
+    start_set = src.initial_set(cfg.init, cfg.size, rng, torch.Generator().manual_seed(cfg.seed))
+    experts = expert_trajectories(cfg, src, torch.Generator().manual_seed(5))
+    shapes = init_params(cfg, 12, 4, torch.Generator())
+    final = (torch.from_numpy((result.obs - src.mean.numpy()) / src.std.numpy()).float(),
+             torch.from_numpy(result.action - src.label_mean.numpy()).float())  # fmt: skip
+
+    def matching(s, a):
+        total = 0.0
+        for trajectory in experts:
+            for t in range(cfg.max_start_epoch):
+                start, target = trajectory[t], trajectory[t + cfg.expert_epochs]
+                gen = torch.Generator().manual_seed(t)
+                params = unflatten(start, shapes)
+                end = sgd_steps(cfg, params, s, a, cfg.syn_steps, cfg.lr_teacher, gen, False)
+                end = torch.cat([p.detach().reshape(-1) for p in end])
+                total += float((end - target).square().sum() / (start - target).square().sum())
+        return total
+
+    assert result.log["best_iteration"] > 0
+    assert matching(*final) < matching(*start_set)
+    assert result.log["final"]["val_mse"] <= result.log["initial"]["val_mse"]
+    assert (result.obs >= obs.min(0) - 1e-4).all() and (result.obs <= obs.max(0) + 1e-4).all()
+    np.testing.assert_allclose(result.obs[:, 6:9], 0.0, atol=1e-6)  # constant dims stay
+    assert np.abs(result.action).max() <= 1.0 + 1e-6
+
+
+def test_ofss_lowers_the_real_data_loss_of_a_network_trained_on_its_set():
+    obs, action = synthetic(2000)
+    from ecd_robot.distill.unrolled import distill_unrolled
+
+    result = distill_unrolled(obs, action, unrolled_small("ofss", inner_steps=100, eval_steps=100))
+    curve = result.log["curve"]
+    assert result.log["final"]["val_mse"] < result.log["initial"]["val_mse"]
+    assert curve[-1]["loss"] < curve[1]["loss"]  # the outer objective fell
+    assert result.obs.shape == (40, 12)
+
+
+def test_unrolled_settings_are_checked():
+    from ecd_robot.distill.unrolled import distill_unrolled
+    from ecd_robot.errors import UnknownNameError
+
+    obs, action = synthetic(500)
+    with pytest.raises(ConfigError, match="runs past the 6 epochs"):
+        distill_unrolled(obs, action, unrolled_small("mtt", max_start_epoch=5))
+    with pytest.raises(UnknownNameError, match="unknown unrolled distillation rule"):
+        distill_unrolled(obs, action, unrolled_small("kip"))
+    with pytest.raises(ConfigError, match="smaller --size"):
+        distill_unrolled(obs[:30], action[:30], unrolled_small("ofss"))
+    bad = obs.copy()
+    bad[3, 2] = np.nan
+    with pytest.raises(ConfigError, match="NaN"):
+        distill_unrolled(bad, action, unrolled_small("mtt"))

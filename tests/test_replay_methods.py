@@ -141,7 +141,8 @@ def test_agem_projection_removes_interference():
 
 
 @pytest.mark.parametrize(
-    "name", ["pd", "pd_krr", "ecd", "full", "coreset", "icarl", "agem", "clonex"]
+    "name",
+    ["pd", "pd_krr", "ecd", "full", "coreset", "icarl", "agem", "clonex", "mtt", "ofss"],
 )
 def test_each_method_trains_two_tasks_end_to_end(tmp_path, name):
     config = tiny_config(method=name)
@@ -160,8 +161,12 @@ def test_each_method_trains_two_tasks_end_to_end(tmp_path, name):
     assert len(saved) == expected and saved.mu_old.shape == (expected, 4)
     rows = run.read_metrics()
     assert rows[-1]["kept_per_task"] == [expected, None]  # task 1's memory comes after its eval
-    if name in ("pd", "pd_krr", "ecd", "full", "coreset", "clonex"):
+    if name in ("pd", "pd_krr", "ecd", "full", "coreset", "clonex", "mtt", "ofss"):
         assert "method_actor_loss" in rows[-1]["train"]  # the KL (clonex: cloning) term ran
+    if name in ("mtt", "ofss"):
+        stats = summary["memory_stats"]["0"]
+        assert stats["val_mse_final"] <= stats["val_mse_initial"]  # the best set is kept
+        assert np.isfinite(saved.next_obs).all()  # completed into tuples in the env
     if name in ("pd_krr", "ecd"):
         stats = summary["memory_stats"]["0"]
         assert stats["krr_final"] <= stats["krr_initial"]

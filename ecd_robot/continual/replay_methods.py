@@ -3,6 +3,8 @@
 - `pd`: a uniform random 1000 per task + the KL policy distillation (the paper's "Random"/"PD");
 - `pd_krr`: 1000 KRR-distilled pairs completed into tuples in the env + KL (no Frechet term);
 - `ecd`: the same with the Frechet term (the paper's method);
+- `mtt` / `ofss`: 1000 pairs distilled by unrolled training (trajectory matching / the real
+  data's validation loss), completed and replayed as pd_krr;
 - `full`: every transition of every old task + KL (the paper's upper bound);
 - `coreset`: k-center greedy in standardised [s; a] space + KL;
 - `icarl`: herding-selected exemplars (old policy's features), replayed in SAC batches;
@@ -232,11 +234,10 @@ class DistilledMemory(MemoryMethod):
         super().__init__(config, num_tasks)
         self.stats: dict[int, dict[str, float]] = {}
 
-    def build(self, arrays: dict[str, np.ndarray], ctx: TaskContext) -> dict[str, np.ndarray]:
+    def distill(self, arrays: dict[str, np.ndarray], seed: int):
+        """The task's (obs, action) distilled: (DistilledSet, scalars about it for metrics)."""
         from ecd_robot.distill.experience import DistillConfig, distill_experience
-        from ecd_robot.envs.state_setting import complete_tuples
 
-        seed = int(ctx.rng.integers(2**31))
         cfg = DistillConfig(
             size=self.memory_size(),
             frechet_weight=self.frechet_weight(),
@@ -248,16 +249,25 @@ class DistilledMemory(MemoryMethod):
             seed=seed,
         )
         distilled = distill_experience(arrays["obs"], arrays["action"], cfg)
-        done = complete_tuples(
-            ctx.name, distilled.obs, distilled.action, seed=seed, pool_size=self.replay.state_pool
-        )
         log = distilled.log
-        self.stats[ctx.index] = {
+        return distilled, {
             "krr_initial": log["initial"]["val_krr"],
             "krr_final": log["final"]["val_krr"],
             "frechet_initial": log["initial"]["val_frechet"],
             "frechet_final": log["final"]["val_frechet"],
-            "distill_s": log["seconds"],
+        }
+
+    def build(self, arrays: dict[str, np.ndarray], ctx: TaskContext) -> dict[str, np.ndarray]:
+        from ecd_robot.envs.state_setting import complete_tuples
+
+        seed = int(ctx.rng.integers(2**31))
+        distilled, stats = self.distill(arrays, seed)
+        done = complete_tuples(
+            ctx.name, distilled.obs, distilled.action, seed=seed, pool_size=self.replay.state_pool
+        )
+        self.stats[ctx.index] = {
+            **stats,
+            "distill_s": distilled.log["seconds"],
             "realisation_error_median_m": float(np.median(done.error)),
             "fallbacks": done.fallbacks,
         }
@@ -290,6 +300,49 @@ class KRRDistilledMemory(DistilledMemory):
 
     def frechet_weight(self) -> float:
         return 0.0
+
+
+class UnrolledDistilledMemory(DistilledMemory):
+    """Base of `mtt` and `ofss`: the memory distilled by unrolled training of a cloned head
+    (`distill/unrolled.py`, where each rule is written down), completed into tuples in the env
+    and replayed through the KL, as `pd_krr`."""
+
+    rule: str
+
+    def distill(self, arrays: dict[str, np.ndarray], seed: int):
+        from ecd_robot.distill.unrolled import UnrolledConfig, distill_unrolled
+
+        cfg = UnrolledConfig(
+            rule=self.rule,
+            size=self.memory_size(),
+            iterations=self.replay.distill_iterations,
+            init=self.replay.distill_init,
+            leaky_slope=self.config.sac.leaky_slope,  # the inner network is the policy trunk
+            layer_norm_eps=self.config.sac.layer_norm_eps,
+            seed=seed,
+        )
+        distilled = distill_unrolled(arrays["obs"], arrays["action"], cfg)
+        log = distilled.log
+        return distilled, {
+            "val_mse_initial": log["initial"]["val_mse"],
+            "val_mse_final": log["final"]["val_mse"],
+            "best_iteration": log["best_iteration"],
+        }
+
+
+class TrajectoryMatchedMemory(UnrolledDistilledMemory):
+    """`mtt`: the memory distilled by Matching Training Trajectories (Cazenavette et al.)."""
+
+    name = "mtt"
+    rule = "mtt"
+
+
+class ValidationSynthesisedMemory(UnrolledDistilledMemory):
+    """`ofss`: synthetic pairs optimised for the real data's loss of a network trained on them
+    (our reading of the paper's one-line description; `distill/unrolled.py`)."""
+
+    name = "ofss"
+    rule = "ofss"
 
 
 class AGEM(MemoryMethod):
@@ -417,6 +470,8 @@ REPLAY_METHODS: tuple[type[MemoryMethod], ...] = (
     FullReplayDistillation,
     CoresetDistillation,
     ICaRL,
+    TrajectoryMatchedMemory,
+    ValidationSynthesisedMemory,
     AGEM,
     ClonEx,
 )

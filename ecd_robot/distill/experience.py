@@ -108,14 +108,17 @@ class DistilledSet:
             raise CheckpointError(f"distilled set {path} is missing or corrupt: {exc}") from exc
 
 
-class _Source:
-    """The original data, split, z-scored and kept as float32 tensors."""
+class SourceData:
+    """The original data, split into training and held-out rows, z-scored, as float32 tensors;
+    the box (and action range) every synthetic set stays in."""
 
-    def __init__(self, obs: np.ndarray, labels: np.ndarray, cfg: DistillConfig, rng) -> None:
+    def __init__(
+        self, obs: np.ndarray, labels: np.ndarray, val_fraction: float, val_rows: int, rng
+    ) -> None:
         n = len(obs)
         order = rng.permutation(n)
-        n_val = max(1, int(n * cfg.val_fraction))
-        val, train = order[:n_val][: cfg.val_rows], order[n_val:]
+        n_val = max(1, int(n * val_fraction))
+        val, train = order[:n_val][:val_rows], order[n_val:]
         x = torch.from_numpy(np.asarray(obs, dtype=np.float32))
         y = torch.from_numpy(np.asarray(labels, dtype=np.float32))
         self.mean = x[train].mean(0)
@@ -134,6 +137,28 @@ class _Source:
         idx = torch.from_numpy(rng.integers(0, len(self.train_x), size=min(n, len(self.train_x))))
         return self.train_x[idx], self.train_y[idx]
 
+    def initial_set(
+        self, init: str, size: int, rng: np.random.Generator, gen: torch.Generator
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """The synthetic set's start: uniform in the box with random training labels (the
+        paper's "random"), or a random subset of the training rows ("subset")."""
+        if init == "random":
+            u = torch.rand(size, self.train_x.shape[1], generator=gen)
+            s_init = self.low + u * (self.high - self.low)
+            a_init = self.train_y[torch.from_numpy(rng.integers(0, len(self.train_y), size))]
+            return s_init, a_init
+        pick = torch.from_numpy(rng.choice(len(self.train_x), size, replace=False))
+        return self.train_x[pick], self.train_y[pick]
+
+    def clamp(self, s: torch.Tensor, a: torch.Tensor) -> None:
+        """In place: states inside the training data's box, labels valid actions."""
+        s.copy_(torch.maximum(torch.minimum(s, self.high), self.low))
+        a.copy_(torch.maximum(torch.minimum(a, self.label_high), self.label_low))
+
+    def to_original(self, s: torch.Tensor, a: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """A synthetic set back in the data's units."""
+        return s * self.std + self.mean, a + self.label_mean
+
 
 def _frechet_term(h_o: list[torch.Tensor], h_d: list[torch.Tensor]) -> torch.Tensor:
     """Eq. 4 per kernel network (p = width < N_d keeps S_d full rank), averaged.
@@ -149,7 +174,7 @@ def _frechet_term(h_o: list[torch.Tensor], h_d: list[torch.Tensor]) -> torch.Ten
     return total / len(h_o)
 
 
-def _evaluate(cfg: DistillConfig, nets, src: _Source, s_d, a_d) -> dict[str, float]:
+def _evaluate(cfg: DistillConfig, nets, src: SourceData, s_d, a_d) -> dict[str, float]:
     """Held-out KRR error and Frechet distance under the fixed validation networks."""
     with torch.no_grad():
         h_d = [net(s_d) for net in nets]
@@ -176,16 +201,9 @@ def distill_experience(
     started = time.perf_counter()
     rng = np.random.default_rng(cfg.seed)
     gen = torch.Generator().manual_seed(cfg.seed)
-    src = _Source(obs, labels, cfg, rng)
+    src = SourceData(obs, labels, cfg.val_fraction, cfg.val_rows, rng)
     dim = obs.shape[1]
-
-    if cfg.init == "random":  # the paper: random within the source's bounds
-        u = torch.rand(cfg.size, dim, generator=gen)
-        s_init = src.low + u * (src.high - src.low)
-        a_init = src.train_y[torch.from_numpy(rng.integers(0, len(src.train_y), cfg.size))]
-    else:
-        pick = torch.from_numpy(rng.choice(len(src.train_x), cfg.size, replace=False))
-        s_init, a_init = src.train_x[pick], src.train_y[pick]
+    s_init, a_init = src.initial_set(cfg.init, cfg.size, rng, gen)
     s_d = s_init.clone().requires_grad_(True)
     a_d = a_init.clone().requires_grad_(True)
     optimizer = torch.optim.Adam([s_d, a_d], lr=cfg.lr)
@@ -232,8 +250,7 @@ def distill_experience(
         optimizer.step()
         schedule.step()
         with torch.no_grad():  # stay inside the source data's box; labels stay valid actions
-            s_d.copy_(torch.maximum(torch.minimum(s_d, src.high), src.low))
-            a_d.copy_(torch.maximum(torch.minimum(a_d, src.label_high), src.label_low))
+            src.clamp(s_d, a_d)
         last_train = {"krr": float(loss_krr.detach()), "frechet": float(loss_fd.detach())}
         if iteration % cfg.val_every == 0 or iteration == cfg.iterations:
             scores = _evaluate(cfg, val_nets, src, s_d.detach(), a_d.detach())
@@ -246,8 +263,7 @@ def distill_experience(
             elif iteration - best["iteration"] >= cfg.patience:
                 break
 
-    final_obs = best["s"] * src.std + src.mean
-    final_action = best["a"] + src.label_mean
+    final_obs, final_action = src.to_original(best["s"], best["a"])
     log = {
         "config": asdict(cfg),
         "source_size": len(obs),
