@@ -27,16 +27,21 @@ import torch
 from ecd_robot.continual.evaluation import Evaluator
 from ecd_robot.distill.experience import DistillConfig, distill_experience
 from ecd_robot.distill.selection import SELECTION_RULES, select_memory
+from ecd_robot.distill.unrolled import UNROLLED_RULES, UnrolledConfig, distill_unrolled
 from ecd_robot.envs.expert import load_or_collect
 from ecd_robot.rl.networks import MultiHeadActor, NetworkSpec
 
-METHODS = ("random", "herding", "kcenter", "krr", "krr_frechet")
+METHODS = ("random", "herding", "kcenter", "krr", "krr_frechet", "mtt", "ofss")
 
 
 def build_memory(method, obs, action, size, seed, iterations, init="random", krr_reduction="sum"):
     if method in SELECTION_RULES:
         idx = select_memory(method, obs, action, size, np.random.default_rng(seed))
         return obs[idx], action[idx]
+    if method in UNROLLED_RULES:
+        cfg = UnrolledConfig(rule=method, size=size, iterations=iterations, seed=seed, init=init)
+        result = distill_unrolled(obs, action, cfg)
+        return result.obs, result.action
     weight = 1.0 if method == "krr_frechet" else 0.0
     cfg = DistillConfig(
         size=size, frechet_weight=weight, iterations=iterations, seed=seed, init=init,
@@ -87,7 +92,7 @@ def bench_task(task: str, args, sizes: list[int], seeds: list[int], done: set, e
         emit(
             {
                 "task": task, "method": method, "size": size, "seed": seed,
-                "init": args.init if method.startswith("krr") else None,
+                "init": args.init if method.startswith("krr") or method in UNROLLED_RULES else None,
                 "krr_reduction": args.krr_reduction if method.startswith("krr") else None,
                 "success": success_rate(actor, task, args.eval_episodes, seed),
                 "action_mse": action_error(actor, test_obs, test_act),

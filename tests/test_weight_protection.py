@@ -223,10 +223,12 @@ def test_gpm_and_clonex_resume_exactly(tmp_path):
             assert "method_actor_loss" in whole.read_metrics()[-1]["train"]
 
 
-def test_gpm_thresholds_outside_their_range_are_refused():
-    for field, value in (("gpm_threshold", 0.0), ("gpm_threshold", 1.2),
-                         ("gpm_threshold_step", -0.1), ("gpm_samples", 0)):  # fmt: skip
-        config = tiny_config(method="gpm")
-        setattr(config.reg, field, value)
-        with pytest.raises(ConfigError, match=f"reg.{field}"):
+def test_each_new_methods_settings_outside_their_range_are_refused():
+    cases = (("gpm", "reg", "gpm_threshold", 0.0), ("gpm", "reg", "gpm_threshold", 1.2),
+             ("gpm", "reg", "gpm_threshold_step", -0.1), ("gpm", "reg", "gpm_samples", 0),
+             ("clonex", "replay", "clonex_probe_episodes", -1))  # fmt: skip
+    for method, section, field, value in cases:
+        config = tiny_config(method=method)
+        setattr(getattr(config, section), field, value)
+        with pytest.raises(ConfigError, match=f"{section}.{field}"):
             check_train_config(config)

@@ -39,13 +39,25 @@ TABLE_I = (
     ("perfect_memory", "Perfect Memory"),
     ("icarl", "iCaRL"),
     ("agem", "A-GEM"),
+    ("gpm", "GPM"),
+    ("ofss", "OFSS"),
+    ("mtt", "MTT"),
     ("coreset", "Coreset (k-center)"),
     ("ecd", "Ours (ECD)"),
     ("full", "Full"),
 )
 TABLE_II = (("pd", "Random"), ("ecd", "Ours"), ("full", "Full"))
 TABLE_III = (("pd", "PD"), ("pd_krr", "PD+KRR"), ("ecd", "PD+KRR+FID"))
-METHOD_ORDER = [m for m, _ in TABLE_I] + ["pd", "pd_krr", "l2", "ewc"]
+# Not in the paper: the methods people compare against on Continual World (its anchors), with
+# the paper's method beside them.
+CONTINUAL_WORLD_TABLE = (
+    ("packnet", "PackNet"),
+    ("ewc", "EWC"),
+    ("l2", "L2"),
+    ("clonex", "ClonEx (behaviour-cloning replay)"),
+    ("ecd", "Ours (ECD)"),
+)
+METHOD_ORDER = [m for m, _ in TABLE_I] + ["pd", "pd_krr", "packnet", "ewc", "l2", "clonex"]
 
 
 @dataclass
@@ -239,6 +251,7 @@ def build_report(
         ("Table I: comparison with replay-based methods", "table-i", TABLE_I),
         ("Table II: buffer storage strategies", "table-ii", TABLE_II),
         ("Table III: ablation of the components", "table-iii", TABLE_III),
+        ("Continual World's methods (not in the paper)", "table-cw", CONTINUAL_WORLD_TABLE),
     ):
         rows = paper_table(variants, names)
         if len(rows) >= 2:
