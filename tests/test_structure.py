@@ -42,7 +42,7 @@ LAYERS: list[tuple[str, tuple[str, ...]]] = [
     ("robot", ("ecd_robot.robot",)),
     ("perception", ("ecd_robot.perception", "ecd_robot.recording")),
     ("drivers", ("ecd_robot.drivers",)),
-    ("sim", ("ecd_robot.sim",)),
+    ("sim", ("ecd_robot.sim", "ecd_robot.emulator")),
     ("control", ("ecd_robot.control",)),
     ("learning", (*LEARNING, "ecd_robot.policy")),
     ("deploy", ("ecd_robot.deploy",)),
