@@ -1308,6 +1308,30 @@ def robot_jog(
         )
 
 
+@robot_app.command("emulate")
+@handle_errors
+def robot_emulate(
+    host: Annotated[
+        str, typer.Option(help="loopback address to serve on (any of 127.0.0.0/8)")
+    ] = "127.0.0.1",
+) -> None:
+    """Serve an emulated UR controller (RTDE 30004, dashboard 29999, script ports 30001-30003)
+    backed by the MuJoCo UR5e at 500 Hz, until Ctrl-C; point ur_rtde (or `--robot-ip`) at it."""
+    import ipaddress
+
+    from ecd_robot.emulator.__main__ import main as serve
+
+    if not ipaddress.ip_address(host).is_loopback:
+        raise ConfigError(f"--host {host}: the emulator serves a loopback address only")
+    try:
+        serve([host])
+    except OSError as exc:
+        raise ConfigError(
+            f"cannot serve on {host}: {exc.strerror or exc} (another emulator or a process "
+            "holds a UR port there; choose another --host such as 127.0.0.2)"
+        ) from exc
+
+
 def main() -> None:  # pragma: no cover - console script entry
     app()
 

@@ -1,8 +1,10 @@
-"""`python -m ecd_robot.emulator HOST`: serve an emulated UR controller until interrupted.
+"""`python -m ecd_robot.emulator HOST [--harness]`: serve an emulated UR controller until
+interrupted.
 
-It prints one line when every port listens. Its standard input takes one command per line,
-the test harness's hand on the world beyond the wire (`process.EmulatorProcess`), each
-answered by one JSON line on standard output (`emulator.handle_command`).
+It prints one line when every port listens. With `--harness` (`process.EmulatorProcess`) its
+standard input takes one command per line, the harness's hand on the world beyond the wire,
+each answered by one JSON line on standard output (`UREmulator.handle_command`); the end of
+that input (the harness gone) stops it.
 """
 
 from __future__ import annotations
@@ -16,6 +18,8 @@ from ecd_robot.emulator.server import UREmulator
 
 
 def main(argv: list[str]) -> int:
+    harness = "--harness" in argv
+    argv = [a for a in argv if a != "--harness"]
     host = argv[0] if argv else "127.0.0.1"
     done = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
@@ -28,10 +32,9 @@ def main(argv: list[str]) -> int:
             for line in sys.stdin:
                 if line.strip():
                     print(json.dumps(emulator.handle_command(line.strip())), flush=True)
-            if not sys.stdin.isatty():
-                done.set()  # the harness closed its end: it is gone
+            done.set()  # the harness closed its end: it is gone
 
-        if sys.stdin is not None and not sys.stdin.isatty():
+        if harness:
             threading.Thread(target=commands, daemon=True).start()
         done.wait()
     return 0

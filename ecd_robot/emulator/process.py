@@ -33,7 +33,7 @@ class EmulatorProcess:
     def start(self) -> EmulatorProcess:
         env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
         self._proc = subprocess.Popen(
-            [sys.executable, "-m", "ecd_robot.emulator", self.host],
+            [sys.executable, "-m", "ecd_robot.emulator", self.host, "--harness"],
             stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
             text=True, env=env,
         )  # fmt: skip
