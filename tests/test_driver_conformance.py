@@ -1,8 +1,12 @@
-"""One contract, every driver: the simulated UR5e and the ur_rtde driver (against its double)
-must behave the same way wherever the `RobotDriver` protocol promises something."""
+"""One contract, every driver: the simulated UR5e, the ur_rtde driver against its double, and
+the ur_rtde driver through the real ur_rtde library against the UR controller emulator (its
+sockets, its 500 Hz loop) must behave the same way wherever the `RobotDriver` protocol promises
+something."""
 
 from __future__ import annotations
 
+import contextlib
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -15,6 +19,7 @@ from ecd_robot.control.safety import tcp_position
 from ecd_robot.drivers.base import DriverError, ProtectiveStopError, RobotDriver
 from ecd_robot.drivers.mujoco_driver import MujocoUR5eDriver
 from ecd_robot.drivers.rtde_driver import RtdeUR5eDriver
+from ecd_robot.emulator.process import EmulatorProcess
 from ecd_robot.errors import EcdError
 from ecd_robot.robot.kinematics import HOME_Q, dh_forward, tcp_from_tool0
 
@@ -24,6 +29,10 @@ class Rig:
     driver: RobotDriver
     trigger_protective_stop: Callable[[], None]
     freeze_state: Callable[[], None]  # the link stays up, the state stops changing
+    close: Callable[[], None] = lambda: None
+    # The driver paces servo_joint by the host's clock: a period is the least a call takes (a
+    # loaded machine makes it longer), not an exact figure as on a simulated clock.
+    realtime: bool = False
 
 
 def sim_rig() -> Rig:
@@ -50,9 +59,39 @@ def rtde_rig() -> Rig:
     )
 
 
-@pytest.fixture(params=[sim_rig, rtde_rig], ids=["mujoco", "rtde"])
+def emulator_rig() -> Rig:
+    """The unmodified driver, the real ur_rtde, and the emulator in its own process."""
+    emulator = EmulatorProcess().start()
+    driver = RtdeUR5eDriver(emulator.host)
+
+    def protective_stop() -> None:
+        # A stop on the controller reaches the driver with the next state package (2 ms).
+        emulator.command("protective_stop")
+        deadline = time.monotonic() + 2.0
+        while not driver.read_state().protective_stop and time.monotonic() < deadline:
+            time.sleep(0.005)
+
+    def close() -> None:
+        # The driver lets go first: ur_rtde's threads abort the whole process (std::terminate
+        # on a broken pipe) when the controller vanishes under a live control interface.
+        with contextlib.suppress(DriverError):
+            driver.disconnect()
+        emulator.close()
+
+    return Rig(
+        driver,
+        protective_stop,
+        lambda: emulator.command("stall receive on"),
+        close,
+        realtime=True,
+    )
+
+
+@pytest.fixture(params=[sim_rig, rtde_rig, emulator_rig], ids=["mujoco", "rtde", "emulator"])
 def rig(request):
-    return request.param()
+    made = request.param()
+    yield made
+    made.close()
 
 
 def test_implements_the_protocol(rig):
@@ -76,7 +115,11 @@ def test_streaming_advances_the_clock_and_the_arm_follows(rig):
         for k in range(1, 500):  # 1 s of a slow ramp on the base joint (0.1 rad/s)
             target[0] = HOME_Q[0] + 0.0002 * k
             driver.servo_joint(target)
-        assert driver.now() - t0 == pytest.approx(499 * driver.settings.period, rel=0.05)
+        elapsed, expected = driver.now() - t0, 499 * driver.settings.period
+        if rig.realtime:
+            assert elapsed >= 0.95 * expected
+        else:
+            assert elapsed == pytest.approx(expected, rel=0.05)
         for _ in range(500):
             driver.idle()
         assert abs(driver.read_state().q[0] - target[0]) < 1e-3
@@ -135,7 +178,10 @@ def stream_goal(stack: ControlStack, offset: list[float], cycles: int) -> None:
 def test_the_stack_moves_the_tcp(rig):
     stack = stack_on(rig)
     goal = tcp_position(HOME_Q) + np.array([0.03, -0.02, -0.04])
-    state = stack.move_to(goal, tolerance=2e-3, timeout=5.0)
+    # On the host's clock, late cycles make each servoJ step longer, and the safety layer
+    # clips them to the joint limits per period: a loaded machine arrives later (measured: half
+    # the cycles late beside two trainings, 5 cm in ~3 s instead of ~1 s).
+    state = stack.move_to(goal, tolerance=2e-3, timeout=20.0 if rig.realtime else 5.0)
     assert np.linalg.norm(state.tcp_position - goal) < 2e-3
     rig.driver.disconnect()
 

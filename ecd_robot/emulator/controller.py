@@ -67,6 +67,10 @@ class Program(Protocol):
         """The program is stopped (dashboard stop, a new program, a safety stop)."""
         ...
 
+    def on_input(self, controller: EmulatedController, values: dict[str, object]) -> None:
+        """An RTDE input package has just been written into the registers."""
+        ...
+
 
 def matrix_to_pose(t: np.ndarray) -> list[float]:
     """A 4x4 transform as a UR pose (x, y, z, rx, ry, rz; rotation as an axis-angle vector)."""
@@ -117,6 +121,8 @@ class EmulatedController:
         self.lock = threading.RLock()
         self.tick = threading.Condition(self.lock)
         self.registers = Registers()
+        # Controller time at which an RTDE input package last wrote each field (the watchdog).
+        self.input_updated: dict[str, float] = {}
         self.powered = True
         self.brakes_released = True
         self.safety_mode = SAFETY_NORMAL
@@ -158,7 +164,10 @@ class EmulatedController:
             delay = next_tick - time.monotonic()
             if delay > 0:
                 time.sleep(delay)
-            elif delay < -0.1:  # far behind (a paused process): do not race to catch up
+            else:
+                # Late (a loaded machine): the lost time is not caught up in a burst of
+                # periods, which would starve the RTDE sessions and age every input at once
+                # (a false watchdog expiry); controller time runs slow instead.
                 next_tick = time.monotonic()
 
     def step(self) -> None:
@@ -325,6 +334,8 @@ class EmulatedController:
         """A client's input package (its recipe's fields only)."""
         with self.lock:
             regs = self.registers
+            for name in values:
+                self.input_updated[name] = self.time
             for name, value in values.items():
                 if name.startswith("input_int_register_"):
                     regs.input_int[int(name.rsplit("_", 1)[1])] = int(value)  # type: ignore[arg-type]
@@ -339,6 +350,8 @@ class EmulatedController:
                     high = int(value) << 32  # type: ignore[arg-type]
                     regs.input_bits = (regs.input_bits & 0xFFFFFFFF) | high
             self._apply_digital_outputs(values)
+            if self.program is not None:
+                self.program.on_input(self, values)
 
     def _apply_digital_outputs(self, values: dict[str, object]) -> None:
         for mask_name, value_name, shift in (

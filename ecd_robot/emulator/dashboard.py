@@ -12,8 +12,10 @@ from ecd_robot.emulator.controller import (
     SAFETY_PROTECTIVE_STOP,
     EmulatedController,
 )
+from ecd_robot.emulator.rtde_server import CONTROLLER_VERSION
 
 GREETING = "Connected: Universal Robots Dashboard Server"
+SERIAL_NUMBER = "20205500000"
 MAX_LINE = 4096
 
 
@@ -109,10 +111,9 @@ class Dashboard:
             if lower == "get robot model":
                 return "UR5"
             if lower == "get serial number":
-                return "20000000000"
+                return SERIAL_NUMBER  # ur_rtde's constructor insists on digits
             if lower == "polyscopeversion":
-                major, minor, bugfix, build = (5, 15, 0, 0)
-                return f"URSoftware {major}.{minor}.{bugfix}.{build} (emulated by ecd)"
+                return "URSoftware {}.{}.{}.{} (emulated by ecd)".format(*CONTROLLER_VERSION)
             if lower == "quit":
                 return "Disconnected"
             if lower == "restart safety":

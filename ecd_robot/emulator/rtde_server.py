@@ -24,7 +24,9 @@ from ecd_robot.emulator.rtde_protocol import ProtocolError, Recipe
 
 log = logging.getLogger(__name__)
 
-CONTROLLER_VERSION = (5, 15, 0, 0)  # what 'v' answers: an e-Series controller
+# What 'v' answers: an e-Series controller of a version that ur_rtde 1.6.5 treats as current
+# (500 Hz; its 13-field control recipe and 58-field receive recipe, which change at 5.23).
+CONTROLLER_VERSION = (5, 11, 1, 108318)
 
 
 def recv_exact(sock: socket.socket, n: int) -> bytes:
@@ -89,7 +91,10 @@ class RtdeSession:
         self.outputs: dict[int, Recipe] = {}
         self.input_recipes: dict[int, Recipe] = {}
         self.started = False
-        self._next_id = 1
+        # Output and input recipes are numbered apart, each from 1 in the order they are set
+        # up: ur_rtde hard-codes its input recipes' ids as 1, 2, 3, ...
+        self._next_output_id = 1
+        self._next_input_id = 1
         self._send_lock = threading.Lock()
         self._closed = threading.Event()
         self._streamer: threading.Thread | None = None
@@ -139,11 +144,26 @@ class RtdeSession:
         else:
             raise ProtocolError(f"unknown package type {kind}")
 
-    def _new_id(self) -> int:
-        if self._next_id > 255:
-            raise ProtocolError("more than 255 recipes in one session")
-        self._next_id += 1
-        return self._next_id - 1
+    def _new_output_id(self) -> int:
+        if self._next_output_id > 255:
+            raise ProtocolError("more than 255 output recipes in one session")
+        self._next_output_id += 1
+        return self._next_output_id - 1
+
+    def _new_input_id(self) -> int:
+        if self._next_input_id > 255:
+            raise ProtocolError("more than 255 input recipes in one session")
+        self._next_input_id += 1
+        return self._next_input_id - 1
+
+    @property
+    def role(self) -> str:
+        """Which ur_rtde interface this client looks like, for faults aimed at one: "control"
+        (writes the command register), "io" (inputs only), else "receive"."""
+        inputs = {n for r in self.input_recipes.values() for n in r.names}
+        if "input_int_register_0" in inputs:
+            return "control"
+        return "io" if inputs and not self.outputs else "receive"
 
     def _setup_outputs(self, payload: bytes) -> None:
         frequency = 125.0
@@ -155,7 +175,7 @@ class RtdeSession:
         names = rtde.split_names(payload)
         types = tuple(rtde.OUTPUT_TYPES.get(n, rtde.NOT_FOUND) for n in names)
         usable = names and 0 < frequency <= rtde.MAX_FREQUENCY_HZ
-        recipe_id = self._new_id() if usable and rtde.NOT_FOUND not in types else 0
+        recipe_id = self._new_output_id() if usable and rtde.NOT_FOUND not in types else 0
         if recipe_id:
             self.outputs[recipe_id] = Recipe(recipe_id, names, types, frequency)
         self._send(rtde.package(rtde.SETUP_OUTPUTS, bytes([recipe_id]) + ",".join(types).encode()))
@@ -166,7 +186,9 @@ class RtdeSession:
         free = self.inputs.claim(self, names) if rtde.NOT_FOUND not in types else []
         if free and not all(free):
             types = [t if ok else rtde.IN_USE for t, ok in zip(types, free, strict=True)]
-        recipe_id = self._new_id() if names and all(t in rtde.TYPE_FORMATS for t in types) else 0
+        recipe_id = (
+            self._new_input_id() if names and all(t in rtde.TYPE_FORMATS for t in types) else 0
+        )
         if recipe_id:
             self.input_recipes[recipe_id] = Recipe(recipe_id, names, tuple(types))
         self._send(rtde.package(rtde.SETUP_INPUTS, bytes([recipe_id]) + ",".join(types).encode()))
@@ -177,9 +199,9 @@ class RtdeSession:
         recipe = self.input_recipes.get(payload[0])
         if recipe is None:
             raise ProtocolError(f"data package for unknown input recipe {payload[0]}")
-        values = recipe.unpack(payload)
-        if self.started:  # the controller applies inputs only while synchronising
-            self.controller.apply_inputs(values)
+        # Applied whether or not the session has started: ur_rtde's IO interface never sends
+        # a start, and its writes take effect on the controller.
+        self.controller.apply_inputs(recipe.unpack(payload))
 
     # ----------------------------------------------------------------- streaming
     def _start_streaming(self) -> None:
@@ -193,7 +215,7 @@ class RtdeSession:
         """Called by the controller after every period: queue the recipes due now, packed
         with this period's values (so the stream keeps its frequency even when this session's
         sender thread is late)."""
-        if not self.started or self.faults.stalled():
+        if not self.started or self.faults.stalled(self.role):
             return
         for recipe in self.outputs.values():
             every = max(1, round(rtde.MAX_FREQUENCY_HZ / recipe.frequency))
@@ -209,7 +231,7 @@ class RtdeSession:
                     data = self._outgoing.get(timeout=0.5)
                 except queue.Empty:
                     continue
-                delay = self.faults.delay_s()
+                delay = self.faults.delay_s(self.role)
                 if delay:
                     self._closed.wait(delay)
                 self._send(data)
@@ -233,17 +255,18 @@ class RtdeSession:
 
 
 class SessionFaults:
-    """Faults on the RTDE wire, switched on and off while the emulator runs (tests)."""
+    """Faults on the RTDE wire, switched while the emulator runs, each aimed at the sessions of
+    one role (`RtdeSession.role`) or at all of them ("all")."""
 
     def __init__(self) -> None:
-        self.stall = False  # the state stream stops while the socket stays open
-        self.delay = 0.0  # s added before each package
+        self.stall: set[str] = set()  # roles whose state stream stops, the socket left open
+        self.delay: dict[str, float] = {}  # role -> s added before each package
 
-    def stalled(self) -> bool:
-        return self.stall
+    def stalled(self, role: str) -> bool:
+        return role in self.stall or "all" in self.stall
 
-    def delay_s(self) -> float:
-        return self.delay
+    def delay_s(self, role: str) -> float:
+        return self.delay.get(role, self.delay.get("all", 0.0))
 
 
 class Listener:

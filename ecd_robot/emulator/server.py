@@ -54,6 +54,14 @@ def free_loopback_host(rng: random.Random | None = None) -> str:
     raise OSError("no loopback address with the UR ports free was found in 50 tries")
 
 
+ROLES = ("receive", "control", "io", "all")
+
+
+def _check_role(role: str) -> None:
+    if role not in ROLES:
+        raise ValueError(f"role {role!r}: one of {', '.join(ROLES)}")
+
+
 class UREmulator:
     """The controller and its servers; a context manager (leaving it closes every port)."""
 
@@ -110,7 +118,8 @@ class UREmulator:
     def handle_command(self, line: str) -> dict[str, object]:
         """The harness's commands (faults beyond the wire, and a look at the controller):
         `state`, `protective_stop`, `safeguard_stop`, `emergency_stop`, `release_safeguard`,
-        `release_emergency_stop`, `stall on|off`, `delay SECONDS`, `drop`."""
+        `release_emergency_stop`, `stall ROLE on|off`, `delay ROLE SECONDS` (ROLE: receive,
+        control, io or all), `drop`."""
         c = self.controller
         word, _, argument = line.partition(" ")
         try:
@@ -134,9 +143,13 @@ class UREmulator:
             elif word == "release_emergency_stop":
                 c.release_emergency_stop()
             elif word == "stall":
-                self.faults.stall = argument == "on"
+                role, _, switch = argument.partition(" ")
+                _check_role(role)
+                (self.faults.stall.add if switch == "on" else self.faults.stall.discard)(role)
             elif word == "delay":
-                self.faults.delay = float(argument)
+                role, _, seconds = argument.partition(" ")
+                _check_role(role)
+                self.faults.delay[role] = float(seconds)
             elif word == "drop":
                 self.drop_connections()
             else:
