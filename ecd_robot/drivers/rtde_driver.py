@@ -82,6 +82,10 @@ CHECK_NETWORK = (
 )
 
 
+# How long a failed command waits for the receive stream to show why (a few 2 ms packets).
+STOP_REASON_SETTLE_S = 0.05
+
+
 def mode_name(table: dict[int, str], mode: int) -> str:
     return f"{table.get(mode, 'UNKNOWN')} ({mode})"
 
@@ -505,15 +509,36 @@ class RtdeUR5eDriver:
         return error(f"the controller stopped accepting servo commands ({detail}); {why}")
 
     def _stop_reason(self) -> tuple[str, type[DriverError]]:
-        """Why the controller no longer moves, from the receive interface's latest packet."""
+        """Why the controller no longer moves, from the receive interface's packets.
+
+        The control and receive interfaces are two RTDE streams: the control side can see the
+        script stop (runtime state) a packet before the receive side shows the safety stop
+        that stopped it (seen against the emulator: an emergency stop reported as "the script
+        is no longer running"). So a missing stop flag is looked for again for up to
+        STOP_REASON_SETTLE_S before the script is blamed."""
+        deadline = time.monotonic() + STOP_REASON_SETTLE_S
         try:
-            if self._receive.isProtectiveStopped():
-                return (
-                    f"the robot is protective-stopped; {PROTECTIVE_STOP_ADVICE}",
-                    ProtectiveStopError,
-                )
-            if self._receive.isEmergencyStopped():
-                return "the robot is emergency-stopped; release it and restart the arm", DriverError
+            while True:
+                if self._receive.isProtectiveStopped():
+                    return (
+                        f"the robot is protective-stopped; {PROTECTIVE_STOP_ADVICE}",
+                        ProtectiveStopError,
+                    )
+                if self._receive.isEmergencyStopped():
+                    return (
+                        "the robot is emergency-stopped; release it and restart the arm",
+                        DriverError,
+                    )
+                mode = int(self._receive.getSafetyMode())
+                if mode not in (SAFETY_MODE_NORMAL, SAFETY_MODE_REDUCED):
+                    return (
+                        f"the controller is in safety mode {mode_name(SAFETY_MODES, mode)}; "
+                        "clear its cause (a safeguard input, a fault) on the robot's side",
+                        DriverError,
+                    )
+                if not self._receive.isConnected() or time.monotonic() >= deadline:
+                    break
+                time.sleep(0.004)
             if not self._receive.isConnected():
                 return self._lost_link_message(), DriverError
             if not self._control.isProgramRunning():

@@ -16,6 +16,7 @@ import queue
 import socket
 import struct
 import threading
+import time
 from collections.abc import Callable
 
 from ecd_robot.emulator import rtde_protocol as rtde
@@ -98,7 +99,7 @@ class RtdeSession:
         self._send_lock = threading.Lock()
         self._closed = threading.Event()
         self._streamer: threading.Thread | None = None
-        self._outgoing: queue.Queue[bytes] = queue.Queue(maxsize=1000)
+        self._outgoing: queue.Queue[tuple[float, bytes]] = queue.Queue(maxsize=1000)
 
     # ----------------------------------------------------------------- the conversation
     def serve(self) -> None:
@@ -222,18 +223,20 @@ class RtdeSession:
             if cycle % every == 0:
                 # A client that stopped reading: its packages are dropped.
                 with contextlib.suppress(queue.Full):
-                    self._outgoing.put_nowait(recipe.pack(outputs))
+                    self._outgoing.put_nowait((time.monotonic(), recipe.pack(outputs)))
 
     def _stream(self) -> None:
         try:
             while not self._closed.is_set():
                 try:
-                    data = self._outgoing.get(timeout=0.5)
+                    queued_at, data = self._outgoing.get(timeout=0.5)
                 except queue.Empty:
                     continue
-                delay = self.faults.delay_s(self.role)
-                if delay:
-                    self._closed.wait(delay)
+                # A delay is latency: each package leaves `delay` after it was due, the stream
+                # keeping its rate (as on a congested network), not a slower stream.
+                wait = queued_at + self.faults.delay_s(self.role) - time.monotonic()
+                if wait > 0:
+                    self._closed.wait(wait)
                 self._send(data)
         except OSError:
             self.close()

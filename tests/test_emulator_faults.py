@@ -1,0 +1,131 @@
+"""Faults on the wire, through the unmodified RtdeUR5eDriver and the real ur_rtde 1.6.5 against
+the UR controller emulator: each ends in the driver's documented safe state (a DriverError that
+names the cause, or the control stack's SafetyStop) and the controller's own reaction (its
+watchdog stopping the program; a protective stop that only a person's unlock clears)."""
+
+from __future__ import annotations
+
+import contextlib
+import time
+
+import numpy as np
+import pytest
+
+from ecd_robot.control.control import ControlStack, SafetyStop
+from ecd_robot.control.safety import tcp_position
+from ecd_robot.drivers.base import DriverError, ProtectiveStopError
+from ecd_robot.drivers.rtde_driver import RtdeUR5eDriver
+from ecd_robot.emulator.process import EmulatorProcess
+from ecd_robot.robot.kinematics import HOME_Q
+
+
+@pytest.fixture
+def robot():
+    """(emulator, a connected driver); the driver lets go before the emulator goes (ur_rtde's
+    threads abort the process when a controller vanishes under a live control interface)."""
+    emulator = EmulatorProcess().start()
+    driver = RtdeUR5eDriver(emulator.host)
+    driver.connect()
+    yield emulator, driver
+    with contextlib.suppress(DriverError):
+        driver.disconnect()
+    emulator.close()
+
+
+def servo_until_error(driver: RtdeUR5eDriver, inject, at: int = 100, cycles: int = 1500):
+    """Stream a slow ramp; call `inject()` at cycle `at`; return the DriverError it ends in."""
+    q = HOME_Q.copy()
+    with pytest.raises(DriverError) as caught:
+        for k in range(cycles):
+            if k == at:
+                inject()
+            q[0] = HOME_Q[0] + 0.0001 * k
+            driver.servo_joint(q)
+    return caught.value
+
+
+def wait_for(predicate, timeout: float = 3.0) -> None:
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        assert time.monotonic() < deadline, "the condition never came"
+        time.sleep(0.02)
+
+
+def test_a_connection_dropped_mid_servo_ends_in_a_lost_link_and_the_watchdog_stops_the_arm(robot):
+    emulator, driver = robot
+    error = servo_until_error(driver, lambda: emulator.command("drop"))
+    assert "lost the RTDE connection" in str(error) or "no longer running" in str(error)
+    # The controller's side: with no more kicks, its watchdog stops the program.
+    wait_for(lambda: emulator.command("state")["program"] is None)
+    assert any("watchdog" in line or "stop" in line for line in emulator.command("state")["log"])
+
+
+@pytest.mark.parametrize("fault", ["emergency_stop", "safeguard_stop"])
+def test_a_safety_stop_mid_servo_is_named(robot, fault):
+    emulator, driver = robot
+    error = servo_until_error(driver, lambda: emulator.command(fault))
+    expected = {"emergency_stop": "emergency-stopped", "safeguard_stop": "SAFEGUARD_STOP"}
+    assert expected[fault] in str(error)
+    if fault == "emergency_stop":
+        assert driver.read_state().emergency_stop
+
+
+def test_the_program_stopped_from_the_dashboard_ends_the_servo(robot):
+    import dashboard_client
+
+    emulator, driver = robot
+    dashboard = dashboard_client.DashboardClient(emulator.host)
+    dashboard.connect()
+    error = servo_until_error(driver, dashboard.stop)
+    dashboard.disconnect()
+    assert "no longer running" in str(error)
+
+
+def test_an_expired_watchdog_stops_the_program(robot):
+    emulator, driver = robot
+    driver.servo_joint(HOME_Q)
+    time.sleep(0.3)  # the host stalls: no servoJ and no kick for 6 watchdog periods (20 Hz)
+    with pytest.raises(DriverError, match="no longer running"):
+        driver.servo_joint(HOME_Q)
+    assert any("watchdog" in line for line in emulator.command("state")["log"])
+
+
+def test_a_protective_stop_is_left_to_a_person_and_a_reconnect_waits_for_the_unlock(robot):
+    import dashboard_client
+
+    emulator, driver = robot
+    error = servo_until_error(driver, lambda: emulator.command("protective_stop"))
+    assert isinstance(error, ProtectiveStopError)
+    driver.disconnect()
+    with pytest.raises(ProtectiveStopError):
+        driver.connect()  # the driver never clears it
+    dashboard = dashboard_client.DashboardClient(emulator.host)
+    dashboard.connect()
+    deadline = time.monotonic() + 15.0
+    while True:  # the controller refuses the unlock for 5 s after the stop
+        try:
+            dashboard.unlockProtectiveStop()
+            break
+        except RuntimeError as exc:
+            assert "Cannot unlock protective stop until 5s" in str(exc)
+            assert time.monotonic() < deadline
+            time.sleep(0.5)
+    dashboard.disconnect()
+    driver.connect()
+    driver.servo_joint(HOME_Q)
+    assert not driver.read_state().stopped
+
+
+@pytest.mark.parametrize(("latency", "stops"), [(0.01, False), (0.2, True)])
+def test_state_latency_onset_above_the_stale_limit_stops_the_stack(robot, latency, stops):
+    emulator, driver = robot
+    stack = ControlStack(driver)
+    stack.start()
+    emulator.command(f"delay receive {latency}")
+    goal = tcp_position(HOME_Q) + np.array([0.03, 0.0, -0.02])
+    if stops:  # a 200 ms gap in the stream at its onset: the stale-state rule (0.1 s)
+        with pytest.raises(SafetyStop, match="stale_state"):
+            stack.move_to(goal, tolerance=2e-3, timeout=20.0)
+    else:  # 10 ms: the move completes
+        state = stack.move_to(goal, tolerance=2e-3, timeout=20.0)
+        assert np.linalg.norm(state.tcp_position - goal) < 2e-3
