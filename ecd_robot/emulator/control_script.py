@@ -32,14 +32,20 @@ import re
 import numpy as np
 
 from ecd_robot.drivers.base import DriverError, ServoSettings
-from ecd_robot.emulator.controller import PERIOD_S, EmulatedController, Program, ProgramError
+from ecd_robot.emulator.controller import (
+    PERIOD_S,
+    SERVOJ_COMMAND,
+    EmulatedController,
+    Program,
+    ProgramError,
+)
 from ecd_robot.errors import ConfigError
 from ecd_robot.robot.trajectory import JointTrajectory, TrajectoryLimits
 
 READY, DONE = 1, 2
 CMD_NONE = 0
 CMD_MOVEJ = 1
-CMD_SERVOJ = 11
+CMD_SERVOJ = SERVOJ_COMMAND
 CMD_SPEED_STOP = 15
 CMD_SERVO_STOP = 16
 CMD_STOPJ = 34

@@ -14,6 +14,7 @@ from __future__ import annotations
 import math
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Protocol
@@ -25,6 +26,7 @@ from ecd_robot.drivers.mujoco_driver import MujocoUR5eDriver
 from ecd_robot.emulator.rtde_protocol import OUTPUT_TYPES, TYPE_FORMATS
 
 PERIOD_S = 0.002  # e-Series: 500 Hz
+SERVOJ_COMMAND = 11  # ur_rtde's command id of servoJ (control_script.py)
 
 # robot_mode (RTDE guide)
 ROBOT_MODE_POWER_OFF = 3
@@ -123,6 +125,9 @@ class EmulatedController:
         self.registers = Registers()
         # Controller time at which an RTDE input package last wrote each field (the watchdog).
         self.input_updated: dict[str, float] = {}
+        # Host clock at which each servoJ package arrived (the latest 20,000): the servo cycle
+        # as the controller sees it, for `bench/emulator_servo.py`.
+        self.servo_arrivals: deque[float] = deque(maxlen=20_000)
         self.powered = True
         self.brakes_released = True
         self.safety_mode = SAFETY_NORMAL
@@ -336,6 +341,8 @@ class EmulatedController:
             regs = self.registers
             for name in values:
                 self.input_updated[name] = self.time
+            if values.get("input_int_register_0") == SERVOJ_COMMAND:
+                self.servo_arrivals.append(time.monotonic())
             for name, value in values.items():
                 if name.startswith("input_int_register_"):
                     regs.input_int[int(name.rsplit("_", 1)[1])] = int(value)  # type: ignore[arg-type]

@@ -119,7 +119,8 @@ class UREmulator:
         """The harness's commands (faults beyond the wire, and a look at the controller):
         `state`, `protective_stop`, `safeguard_stop`, `emergency_stop`, `release_safeguard`,
         `release_emergency_stop`, `stall ROLE on|off`, `delay ROLE SECONDS` (ROLE: receive,
-        control, io or all), `drop`."""
+        control, io or all), `drop`, `servo_arrivals` (host times of the servoJ packages
+        since the last call)."""
         c = self.controller
         word, _, argument = line.partition(" ")
         try:
@@ -152,6 +153,11 @@ class UREmulator:
                 self.faults.delay[role] = float(seconds)
             elif word == "drop":
                 self.drop_connections()
+            elif word == "servo_arrivals":  # and forget them: the next call starts afresh
+                with c.lock:
+                    arrivals = list(c.servo_arrivals)
+                    c.servo_arrivals.clear()
+                return {"ok": True, "arrivals": arrivals}
             else:
                 return {"ok": False, "error": f"unknown command {word!r}"}
         except ValueError as exc:
