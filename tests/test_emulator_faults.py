@@ -129,3 +129,30 @@ def test_state_latency_onset_above_the_stale_limit_stops_the_stack(robot, latenc
     else:  # 10 ms: the move completes
         state = stack.move_to(goal, tolerance=2e-3, timeout=20.0)
         assert np.linalg.norm(state.tcp_position - goal) < 2e-3
+
+
+def test_ecd_robot_jog_live_moves_the_emulated_arm():
+    from typer.testing import CliRunner
+
+    from ecd_robot.cli import app
+
+    with EmulatorProcess() as emulator:
+        before = np.array(emulator.command("state")["q"])
+        result = CliRunner().invoke(
+            app,
+            ["robot", "jog", "--x", "0.02", "--y", "0", "--z", "-0.03", "--relative",
+             "--robot-ip", emulator.host, "--live", "--yes"],
+        )  # fmt: skip
+        assert result.exit_code == 0, result.output
+        assert "moved:" in result.output
+        after = np.array(emulator.command("state")["q"])
+    assert np.abs(after - before).max() > 0.01  # the arm in the emulator moved
+
+
+def test_the_emulator_serves_only_a_loopback_address():
+    from typer.testing import CliRunner
+
+    from ecd_robot.cli import app
+
+    result = CliRunner().invoke(app, ["robot", "emulate", "--host", "10.0.0.1"])
+    assert result.exit_code != 0 and "loopback address only" in result.output

@@ -4,6 +4,26 @@ servoJ/moveJ and the watchdog, `RTDEIOInterface` for a digital-output gripper.
 The library is imported only inside `connect`, so this module (and the tests, which inject the
 double in `tests/rtde_double.py`) never needs it. Protective stops are never reset from here: UR
 requires a person to acknowledge them (deployment reference §1.3).
+
+What running it through the real ur_rtde 1.6.5 against the controller emulator
+(`ecd_robot/emulator/`) confirmed or refuted of this driver's assumptions:
+- confirmed: the watchdog is fed by every package that writes `input_int_register_0` (each
+  servoJ, and kickWatchdog's), so servoing needs no separate kick, and an asynchronous moveJ
+  does need the kicks `move_home` sends (the script's watchdog watches while the program runs);
+- confirmed: `initPeriod`/`waitPeriod` are host-side timing only (no package on the wire);
+- confirmed: a stream that stalls leaves `isConnected()` true and the getters returning the
+  last packet for up to 2.5 s (then the receive interface disconnects for good, without a
+  reconnect): the controller timestamp is what shows the stall (the safety layer's
+  stale-state rule), as `read_state` assumes;
+- refuted: that a failed servoJ's cause can be read at once from the receive interface. The
+  control stream may show the script stopped a packet before the receive stream shows the
+  safety stop that stopped it: `_stop_reason` now looks again for STOP_REASON_SETTLE_S;
+  safeguard stops (safety mode 5, which sets neither ur_rtde stop flag) are now named;
+- found: `isProgramRunning` is `runtime_state == 2` (not the robot status bits); the
+  emergency-stop flag is `safety_status_bits` bit 7 only; the dashboard must answer for the
+  control interface to construct; a controller that vanishes under a live control interface
+  can abort the whole process (std::terminate on a broken pipe in ur_rtde's thread), which no
+  Python code can catch: `disconnect` before the controller goes wherever that is in our hands.
 """
 
 from __future__ import annotations
