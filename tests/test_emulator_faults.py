@@ -51,13 +51,60 @@ def wait_for(predicate, timeout: float = 3.0) -> None:
         time.sleep(0.02)
 
 
-def test_a_connection_dropped_mid_servo_ends_in_a_lost_link_and_the_watchdog_stops_the_arm(robot):
-    emulator, driver = robot
-    error = servo_until_error(driver, lambda: emulator.command("drop"))
-    assert "lost the RTDE connection" in str(error) or "no longer running" in str(error)
-    # The controller's side: with no more kicks, its watchdog stops the program.
-    wait_for(lambda: emulator.command("state")["program"] is None)
-    assert any("watchdog" in line or "stop" in line for line in emulator.command("state")["log"])
+# The driver's side of a dropped link runs in a child process: after the drop, ur_rtde's control
+# interface reconnects in a loop and can hold the interpreter while it does (seen once: the test
+# process hung until the emulator was killed); a child that hangs is killed at its timeout.
+DROP_SCENARIO = """
+import json, sys
+import numpy as np
+from ecd_robot.drivers.base import DriverError
+from ecd_robot.drivers.rtde_driver import RtdeUR5eDriver
+from ecd_robot.robot.kinematics import HOME_Q
+driver = RtdeUR5eDriver(sys.argv[1])
+driver.connect()
+q, error = HOME_Q.copy(), None
+try:
+    for k in range(1500):
+        if k == 100:
+            print("drop", flush=True)
+            sys.stdin.readline()  # the harness has dropped every connection
+        q[0] = HOME_Q[0] + 0.0001 * k
+        driver.servo_joint(q)
+except DriverError as exc:
+    error = str(exc)
+try:
+    driver.disconnect()
+except DriverError:
+    pass
+print(json.dumps({"error": error}), flush=True)
+"""
+
+
+def test_a_connection_dropped_mid_servo_ends_in_a_lost_link_and_the_watchdog_stops_the_arm():
+    import json
+    import subprocess
+    import sys
+
+    with EmulatorProcess() as emulator:
+        child = subprocess.Popen(
+            [sys.executable, "-c", DROP_SCENARIO, emulator.host],
+            stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
+        )  # fmt: skip
+        try:
+            assert child.stdout.readline().strip() == "drop"
+            emulator.command("drop")
+            child.stdin.write("\n")
+            child.stdin.flush()
+            out, _ = child.communicate(timeout=60)
+        finally:
+            child.kill()
+        error = json.loads(out.strip().splitlines()[-1])["error"]
+        assert error is not None
+        assert "lost the RTDE connection" in error or "no longer running" in error
+        # The controller's side: with no more kicks, its watchdog stops the program.
+        wait_for(lambda: emulator.command("state")["program"] is None)
+        log = emulator.command("state")["log"]
+        assert any("watchdog" in line or "stop" in line for line in log)
 
 
 @pytest.mark.parametrize("fault", ["emergency_stop", "safeguard_stop"])
@@ -156,3 +203,42 @@ def test_the_emulator_serves_only_a_loopback_address():
 
     result = CliRunner().invoke(app, ["robot", "emulate", "--host", "10.0.0.1"])
     assert result.exit_code != 0 and "loopback address only" in result.output
+
+
+def test_a_scripted_push_episode_through_rtde_with_true_observations_succeeds():
+    """The deployment loop end to end through the wire: the scripted expert acts on the
+    emulator's ground truth, the stack streams servoJ through the real ur_rtde, and the puck in
+    the emulator's push scene reaches its goal."""
+    from ecd_robot.control.control import ControlConfig
+    from ecd_robot.control.safety import SafetyLayer
+    from ecd_robot.deploy.loop import move_to_start, truth_loop
+    from ecd_robot.deploy.policies import scripted_policy
+    from ecd_robot.perception.observation import observation_12d
+    from ecd_robot.world.tasks import task_scene
+
+    scene = task_scene("push-v3")
+    # Made before the arm is started: building Meta-World's expert takes ~0.15 s, longer than
+    # the stack's loop watchdog (and the controller's) allows between two cycles.
+    policy = scripted_policy("push-v3")
+    with EmulatorProcess(task="push-v3") as emulator:
+        assert emulator.command("place 1")["placed"]
+        driver = RtdeUR5eDriver(emulator.host)
+        driver.connect()
+        try:
+            stack = ControlStack(driver, SafetyLayer(), ControlConfig(policy_hz=10.0))
+            stack.start()
+            move_to_start(stack, scene)
+
+            def observe(tcp_base: np.ndarray) -> np.ndarray:
+                truth = emulator.command("task")
+                return observation_12d(scene, tcp_base, truth["objects_mw"], truth["goal_mw"])
+
+            outcome = truth_loop(
+                stack, observe, policy, max_steps=200, policy_hz=10.0,
+                succeeded=lambda: emulator.command("task")["success"],
+            )  # fmt: skip
+        finally:
+            driver.disconnect()
+    stops = [(e.rule, e.detail) for e in outcome.events if e.action == "stop"]
+    assert outcome.ended_by == "success", (outcome.ended_by, outcome.steps, stops)
+    assert outcome.succeeded and outcome.steps < 200

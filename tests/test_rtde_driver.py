@@ -80,15 +80,20 @@ def test_connect_sequence(robot: FakeController) -> None:
     assert names[0] == "receive.__init__"
     control_init = names.index("control.__init__")
     assert set(names[1:control_init]) >= MODE_CHECKS
-    # Nothing but the script check between constructing the control interface and the watchdog.
-    assert names[control_init + 1 : control_init + 3] == [
-        "control.isProgramRunning",
-        "control.setWatchdog",
-    ]
+    assert names[control_init + 1] == "control.isProgramRunning"
     assert robot.calls[control_init][1] == (robot.host, 500.0, 1)  # 1/period Hz, upload flag
-    assert robot.calls[control_init + 2][1] == (20.0,)
-    assert robot.min_frequency == 20.0 and robot.program_running
+    # The watchdog waits for the first motion command: a pause before it is no fault.
+    assert "control.setWatchdog" not in names and robot.program_running
     assert d.connected
+    robot.advance(0.5)  # the host builds its control stack: 10 watchdog windows
+    assert robot.program_running
+    mark = len(robot.calls)
+    d.servo_joint(d.read_state().q)
+    moved = calls_after(robot, mark)
+    assert moved.index("control.setWatchdog") < moved.index("control.servoJ")
+    assert robot.min_frequency == 20.0
+    d.servo_joint(d.read_state().q)
+    assert robot.names().count("control.setWatchdog") == 1  # once per connection
 
 
 @pytest.mark.parametrize(
@@ -228,12 +233,13 @@ def test_servo_cycle_and_tracking(robot: FakeController) -> None:
     mark, t0 = len(robot.calls), robot.time
     d.servo_joint(q0)
     assert calls_after(robot, mark) == [
+        "control.setWatchdog",  # the first motion command of a connection arms it
         "control.initPeriod",
         "control.servoJ",
         "control.kickWatchdog",
         "control.waitPeriod",
     ]
-    assert robot.calls[mark + 1][1] == (q0.tolist(), 0.0, 0.0, 0.002, 0.05, 500.0)
+    assert robot.calls[mark + 2][1] == (q0.tolist(), 0.0, 0.0, 0.002, 0.05, 500.0)
     assert robot.time == pytest.approx(t0 + 0.002)  # waitPeriod paced one period
 
     offset = np.array([0.1, -0.1, 0.05, 0.0, 0.08, -0.05])

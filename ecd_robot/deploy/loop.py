@@ -9,6 +9,7 @@ setup both deployments share: detector, observation, recording, start pose, loop
 from __future__ import annotations
 
 import dataclasses
+import functools
 import time
 from collections.abc import Callable
 from contextlib import AbstractContextManager, nullcontext
@@ -204,27 +205,14 @@ def _loop(
         perceived = time.perf_counter()
         timings.append(perceived - started)
         seen.append(obs)
-        try:
-            action = np.asarray(policy(obs), dtype=float)
-            decided = time.perf_counter()
-            goal = adapter(action, stack.goal)
-        except ConfigError as exc:  # a NaN or malformed action: stop, never send it
-            stack.stop("invalid_action", str(exc), fault=True)
-            ended_by = "safety"
-            break
-        try:
-            stack.set_gripper(adapter.gripper_closed)  # first: a close holds this step's lift
-            stack.set_goal(goal)
-            if recorder is not None:
-                recorder.camera(now, image, camera)
-                seconds = (perceived - started, decided - perceived)
-                record = _step_record(stack, camera, builder, detections, obs, action, adapter,
-                                      status, missing, seconds)  # fmt: skip
-                recorder.step(now, record)
-            for _ in range(cycles):
-                stack.cycle()
-        except (SafetyStop, EcdError):
-            ended_by = "safety"
+        record = None
+        if recorder is not None:
+            seen_at = _Perceived(now, image, detections, obs, status, missing, started, perceived)
+            record = functools.partial(_record_step, recorder, stack, camera, builder, adapter,
+                                       seen_at)  # fmt: skip
+        stopped = _act(stack, adapter, policy, obs, cycles, record)
+        if stopped:
+            ended_by = stopped
             break
         if succeeded is not None and succeeded():
             success = True
@@ -233,6 +221,90 @@ def _loop(
                 break
     median_ms = 1000 * float(np.median(timings)) if timings else 0.0
     return LoopOutcome(ended_by, steps, success, median_ms, seen, stack.events)
+
+
+@dataclass(frozen=True)
+class _Perceived:
+    """What one policy step perceived, for its recording."""
+
+    now: float
+    image: np.ndarray
+    detections: list
+    obs: np.ndarray
+    status: str
+    missing: list
+    started: float  # perf_counter at the frame
+    perceived: float  # ... once the observation was built
+
+
+def _record_step(recorder, stack, camera, builder, adapter, seen: _Perceived, action, decided):
+    """A policy step into the recording: its frame, then its step record."""
+    recorder.camera(seen.now, seen.image, camera)
+    seconds = (seen.perceived - seen.started, decided - seen.perceived)
+    record = _step_record(stack, camera, builder, seen.detections, seen.obs, action, adapter,
+                          seen.status, seen.missing, seconds)  # fmt: skip
+    recorder.step(seen.now, record)
+
+
+def _act(
+    stack: ControlStack,
+    adapter: ActionAdapter,
+    policy: ActionFn,
+    obs: np.ndarray,
+    cycles: int,
+    record: Callable[[np.ndarray, float], None] | None = None,
+) -> str | None:
+    """One policy step: decide, adapt, send through the stack for `cycles` servo periods;
+    `record(action, decided_at)` before the cycles. Returns "safety" if it ended the episode."""
+    try:
+        action = np.asarray(policy(obs), dtype=float)
+        decided = time.perf_counter()
+        goal = adapter(action, stack.goal)
+    except ConfigError as exc:  # a NaN or malformed action: stop, never send it
+        stack.stop("invalid_action", str(exc), fault=True)
+        return "safety"
+    try:
+        stack.set_gripper(adapter.gripper_closed)  # first: a close holds this step's lift
+        stack.set_goal(goal)
+        if record is not None:
+            record(action, decided)
+        for _ in range(cycles):
+            stack.cycle()
+    except (SafetyStop, EcdError):
+        return "safety"
+    return None
+
+
+def truth_loop(
+    stack: ControlStack,
+    observe: Callable[[np.ndarray], np.ndarray],
+    policy: ActionFn,
+    max_steps: int,
+    policy_hz: float,
+    *,
+    succeeded: Callable[[], bool] | None = None,
+    stop_at_success: bool = True,
+) -> LoopOutcome:
+    """The deployment loop with true observations instead of the camera: `observe(tcp_base)`
+    gives the 12-D observation (a simulator's or the controller emulator's ground truth), the
+    rest (action adapter, stack, success) as in `closed_loop`."""
+    adapter = ActionAdapter(scale_m=getattr(policy, "action_scale_m", METAWORLD_ACTION_SCALE_M))
+    cycles = stack.cycles_per_step(policy_hz)
+    seen, ended_by, steps, success = [], "steps", 0, False
+    for _ in range(max_steps):
+        steps += 1
+        obs = np.asarray(observe(stack.state.tcp_position), dtype=np.float32)
+        seen.append(obs)
+        stopped = _act(stack, adapter, policy, obs, cycles)
+        if stopped:
+            ended_by = stopped
+            break
+        if succeeded is not None and succeeded():
+            success = True
+            if stop_at_success:
+                ended_by = "success"
+                break
+    return LoopOutcome(ended_by, steps, success, 0.0, seen, stack.events)
 
 
 def _step_record(stack, camera, builder, detections, obs, action, adapter, status, missing,

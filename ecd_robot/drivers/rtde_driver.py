@@ -293,6 +293,7 @@ class RtdeUR5eDriver:
         self._reads = 0
         self._program_running = False
         self._servoing = False
+        self._watchdog_armed = False
         self._gripper_closed = False
         self._gripper_closed_at = -math.inf  # host time of the last close command
 
@@ -303,7 +304,8 @@ class RtdeUR5eDriver:
         return self._receive is not None and self._control is not None
 
     def connect(self) -> None:
-        """Probe, open receive, check modes, open control, arm the watchdog (no-op if open)."""
+        """Probe, open receive, check modes, open control (no-op if open); the watchdog is
+        armed by the first motion command."""
         if self.connected:
             return
         if self.probe:
@@ -326,9 +328,11 @@ class RtdeUR5eDriver:
                 hint=CHECK_NETWORK + ", and that no other program or popup holds the controller",
             )
             self._check_program("after uploading the ur_rtde control script")
-            # Arm the dead-man switch before any motion command (ur_rtde: right after construction).
-            if not self._call(self._control.setWatchdog, self.watchdog_hz, what="set the watchdog"):
-                raise DriverError(f"robot at {self.host} refused setWatchdog({self.watchdog_hz})")
+            # The watchdog is armed by the first motion command (`_arm_watchdog`), not here:
+            # armed at construction (ur_rtde's advice), any pause of the host before the first
+            # cycle stopped the script (seen against the emulator: building the control stack
+            # after connect took longer than 1/20 s, and the first servoJ was refused).
+            self._watchdog_armed = False
             self._program_running = True
             self.read_state()
         except BaseException:
@@ -480,11 +484,25 @@ class RtdeUR5eDriver:
 
     # -- motion -----------------------------------------------------------------------------
 
+    def _arm_watchdog(self, control: Any) -> None:
+        """The dead-man switch, before the first motion command of a connection: from then on
+        the script stops whenever no command or kick arrives for 1/watchdog_hz s."""
+        if self._watchdog_armed:
+            return
+        try:
+            ok = control.setWatchdog(self.watchdog_hz)
+        except LIBRARY_ERRORS as exc:
+            raise self._servo_failed(f"setWatchdog({self.watchdog_hz:g}) raised {exc}") from exc
+        if not ok:
+            raise self._servo_failed(f"setWatchdog({self.watchdog_hz:g}) returned False")
+        self._watchdog_armed = True
+
     def servo_joint(self, q: np.ndarray) -> None:
         """servoJ one target and wait out the rest of the period (initPeriod/waitPeriod)."""
         q = check_joint_target(q)
         control = self._require_control()
         self._refuse_if_protective_stopped("stream servo targets")
+        self._arm_watchdog(control)
         s = self.settings
         try:
             t_start = control.initPeriod()
@@ -589,6 +607,7 @@ class RtdeUR5eDriver:
         q_home = check_joint_target(q_home)
         control = self._require_control()
         self._refuse_if_protective_stopped("move home")
+        self._arm_watchdog(control)
         if self._servoing:  # leave servo mode first so the script runs the move cleanly
             self.stop()
         args = (q_home.tolist(), speed, acceleration, True)
@@ -669,7 +688,7 @@ class RtdeUR5eDriver:
         """Best effort: stopScript and close every open interface; returns the first failure."""
         control, receive, io = self._control, self._receive, self._io
         self._control = self._receive = self._io = None
-        self._program_running = self._servoing = False
+        self._program_running = self._servoing = self._watchdog_armed = False
         steps = []
         if control is not None:
             steps += [(control.stopScript, "stopScript"), (control.disconnect, "close control")]

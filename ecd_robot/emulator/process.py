@@ -25,15 +25,17 @@ class EmulatorProcess:
     address, standard ports) in a child process; `emu.command("protective_stop")` reaches
     beyond the wire."""
 
-    def __init__(self, host: str | None = None) -> None:
+    def __init__(self, host: str | None = None, task: str | None = None) -> None:
         self.host = host or free_loopback_host()
+        self.task = task
         self._proc: subprocess.Popen[str] | None = None
         self._lock = threading.Lock()
 
     def start(self) -> EmulatorProcess:
         env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
         self._proc = subprocess.Popen(
-            [sys.executable, "-m", "ecd_robot.emulator", self.host, "--harness"],
+            [sys.executable, "-m", "ecd_robot.emulator", self.host, "--harness",
+             *(["--task", self.task] if self.task else [])],
             stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
             text=True, env=env,
         )  # fmt: skip

@@ -25,6 +25,7 @@ from ecd_robot.emulator.controller import (
 from ecd_robot.emulator.dashboard import Dashboard
 from ecd_robot.emulator.rtde_server import InputOwnership, Listener, RtdeSession, SessionFaults
 from ecd_robot.emulator.script_ports import ScriptPort
+from ecd_robot.emulator.task_world import TaskWorld
 
 
 @dataclass(frozen=True)
@@ -70,9 +71,16 @@ class UREmulator:
         host: str = "127.0.0.1",
         ports: Ports = STANDARD_PORTS,
         controller: EmulatedController | None = None,
+        task: str | None = None,
     ) -> None:
         self.host = host
-        self.controller = controller if controller is not None else EmulatedController()
+        # With a task, the arm stands in that task's scene (`sim/scenes.py`: table, objects,
+        # goal), placed by the harness (`place SEED`) and watched through it (`task`).
+        self.task = TaskWorld(task) if task is not None else None
+        if controller is None:
+            arm = self.task.arm() if self.task is not None else None
+            controller = EmulatedController(arm)
+        self.controller = controller
         self.faults = SessionFaults()
         self._inputs = InputOwnership()
         self._requested = ports
@@ -120,7 +128,8 @@ class UREmulator:
         `state`, `protective_stop`, `safeguard_stop`, `emergency_stop`, `release_safeguard`,
         `release_emergency_stop`, `stall ROLE on|off`, `delay ROLE SECONDS` (ROLE: receive,
         control, io or all), `drop`, `servo_arrivals` (host times of the servoJ packages
-        since the last call)."""
+        since the last call); with a task: `place SEED` (a random task state, as an episode
+        starts) and `task` (its ground truth: objects, goal, success)."""
         c = self.controller
         word, _, argument = line.partition(" ")
         try:
@@ -153,6 +162,13 @@ class UREmulator:
                 self.faults.delay[role] = float(seconds)
             elif word == "drop":
                 self.drop_connections()
+            elif word in ("place", "task"):
+                if self.task is None:
+                    return {"ok": False, "error": "the emulator was started without a task"}
+                with c.lock:
+                    if word == "place":
+                        self.task.place(c.arm, int(argument or 0))
+                    return {"ok": True, **self.task.truth(c.arm)}
             elif word == "servo_arrivals":  # and forget them: the next call starts afresh
                 with c.lock:
                     arrivals = list(c.servo_arrivals)

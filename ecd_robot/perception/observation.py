@@ -168,9 +168,18 @@ class ObservationBuilder:
 
     def observation(self, tcp_base: np.ndarray) -> np.ndarray:
         """The 12-D observation; call only when `status` is not "stop"."""
-        objects = [self.tracks[obj.name].position for obj in self.scene.objects]
-        obj1 = base_to_mw(objects[0])
-        obj2 = base_to_mw(objects[1]) if len(objects) > 1 else np.zeros(3)
+        objects = [base_to_mw(self.tracks[obj.name].position) for obj in self.scene.objects]
         goal = base_to_mw(self.tracks["goal"].position) - np.array(self.scene.goal_marker_offset_mw)
-        hand = hand_point_mw(tcp_base, self.scene.hand_above_tcp)
-        return np.concatenate([hand, obj1, obj2, goal]).astype(np.float32)
+        return observation_12d(self.scene, tcp_base, objects, goal)
+
+
+def observation_12d(
+    scene: TaskScene, tcp_base: np.ndarray, objects_mw: list[np.ndarray], goal_mw: np.ndarray
+) -> np.ndarray:
+    """Continual World's 12-D layout, [hand, object 1, object 2 (zeros if none), goal], all in
+    Meta-World coordinates, from the TCP (base frame) and the objects' and goal's positions,
+    perceived or (in a simulator, an emulator) true."""
+    obj1 = np.asarray(objects_mw[0], dtype=float)
+    obj2 = np.asarray(objects_mw[1], dtype=float) if len(objects_mw) > 1 else np.zeros(3)
+    hand = hand_point_mw(tcp_base, scene.hand_above_tcp)
+    return np.concatenate([hand, obj1, obj2, np.asarray(goal_mw, dtype=float)]).astype(np.float32)
