@@ -242,3 +242,14 @@ def test_a_scripted_push_episode_through_rtde_with_true_observations_succeeds():
     stops = [(e.rule, e.detail) for e in outcome.events if e.action == "stop"]
     assert outcome.ended_by == "success", (outcome.ended_by, outcome.steps, stops)
     assert outcome.succeeded and outcome.steps < 200
+
+
+def test_move_home_is_an_asynchronous_movej_kept_alive_by_the_driver(robot):
+    """The driver's moveJ home: asynchronous, with the watchdog kicked throughout (the script's
+    watchdog watches while the program runs, moving or not): it arrives, the program running."""
+    emulator, driver = robot
+    target = HOME_Q + np.array([0.3, -0.2, 0.2, 0.0, 0.1, 0.0])
+    driver.move_home(target, speed=0.5, acceleration=1.0)  # ~0.8 s of motion
+    state = driver.read_state()
+    assert np.abs(state.q - target).max() < 2e-3
+    assert emulator.command("state")["program"] == "rtde_control"
