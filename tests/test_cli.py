@@ -180,6 +180,7 @@ def test_sigterm_checkpoints_and_resume_finishes(tmp_path):
         "markers",
         "robot check",
         "robot jog",
+        "robot emulate",
         "sweep",
         "report",
     ],
