@@ -1321,8 +1321,15 @@ def robot_emulate(
 
     from ecd_robot.emulator.__main__ import main as serve
 
-    if not ipaddress.ip_address(host).is_loopback:
-        raise ConfigError(f"--host {host}: the emulator serves a loopback address only")
+    try:
+        loopback = ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        loopback = False  # a name, e.g. localhost: give the address itself
+    if not loopback:
+        raise ConfigError(
+            f"--host {host}: the emulator serves a loopback address only, given as an IP "
+            "address (127.0.0.1 ... 127.255.255.254)"
+        )
     try:
         serve([host])
     except OSError as exc:

@@ -283,9 +283,12 @@ class FakeRTDEControl(_Interface):
         controller.min_frequency = None  # a new script has no watchdog
 
     def _command(self, name: str, *args: Any) -> bool:
-        """Log a script command; it is accepted only while the script runs."""
+        """Log a script command; it is accepted only while the script runs. Like every ur_rtde
+        command, it writes the command register the watchdog watches, so it feeds it."""
         self._log(name, *args)
         self._require_link(name)
+        if self.controller.program_running:
+            self.controller.last_kick = self.controller.time
         return self.controller.program_running
 
     # timing -------------------------------------------------------------------------------

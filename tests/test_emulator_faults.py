@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from ecd_robot.control.control import ControlStack, SafetyStop
-from ecd_robot.control.safety import tcp_position
+from ecd_robot.control.safety import SafetyConfig, SafetyLayer, tcp_position
 from ecd_robot.drivers.base import DriverError, ProtectiveStopError
 from ecd_robot.drivers.rtde_driver import RtdeUR5eDriver
 from ecd_robot.emulator.process import EmulatorProcess
@@ -25,11 +25,22 @@ def robot():
     threads abort the process when a controller vanishes under a live control interface)."""
     emulator = EmulatorProcess().start()
     driver = RtdeUR5eDriver(emulator.host)
-    driver.connect()
+    try:
+        driver.connect()
+    except BaseException:
+        emulator.close()
+        raise
     yield emulator, driver
     with contextlib.suppress(DriverError):
         driver.disconnect()
     emulator.close()
+
+
+# For the tests that are not about the watchdogs: a loaded 2-core machine can pause the test
+# process for more than the stack's 50 ms loop watchdog and the script's 1/20 s (seen beside two
+# trainings); their own tests keep the real values.
+PATIENT_SAFETY = SafetyConfig(watchdog_timeout=0.5)
+PATIENT_WATCHDOG_HZ = 5.0
 
 
 def servo_until_error(driver: RtdeUR5eDriver, inject, at: int = 100, cycles: int = 1500):
@@ -80,6 +91,18 @@ print(json.dumps({"error": error}), flush=True)
 """
 
 
+def first_line(child, timeout: float) -> str:
+    """The child's first output line, or a failure after `timeout` (never a hang)."""
+    import threading
+
+    line: list[str] = []
+    reader = threading.Thread(target=lambda: line.append(child.stdout.readline()), daemon=True)
+    reader.start()
+    reader.join(timeout)
+    assert line, f"the driver's child process said nothing within {timeout} s"
+    return line[0].strip()
+
+
 def test_a_connection_dropped_mid_servo_ends_in_a_lost_link_and_the_watchdog_stops_the_arm():
     import json
     import subprocess
@@ -91,7 +114,7 @@ def test_a_connection_dropped_mid_servo_ends_in_a_lost_link_and_the_watchdog_sto
             stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
         )  # fmt: skip
         try:
-            assert child.stdout.readline().strip() == "drop"
+            assert first_line(child, timeout=60) == "drop"
             emulator.command("drop")
             child.stdin.write("\n")
             child.stdin.flush()
@@ -166,7 +189,8 @@ def test_a_protective_stop_is_left_to_a_person_and_a_reconnect_waits_for_the_unl
 @pytest.mark.parametrize(("latency", "stops"), [(0.01, False), (0.2, True)])
 def test_state_latency_onset_above_the_stale_limit_stops_the_stack(robot, latency, stops):
     emulator, driver = robot
-    stack = ControlStack(driver)
+    driver.watchdog_hz = PATIENT_WATCHDOG_HZ  # armed at the first motion command
+    stack = ControlStack(driver, SafetyLayer(PATIENT_SAFETY))
     stack.start()
     emulator.command(f"delay receive {latency}")
     goal = tcp_position(HOME_Q) + np.array([0.03, 0.0, -0.02])
@@ -210,7 +234,6 @@ def test_a_scripted_push_episode_through_rtde_with_true_observations_succeeds():
     emulator's ground truth, the stack streams servoJ through the real ur_rtde, and the puck in
     the emulator's push scene reaches its goal."""
     from ecd_robot.control.control import ControlConfig
-    from ecd_robot.control.safety import SafetyLayer
     from ecd_robot.deploy.loop import move_to_start, truth_loop
     from ecd_robot.deploy.policies import scripted_policy
     from ecd_robot.perception.observation import observation_12d
@@ -222,20 +245,24 @@ def test_a_scripted_push_episode_through_rtde_with_true_observations_succeeds():
     policy = scripted_policy("push-v3")
     with EmulatorProcess(task="push-v3") as emulator:
         assert emulator.command("place 1")["placed"]
-        driver = RtdeUR5eDriver(emulator.host)
+        driver = RtdeUR5eDriver(emulator.host, watchdog_hz=PATIENT_WATCHDOG_HZ)
         driver.connect()
         try:
-            stack = ControlStack(driver, SafetyLayer(), ControlConfig(policy_hz=10.0))
+            stack = ControlStack(driver, SafetyLayer(PATIENT_SAFETY), ControlConfig(policy_hz=10.0))
             stack.start()
             move_to_start(stack, scene)
 
+            latest: dict = {}
+
             def observe(tcp_base: np.ndarray) -> np.ndarray:
-                truth = emulator.command("task")
-                return observation_12d(scene, tcp_base, truth["objects_mw"], truth["goal_mw"])
+                latest.update(emulator.command("task"))  # one look per step: the cycles wait
+                return observation_12d(scene, tcp_base, latest["objects_mw"], latest["goal_mw"])
+
+            def succeeded() -> bool:  # after the step's cycles: the truth as they left it
+                return bool(emulator.command("task")["success"])
 
             outcome = truth_loop(
-                stack, observe, policy, max_steps=200, policy_hz=10.0,
-                succeeded=lambda: emulator.command("task")["success"],
+                stack, observe, policy, max_steps=200, policy_hz=10.0, succeeded=succeeded,
             )  # fmt: skip
         finally:
             driver.disconnect()

@@ -263,9 +263,14 @@ def test_clonex_explores_a_new_task_with_the_best_earlier_head(tmp_path, monkeyp
         trainer.sac, "act", lambda obs, task, **kw: heads.append(task) or act(obs, task, **kw)
     )
     trainer.run()
-    start = config.sac.start_steps
-    # Task 0 explores uniformly (no earlier head); tasks 1 and 2 with head 0 for start_steps.
-    assert heads.count(0) >= 2 * start
-    assert heads[:start] == [0] * start  # task 1's first steps, the first act calls at all
+    start, steps = config.sac.start_steps, config.steps_per_task
+    # sac.act calls, in order: task 0 acts with its own head after its uniform start; tasks 1
+    # and 2 explore with head 0 (the probes' best) for start_steps, then act with their own.
+    own = steps - start
+    assert heads[:own] == [0] * own
+    assert heads[own : own + start] == [0] * start  # task 1 explores with head 0
+    assert heads[own + start : own + steps] == [1] * own
+    assert heads[own + steps : own + steps + start] == [0] * start  # task 2 too, not head 1
+    assert heads[own + steps + start :] == [2] * own
     ranked = replay_methods.best_earlier_head(trainer._context(2), episodes=1)
     assert ranked == 0

@@ -235,8 +235,7 @@ def test_servo_cycle_and_tracking(robot: FakeController) -> None:
     assert calls_after(robot, mark) == [
         "control.setWatchdog",  # the first motion command of a connection arms it
         "control.initPeriod",
-        "control.servoJ",
-        "control.kickWatchdog",
+        "control.servoJ",  # no kick behind it: it would overwrite the servoJ's command id
         "control.waitPeriod",
     ]
     assert robot.calls[mark + 2][1] == (q0.tolist(), 0.0, 0.0, 0.002, 0.05, 500.0)

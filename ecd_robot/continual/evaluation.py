@@ -37,6 +37,9 @@ class EvalJob:
     obs_mean: tuple[float, ...] | None = None  # the policy's observation normalisation
     obs_std: tuple[float, ...] | None = None
     record_dir: str | None = None  # each episode to MCAP here (`recording.metaworld`)
+    # The index the episodes' seeds are drawn by; None: task_index (each head its own task's
+    # episodes). ClonEx's probes set it, so every head meets the same start states.
+    seed_index: int | None = None
 
 
 @dataclass(frozen=True)
@@ -73,12 +76,13 @@ def run_job(spec: NetworkSpec, actor_state: dict[str, np.ndarray], job: EvalJob)
     policy = Policy(actor, meta)  # the same sampling and normalisation as every other runner
     n = job.n_stochastic + job.n_deterministic
     envs = _envs_for(job.task_name, job.obs_layout, n)
+    seed_index = job.task_index if job.seed_index is None else job.seed_index
     for i, env in enumerate(envs):
-        env.reseed(episode_seed(job.seed, 0, job.task_index, i))
+        env.reseed(episode_seed(job.seed, 0, seed_index, i))
     obs = np.stack([env.reset() for env in envs])
     stochastic = torch.zeros(n, 1)  # the first n_stochastic rows sample, the rest act on mu
     stochastic[: job.n_stochastic] = 1.0
-    generator = torch.Generator().manual_seed(episode_seed(job.seed, 1, job.task_index, 0))
+    generator = torch.Generator().manual_seed(episode_seed(job.seed, 1, seed_index, 0))
     returns = np.zeros(n)
     alive = np.ones(n, dtype=bool)
     recorders = None if job.record_dir is None else RolloutRecorders(job, envs)

@@ -17,7 +17,9 @@ directions orthogonal to it, so the layer's output on those inputs stays where i
   change of each protected layer, [dW db], becomes [dW db] - [dW db] M M^T.
 - **What is protected.** The actor's trunk, and the critics' under the sac learner. LayerNorm's
   scale and shift act on every input alike, which no input subspace can protect: they train in
-  task 0 and are frozen after it. The heads are per task and untouched.
+  task 0 and are frozen after it. The heads are per task and not projected: an old head gets
+  no gradient, and with Adam reset at each task (`sac.reset_optimizer_on_task_change`, the
+  default) none of its momentum either, so it does not move.
 
 It keeps no transitions (per-task buffer size 0); `memory_stats` reports the floats of the bases
 (`basis_floats`, the run's total after each task) and the largest share of a layer's input

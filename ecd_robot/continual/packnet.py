@@ -65,6 +65,12 @@ class PackNet(ContinualMethod):
                 f"method packnet gives each of {tasks} tasks 1/{tasks} of every kernel; the "
                 f"first layer has {smallest} weights: raise sac.hidden_size or shorten the sequence"
             )
+        if config.learner == "sac" and config.sac.reset_critic_on_task_change:
+            raise ConfigError(
+                "method packnet partitions the critics' weights among the tasks; a critic "
+                "reset at each task would hand every weight back to task 0 and freeze the "
+                "critic: drop --reset-critic-on-task-change"
+            )
         if config.learner == "sac" and config.sac.update_backend != "autograd":
             raise ConfigError(
                 "method packnet masks the trunks' weights per task, which the manual/compiled "

@@ -312,13 +312,16 @@ class UnrolledDistilledMemory(DistilledMemory):
     def distill(self, arrays: dict[str, np.ndarray], seed: int):
         from ecd_robot.distill.unrolled import UnrolledConfig, distill_unrolled
 
+        sac = self.config.sac
         cfg = UnrolledConfig(
             rule=self.rule,
             size=self.memory_size(),
             iterations=self.replay.distill_iterations,
             init=self.replay.distill_init,
-            leaky_slope=self.config.sac.leaky_slope,  # the inner network is the policy trunk
-            layer_norm_eps=self.config.sac.layer_norm_eps,
+            width=sac.hidden_size,  # the inner network is the policy trunk
+            depth=sac.hidden_layers,
+            leaky_slope=sac.leaky_slope,
+            layer_norm_eps=sac.layer_norm_eps,
             seed=seed,
         )
         distilled = distill_unrolled(arrays["obs"], arrays["action"], cfg)
@@ -457,7 +460,10 @@ def best_earlier_head(ctx: TaskContext, episodes: int) -> int:
     seed = episode_seed(ctx.config.seed, PROBE_SEED_STREAM, ctx.index, 0)
     scores = []
     for head in range(ctx.index):
-        job = EvalJob(ctx.tasks, head, ctx.name, ctx.config.obs_layout, 0, episodes, seed)
+        # Every head on the same start states of the new task (seeded by the task, not the
+        # head), so the heads are compared on equal terms.
+        job = EvalJob(ctx.tasks, head, ctx.name, ctx.config.obs_layout, 0, episodes, seed,
+                      seed_index=ctx.index)  # fmt: skip
         result = run_job(actor.spec, state, job)
         scores.append((result.success_deterministic, result.episode_return, head))
     return max(scores)[2]

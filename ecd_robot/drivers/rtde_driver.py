@@ -7,9 +7,12 @@ requires a person to acknowledge them (deployment reference §1.3).
 
 What running it through the real ur_rtde 1.6.5 against the controller emulator
 (`ecd_robot/emulator/`) confirmed or refuted of this driver's assumptions:
-- confirmed: the watchdog is fed by every package that writes `input_int_register_0` (each
-  servoJ, and kickWatchdog's), so servoing needs no separate kick, and an asynchronous moveJ
-  does need the kicks `move_home` sends (the script's watchdog watches while the program runs);
+- the watchdog is fed by every package that writes `input_int_register_0` (each servoJ, and
+  kickWatchdog's): servoing needs no kick, and `servo_joint` sends none, since a kick right
+  behind a servoJ writes 0 over its command id and the script, reading the register once per
+  2 ms, can miss that period's target (the double kicked every cycle and could not show it);
+  an asynchronous moveJ does need the kicks `move_home` sends (the script's watchdog watches
+  while the program runs);
 - confirmed: `initPeriod`/`waitPeriod` are host-side timing only (no package on the wire);
 - confirmed: a stream that stalls leaves `isConnected()` true and the getters returning the
   last packet for up to 2.5 s (then the receive interface disconnects for good, without a
@@ -512,8 +515,10 @@ class RtdeUR5eDriver:
         if not ok:
             raise self._servo_failed("servoJ returned False")
         self._servoing = True
+        # No kick here: servoJ's own package writes the register the watchdog watches, and a
+        # kick (which writes 0 there) sent right behind it can overwrite the servoJ's command
+        # id before the script's 2 ms loop reads it, losing that period's target.
         try:
-            control.kickWatchdog()
             control.waitPeriod(t_start)
         except LIBRARY_ERRORS as exc:
             raise self._servo_failed(f"the servo cycle raised {exc}") from exc

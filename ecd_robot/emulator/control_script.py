@@ -112,14 +112,6 @@ class RtdeControlScript:
             self._executing = True
             self._command(c, cmd)
 
-    def on_input(self, c: EmulatedController, values: dict[str, object]) -> None:
-        """A servoJ package is taken as it arrives. The real script reads the registers every
-        2 ms, the rate ur_rtde sends them at; an emulator slowed by a loaded machine would
-        otherwise see several packages in one period and keep only the last (a servoJ followed
-        by the watchdog's kick lost its target: measured 0.2-1.4 mrad short of the final one)."""
-        if values.get("input_int_register_0") == CMD_SERVOJ and not self._move_blocks:
-            self._realtime(c, CMD_SERVOJ)
-
     def stop(self, c: EmulatedController) -> None:
         self._move, self._move_blocks, self._servoing = None, False, False
         c.registers.output_int[2] &= ~ASYNC_RUNNING
@@ -129,6 +121,8 @@ class RtdeControlScript:
         if cmd != CMD_SERVOJ:
             raise ProgramError(_not_modelled(cmd))
         d = c.registers.input_double
+        if not np.isfinite(d[0:11]).all():
+            raise ProgramError(f"servoj: non-finite arguments {d[0:11]}")
         try:
             settings = ServoSettings(PERIOD_S, lookahead_time=d[9], gain=d[10])
         except DriverError as exc:

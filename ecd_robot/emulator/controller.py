@@ -69,10 +69,6 @@ class Program(Protocol):
         """The program is stopped (dashboard stop, a new program, a safety stop)."""
         ...
 
-    def on_input(self, controller: EmulatedController, values: dict[str, object]) -> None:
-        """An RTDE input package has just been written into the registers."""
-        ...
-
 
 def matrix_to_pose(t: np.ndarray) -> list[float]:
     """A 4x4 transform as a UR pose (x, y, z, rx, ry, rz; rotation as an axis-angle vector)."""
@@ -164,7 +160,12 @@ class EmulatedController:
     def _loop(self) -> None:
         next_tick = time.monotonic()
         while self._running:
-            self.step()
+            try:
+                self.step()
+            except Exception as exc:  # the loop must outlive any one period's failure
+                with self.lock:
+                    self.log.append(f"controller error: {exc!r}")
+                    self.stop_program(f"controller error: {exc!r}")
             next_tick += PERIOD_S
             delay = next_tick - time.monotonic()
             if delay > 0:
@@ -188,7 +189,11 @@ class EmulatedController:
             self.cycles += 1
             self._refresh_outputs()
             for subscriber in list(self._subscribers):
-                subscriber(self.cycles, self.outputs)
+                try:
+                    subscriber(self.cycles, self.outputs)
+                except Exception as exc:  # one session's failure must not stop the others
+                    self.log.append(f"RTDE: a session's stream failed and was dropped: {exc!r}")
+                    self._subscribers.remove(subscriber)
             self.tick.notify_all()
 
     def _advance_arm(self) -> None:
@@ -357,8 +362,6 @@ class EmulatedController:
                     high = int(value) << 32  # type: ignore[arg-type]
                     regs.input_bits = (regs.input_bits & 0xFFFFFFFF) | high
             self._apply_digital_outputs(values)
-            if self.program is not None:
-                self.program.on_input(self, values)
 
     def _apply_digital_outputs(self, values: dict[str, object]) -> None:
         for mask_name, value_name, shift in (

@@ -161,10 +161,11 @@ class RtdeSession:
     def role(self) -> str:
         """Which ur_rtde interface this client looks like, for faults aimed at one: "control"
         (writes the command register), "io" (inputs only), else "receive"."""
-        inputs = {n for r in self.input_recipes.values() for n in r.names}
+        # Snapshots: the session's thread may add recipes while the controller's asks.
+        inputs = {n for r in list(self.input_recipes.values()) for n in r.names}
         if "input_int_register_0" in inputs:
             return "control"
-        return "io" if inputs and not self.outputs else "receive"
+        return "io" if inputs and not list(self.outputs) else "receive"
 
     def _setup_outputs(self, payload: bytes) -> None:
         frequency = 125.0
@@ -218,7 +219,7 @@ class RtdeSession:
         sender thread is late)."""
         if not self.started or self.faults.stalled(self.role):
             return
-        for recipe in self.outputs.values():
+        for recipe in list(self.outputs.values()):
             every = max(1, round(rtde.MAX_FREQUENCY_HZ / recipe.frequency))
             if cycle % every == 0:
                 # A client that stopped reading: its packages are dropped.
@@ -284,6 +285,7 @@ class Listener:
         self.port = self.server.getsockname()[1]
         self.handler = handler
         self._stop = threading.Event()
+        self._lock = threading.Lock()
         self.connections: list[socket.socket] = []
         self._thread = threading.Thread(target=self._accept, daemon=True, name=f"{name}-accept")
         self._thread.start()
@@ -297,16 +299,26 @@ class Listener:
             except OSError:
                 return
             conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-            self.connections.append(conn)
-            threading.Thread(target=self.handler, args=(conn,), daemon=True).start()
+            with self._lock:
+                self.connections.append(conn)
+            threading.Thread(target=self._serve, args=(conn,), daemon=True).start()
+
+    def _serve(self, conn: socket.socket) -> None:
+        try:
+            self.handler(conn)
+        finally:
+            with self._lock:
+                if conn in self.connections:
+                    self.connections.remove(conn)
 
     def drop_connections(self) -> None:
         """Close every open connection (the cable pulled); the port stays open."""
-        for conn in self.connections:
+        with self._lock:
+            dropped, self.connections = self.connections, []
+        for conn in dropped:
             with contextlib.suppress(OSError):
                 conn.shutdown(socket.SHUT_RDWR)
             conn.close()
-        self.connections.clear()
 
     def close(self) -> None:
         self._stop.set()

@@ -176,8 +176,8 @@ class UREmulator:
                 return {"ok": True, "arrivals": arrivals}
             else:
                 return {"ok": False, "error": f"unknown command {word!r}"}
-        except ValueError as exc:
-            return {"ok": False, "error": str(exc)}
+        except Exception as exc:  # the harness gets an answer whatever went wrong
+            return {"ok": False, "error": f"{type(exc).__name__}: {exc}"}
         return {"ok": True}
 
     def close(self) -> None:

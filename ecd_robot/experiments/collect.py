@@ -277,11 +277,11 @@ def _one_per_seed(runs: list[RunResult]) -> list[RunResult]:
 
 # Fields that only some methods read: shown in a label only where they change something.
 _METHOD_FIELDS = {
-    "replay.memory_size": {"pd", "pd_krr", "ecd", "coreset", "icarl", "clonex"},
+    "replay.memory_size": {"pd", "pd_krr", "ecd", "coreset", "icarl", "clonex", "mtt", "ofss"},
     "replay.clonex_probe_episodes": {"clonex"},
     "replay.frechet_weight": {"ecd"},
-    "replay.distill_iterations": {"pd_krr", "ecd"},
-    "replay.distill_init": {"pd_krr", "ecd"},
+    "replay.distill_iterations": {"pd_krr", "ecd", "mtt", "ofss"},
+    "replay.distill_init": {"pd_krr", "ecd", "mtt", "ofss"},
     "replay.agem_memory_size": {"agem"},
     "reg.l2_coef": {"l2"},
     "reg.ewc_coef": {"ewc"},
