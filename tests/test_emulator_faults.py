@@ -280,3 +280,15 @@ def test_move_home_is_an_asynchronous_movej_kept_alive_by_the_driver(robot):
     state = driver.read_state()
     assert np.abs(state.q - target).max() < 2e-3
     assert emulator.command("state")["program"] == "rtde_control"
+
+
+def test_a_taken_address_is_refused_if_given_and_replaced_if_picked():
+    from ecd_robot.emulator.process import EmulatorError
+
+    with EmulatorProcess() as first:
+        with pytest.raises(EmulatorError, match="Address already in use"):
+            EmulatorProcess(host=first.host).start()  # the caller's address: refused
+        picked = EmulatorProcess()
+        picked.host = first.host  # as if another process took the picked address meanwhile
+        with picked:
+            assert picked.host != first.host and picked.command("state")["ok"]

@@ -31,6 +31,7 @@ class EmulatorProcess:
     its command by order, and a timeout closes the channel)."""
 
     def __init__(self, host: str | None = None, task: str | None = None) -> None:
+        self._pick_host = host is None  # ours to choose again if another process takes it
         self.host = host or free_loopback_host()
         self.task = task
         self._proc: subprocess.Popen[str] | None = None
@@ -40,6 +41,20 @@ class EmulatorProcess:
         self._broken = ""
 
     def start(self) -> EmulatorProcess:
+        """Start the child and wait for its banner. A free address picked here can be taken
+        by another process before the child binds it: then a new one is tried (3 in all)."""
+        for attempt in range(3):
+            try:
+                return self._start_once()
+            except EmulatorError as exc:
+                taken = "Address already in use" in str(exc)
+                if not (taken and self._pick_host and attempt < 2):
+                    raise
+                self.host = free_loopback_host()
+        raise AssertionError("unreachable")
+
+    def _start_once(self) -> EmulatorProcess:
+        self._lines, self._broken = queue.Queue(), ""
         env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
         # stderr to a file: a pipe nobody reads fills up and blocks the child's next write.
         self._stderr = tempfile.TemporaryFile("w+")  # noqa: SIM115 - closed in close()
