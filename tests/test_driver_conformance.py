@@ -6,6 +6,7 @@ something."""
 from __future__ import annotations
 
 import contextlib
+import gc
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -76,6 +77,7 @@ def emulator_rig() -> Rig:
         # on a broken pipe) when the controller vanishes under a live control interface.
         with contextlib.suppress(DriverError):
             driver.disconnect()
+        gc.collect()  # ur_rtde's interfaces held by a traceback's cycles: free them now
         emulator.close()
 
     return Rig(

@@ -6,13 +6,14 @@ watchdog stopping the program; a protective stop that only a person's unlock cle
 from __future__ import annotations
 
 import contextlib
+import gc
 import time
 
 import numpy as np
 import pytest
 
-from ecd_robot.control.control import ControlStack, SafetyStop
-from ecd_robot.control.safety import SafetyConfig, SafetyLayer, tcp_position
+from ecd_robot.control.control import ControlStack
+from ecd_robot.control.safety import SafetyConfig, SafetyLayer
 from ecd_robot.drivers.base import DriverError, ProtectiveStopError
 from ecd_robot.drivers.rtde_driver import RtdeUR5eDriver
 from ecd_robot.emulator.process import EmulatorProcess
@@ -33,6 +34,9 @@ def robot():
     yield emulator, driver
     with contextlib.suppress(DriverError):
         driver.disconnect()
+    # A failed command's traceback holds ur_rtde's interfaces in reference cycles; freed only
+    # by the collector, their threads keep polling the closed link and starve later tests.
+    gc.collect()
     emulator.close()
 
 
@@ -186,20 +190,65 @@ def test_a_protective_stop_is_left_to_a_person_and_a_reconnect_waits_for_the_unl
     assert not driver.read_state().stopped
 
 
+# The latency scenario's driver and stack run in a child process of their own: in this one,
+# after other emulator tests, its real-time loop was starved now and then (an order-dependent
+# failure in 1 of 3 runs that never showed alone; cause not found), which a fresh interpreter
+# rules out.
+LATENCY_SCENARIO = """
+import json, sys
+import numpy as np
+from ecd_robot.control.control import ControlStack, SafetyStop
+from ecd_robot.control.safety import SafetyConfig, SafetyLayer, tcp_position
+from ecd_robot.drivers.base import DriverError
+from ecd_robot.drivers.rtde_driver import RtdeUR5eDriver
+from ecd_robot.robot.kinematics import HOME_Q
+driver = RtdeUR5eDriver(sys.argv[1], watchdog_hz=5.0)
+driver.connect()
+stack = ControlStack(driver, SafetyLayer(SafetyConfig(watchdog_timeout=0.5)))
+stack.start()
+print("ready", flush=True)
+sys.stdin.readline()  # the harness has switched the latency on
+goal = tcp_position(HOME_Q) + np.array([0.03, 0.0, -0.02])
+try:
+    state = stack.move_to(goal, tolerance=2e-3, timeout=20.0)
+    result = {"ended": "arrived", "error_m": float(np.linalg.norm(state.tcp_position - goal))}
+except SafetyStop as exc:
+    result = {"ended": "safety", "detail": str(exc)}
+except DriverError as exc:
+    result = {"ended": "driver", "detail": str(exc)}
+try:
+    driver.disconnect()
+except DriverError:
+    pass
+print(json.dumps(result), flush=True)
+"""
+
+
 @pytest.mark.parametrize(("latency", "stops"), [(0.01, False), (0.2, True)])
-def test_state_latency_onset_above_the_stale_limit_stops_the_stack(robot, latency, stops):
-    emulator, driver = robot
-    driver.watchdog_hz = PATIENT_WATCHDOG_HZ  # armed at the first motion command
-    stack = ControlStack(driver, SafetyLayer(PATIENT_SAFETY))
-    stack.start()
-    emulator.command(f"delay receive {latency}")
-    goal = tcp_position(HOME_Q) + np.array([0.03, 0.0, -0.02])
+def test_state_latency_onset_above_the_stale_limit_stops_the_stack(latency, stops):
+    import json
+    import subprocess
+    import sys
+
+    with EmulatorProcess() as emulator:
+        child = subprocess.Popen(
+            [sys.executable, "-c", LATENCY_SCENARIO, emulator.host],
+            stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
+        )  # fmt: skip
+        try:
+            assert first_line(child, timeout=60) == "ready"
+            emulator.command(f"delay receive {latency}")
+            child.stdin.write("\n")
+            child.stdin.flush()
+            out, _ = child.communicate(timeout=60)
+        finally:
+            child.kill()
+        result = json.loads(out.strip().splitlines()[-1])
+        log = emulator.command("state")["log"]
     if stops:  # a 200 ms gap in the stream at its onset: the stale-state rule (0.1 s)
-        with pytest.raises(SafetyStop, match="stale_state"):
-            stack.move_to(goal, tolerance=2e-3, timeout=20.0)
+        assert result["ended"] == "safety" and "stale_state" in result["detail"], (result, log)
     else:  # 10 ms: the move completes
-        state = stack.move_to(goal, tolerance=2e-3, timeout=20.0)
-        assert np.linalg.norm(state.tcp_position - goal) < 2e-3
+        assert result["ended"] == "arrived" and result["error_m"] < 2e-3, (result, log)
 
 
 def test_ecd_robot_jog_live_moves_the_emulated_arm():

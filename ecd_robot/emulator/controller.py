@@ -173,8 +173,11 @@ class EmulatedController:
             else:
                 # Late (a loaded machine): the lost time is not caught up in a burst of
                 # periods, which would starve the RTDE sessions and age every input at once
-                # (a false watchdog expiry); controller time runs slow instead.
+                # (a false watchdog expiry); controller time runs slow instead. And the
+                # interpreter is still handed over, so the sessions' threads apply their
+                # inputs between two periods rather than after the switch interval.
                 next_tick = time.monotonic()
+                time.sleep(0)
 
     def step(self) -> None:
         """One controller period."""
