@@ -34,8 +34,9 @@ def robot():
     yield emulator, driver
     with contextlib.suppress(DriverError):
         driver.disconnect()
-    # A failed command's traceback holds ur_rtde's interfaces in reference cycles; freed only
-    # by the collector, their threads keep polling the closed link and starve later tests.
+    # A failed command's traceback can hold ur_rtde's interfaces in reference cycles, alive
+    # (their threads polling a closed link) until the collector runs: the likely cause, not
+    # proven, of later tests' real-time loops starving now and then.
     gc.collect()
     emulator.close()
 
