@@ -6,6 +6,7 @@ watchdog stopping the program; a protective stop that only a person's unlock cle
 from __future__ import annotations
 
 import contextlib
+import functools
 import gc
 import time
 
@@ -108,25 +109,32 @@ def first_line(child, timeout: float) -> str:
     return line[0].strip()
 
 
-def test_a_connection_dropped_mid_servo_ends_in_a_lost_link_and_the_watchdog_stops_the_arm():
+def run_scenario(scenario: str, emulator: EmulatorProcess, cue: str, inject) -> dict:
+    """Run `scenario` (a script taking the emulator's host) in a child process: when it prints
+    `cue`, `inject()` the fault and let it go on; its last output line is its JSON result."""
     import json
     import subprocess
     import sys
 
+    child = subprocess.Popen(
+        [sys.executable, "-c", scenario, emulator.host],
+        stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
+    )  # fmt: skip
+    try:
+        assert first_line(child, timeout=60) == cue
+        inject()
+        child.stdin.write("\n")
+        child.stdin.flush()
+        out, _ = child.communicate(timeout=60)
+    finally:
+        child.kill()
+    return json.loads(out.strip().splitlines()[-1])
+
+
+def test_a_connection_dropped_mid_servo_ends_in_a_lost_link_and_the_watchdog_stops_the_arm():
     with EmulatorProcess() as emulator:
-        child = subprocess.Popen(
-            [sys.executable, "-c", DROP_SCENARIO, emulator.host],
-            stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
-        )  # fmt: skip
-        try:
-            assert first_line(child, timeout=60) == "drop"
-            emulator.command("drop")
-            child.stdin.write("\n")
-            child.stdin.flush()
-            out, _ = child.communicate(timeout=60)
-        finally:
-            child.kill()
-        error = json.loads(out.strip().splitlines()[-1])["error"]
+        result = run_scenario(DROP_SCENARIO, emulator, "drop", lambda: emulator.command("drop"))
+        error = result["error"]
         assert error is not None
         assert "lost the RTDE connection" in error or "no longer running" in error
         # The controller's side: with no more kicks, its watchdog stops the program.
@@ -227,24 +235,9 @@ print(json.dumps(result), flush=True)
 
 @pytest.mark.parametrize(("latency", "stops"), [(0.01, False), (0.2, True)])
 def test_state_latency_onset_above_the_stale_limit_stops_the_stack(latency, stops):
-    import json
-    import subprocess
-    import sys
-
     with EmulatorProcess() as emulator:
-        child = subprocess.Popen(
-            [sys.executable, "-c", LATENCY_SCENARIO, emulator.host],
-            stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
-        )  # fmt: skip
-        try:
-            assert first_line(child, timeout=60) == "ready"
-            emulator.command(f"delay receive {latency}")
-            child.stdin.write("\n")
-            child.stdin.flush()
-            out, _ = child.communicate(timeout=60)
-        finally:
-            child.kill()
-        result = json.loads(out.strip().splitlines()[-1])
+        inject = functools.partial(emulator.command, f"delay receive {latency}")
+        result = run_scenario(LATENCY_SCENARIO, emulator, "ready", inject)
         log = emulator.command("state")["log"]
     if stops:  # a 200 ms gap in the stream at its onset: the stale-state rule (0.1 s)
         assert result["ended"] == "safety" and "stale_state" in result["detail"], (result, log)

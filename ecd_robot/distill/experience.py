@@ -108,6 +108,16 @@ class DistilledSet:
             raise CheckpointError(f"distilled set {path} is missing or corrupt: {exc}") from exc
 
 
+def checked_source(obs, labels) -> tuple[np.ndarray, np.ndarray]:
+    """(obs, labels) as arrays, refused unless (N, d) and (N, k) rows of finite numbers."""
+    obs, labels = np.asarray(obs), np.asarray(labels)
+    if obs.ndim != 2 or labels.ndim != 2 or len(obs) != len(labels):
+        raise ConfigError(f"expected obs (N, d) and labels (N, k); got {obs.shape}, {labels.shape}")
+    if not (np.isfinite(obs).all() and np.isfinite(labels).all()):
+        raise ConfigError("the source data contains NaN or inf")
+    return obs, labels
+
+
 class SourceData:
     """The original data, split into training and held-out rows, z-scored, as float32 tensors;
     the box (and action range) every synthetic set stays in."""
@@ -192,11 +202,7 @@ def distill_experience(
     progress: Callable[[int, dict[str, float]], None] | None = None,
 ) -> DistilledSet:
     """Distill (obs, labels) into `cfg.size` synthetic pairs; see the module docstring."""
-    obs, labels = np.asarray(obs), np.asarray(labels)
-    if obs.ndim != 2 or labels.ndim != 2 or len(obs) != len(labels):
-        raise ConfigError(f"expected obs (N, d) and labels (N, k); got {obs.shape}, {labels.shape}")
-    if not (np.isfinite(obs).all() and np.isfinite(labels).all()):
-        raise ConfigError("the source data contains NaN or inf")
+    obs, labels = checked_source(obs, labels)
     cfg.validate(len(obs))
     started = time.perf_counter()
     rng = np.random.default_rng(cfg.seed)

@@ -40,7 +40,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from ecd_robot.distill.experience import INITS, DistilledSet, SourceData
+from ecd_robot.distill.experience import INITS, DistilledSet, SourceData, checked_source
 from ecd_robot.errors import ConfigError, UnknownNameError
 from ecd_robot.rl.network_constants import CONTINUAL_WORLD_NETWORK
 
@@ -207,11 +207,7 @@ def held_out_mse(cfg: UnrolledConfig, src: SourceData, s_d, a_d, seed: int) -> f
 
 def distill_unrolled(obs: np.ndarray, labels: np.ndarray, cfg: UnrolledConfig) -> DistilledSet:
     """Distill (obs, labels) into `cfg.size` pairs by `cfg.rule` (module docstring)."""
-    obs, labels = np.asarray(obs), np.asarray(labels)
-    if obs.ndim != 2 or labels.ndim != 2 or len(obs) != len(labels):
-        raise ConfigError(f"expected obs (N, d) and labels (N, k); got {obs.shape}, {labels.shape}")
-    if not (np.isfinite(obs).all() and np.isfinite(labels).all()):
-        raise ConfigError("the source data contains NaN or inf")
+    obs, labels = checked_source(obs, labels)
     cfg.validate(len(obs))
     started = time.perf_counter()
     rng = np.random.default_rng(cfg.seed)
