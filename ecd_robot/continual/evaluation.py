@@ -20,6 +20,7 @@ import torch
 
 from ecd_robot.envs import ContinualWorldEnv
 from ecd_robot.envs.seeding import episode_seed
+from ecd_robot.envs.task_envs import make_task_env
 from ecd_robot.policy import Policy, PolicyMeta, identity_normalisation
 from ecd_robot.recording.metaworld import RolloutRecorders
 from ecd_robot.rl.networks import MultiHeadActor, NetworkSpec
@@ -59,7 +60,7 @@ _ENV_CACHE: dict[tuple[str, str], list[ContinualWorldEnv]] = {}
 def _envs_for(name: str, layout: str, count: int) -> list[ContinualWorldEnv]:
     envs = _ENV_CACHE.setdefault((name, layout), [])
     while len(envs) < count:
-        envs.append(ContinualWorldEnv(name, seed=0, obs_layout=layout))
+        envs.append(make_task_env(name, seed=0, obs_layout=layout))
     return envs[:count]
 
 

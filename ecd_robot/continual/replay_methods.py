@@ -26,6 +26,7 @@ from ecd_robot.continual.methods import ContinualMethod, TaskContext
 from ecd_robot.distill.selection import herding, random_subset, select_memory
 from ecd_robot.envs import resolve_sequence
 from ecd_robot.envs.demos import demo_source
+from ecd_robot.envs.task_names import metaworld_twin
 from ecd_robot.errors import ConfigError
 from ecd_robot.rl.policy_kl import KlTerm
 from ecd_robot.rl.replay import Batch
@@ -262,9 +263,13 @@ class DistilledMemory(MemoryMethod):
 
         seed = int(ctx.rng.integers(2**31))
         distilled, stats = self.distill(arrays, seed)
+        # A UR5e task's distilled states are completed in its Meta-World twin: the same 12-D
+        # observation, task and reward, on the Sawyer's dynamics (the UR5e scene cannot be set
+        # to an arbitrary state); only the critic reads what completion adds.
         done = complete_tuples(
-            ctx.name, distilled.obs, distilled.action, seed=seed, pool_size=self.replay.state_pool
-        )
+            metaworld_twin(ctx.name), distilled.obs, distilled.action, seed=seed,
+            pool_size=self.replay.state_pool,
+        )  # fmt: skip
         self.stats[ctx.index] = {
             **stats,
             "distill_s": distilled.log["seconds"],

@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from ecd_robot.config import TrainConfig, dumps, provenance
+from ecd_robot.envs.task_names import file_stem
 from ecd_robot.errors import CheckpointError, RunDirectoryError
 from ecd_robot.outputs import output_dir
 
@@ -89,10 +90,10 @@ class RunDir:
         )
 
     def memory_path(self, index: int, name: str) -> Path:
-        return self.path / "memories" / f"task-{index:02d}-{name}.npz"
+        return self.path / "memories" / f"task-{index:02d}-{file_stem(name)}.npz"
 
     def task_policy_path(self, index: int, name: str) -> Path:
-        return self.checkpoints / f"task-{index:02d}-{name}" / "policy.pt"
+        return self.checkpoints / f"task-{index:02d}-{file_stem(name)}" / "policy.pt"
 
     @staticmethod
     def create(path: Path, config: TrainConfig, tasks: tuple[str, ...]) -> RunDir:

@@ -47,6 +47,7 @@ from ecd_robot.envs import (
 )
 from ecd_robot.envs.demos import demo_source
 from ecd_robot.envs.seeding import episode_seed
+from ecd_robot.envs.task_envs import make_task_env
 from ecd_robot.errors import (
     CheckpointError,
     ConfigError,
@@ -468,7 +469,7 @@ class Trainer:
         """The sac learner: `steps_per_task` environment steps with SAC updates."""
         cfg, sac_cfg, s = self.config, self.config.sac, self.state
         i = ctx.index
-        self.env = ContinualWorldEnv(
+        self.env = make_task_env(
             ctx.name, seed=episode_seed(cfg.seed, 100_003, i, 0), obs_layout=cfg.obs_layout
         )
         if s.task_step > 0 and s.env_rng is not None:

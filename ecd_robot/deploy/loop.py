@@ -210,7 +210,7 @@ def _loop(
             seen_at = _Perceived(now, image, detections, obs, status, missing, started, perceived)
             record = functools.partial(_record_step, recorder, stack, camera, builder, adapter,
                                        seen_at)  # fmt: skip
-        stopped = _act(stack, adapter, policy, obs, cycles, record)
+        stopped = act_through_stack(stack, adapter, policy, obs, cycles, record)
         if stopped:
             ended_by = stopped
             break
@@ -246,7 +246,7 @@ def _record_step(recorder, stack, camera, builder, adapter, seen: _Perceived, ac
     recorder.step(seen.now, record)
 
 
-def _act(
+def act_through_stack(
     stack: ControlStack,
     adapter: ActionAdapter,
     policy: ActionFn,
@@ -295,7 +295,7 @@ def truth_loop(
         steps += 1
         obs = np.asarray(observe(stack.state.tcp_position), dtype=np.float32)
         seen.append(obs)
-        stopped = _act(stack, adapter, policy, obs, cycles)
+        stopped = act_through_stack(stack, adapter, policy, obs, cycles)
         if stopped:
             ended_by = stopped
             break

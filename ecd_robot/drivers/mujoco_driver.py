@@ -53,6 +53,19 @@ class FaultInjection:
     disconnect_at: int | None = None  # from this cycle on the link is gone
 
 
+@dataclass(frozen=True)
+class DriverSnapshot:
+    """What `MujocoUR5eDriver.restore` needs to put a simulated robot back exactly."""
+
+    physics: np.ndarray  # MuJoCo's integration state
+    servo_q: np.ndarray
+    servo_qd: np.ndarray
+    last_command: np.ndarray
+    finger_target: float
+    finger_goal: float
+    gripper_closed: bool
+
+
 class MujocoUR5eDriver:
     """`RobotDriver` on our MuJoCo UR5e (or any scene containing it under the same names)."""
 
@@ -146,6 +159,31 @@ class MujocoUR5eDriver:
         self._finger_goal = (
             self._finger_closed_target() if self._gripper_closed else (desc.FINGER_TRAVEL)
         )
+        self._wall_start = time.monotonic() - self.data.time
+
+    def snapshot(self) -> DriverSnapshot:
+        """The simulated robot as it is now (physics, servo filter, gripper controller), for
+        `restore`: an environment resets to a saved start instead of driving there again."""
+        kind = mujoco.mjtState.mjSTATE_INTEGRATION
+        physics = np.empty(mujoco.mj_stateSize(self.model, kind))
+        mujoco.mj_getState(self.model, self.data, physics, kind)
+        return DriverSnapshot(
+            physics, self._servo_q.copy(), self._servo_qd.copy(), self._last_command.copy(),
+            self._finger_target, self._finger_goal, self._gripper_closed,
+        )  # fmt: skip
+
+    def restore(self, snap: DriverSnapshot) -> None:
+        """Back to a `snapshot` of a driver on the same model: connected, no protective stop
+        (simulation only; a real arm gets there by moving)."""
+        kind = mujoco.mjtState.mjSTATE_INTEGRATION
+        mujoco.mj_setState(self.model, self.data, snap.physics, kind)
+        mujoco.mj_forward(self.model, self.data)
+        self._servo_q, self._servo_qd = snap.servo_q.copy(), snap.servo_qd.copy()
+        self._last_command = snap.last_command.copy()
+        self._finger_target, self._finger_goal = snap.finger_target, snap.finger_goal
+        self._gripper_closed = snap.gripper_closed
+        self.protective_stop, self.protective_stop_reason = False, ""
+        self.connected, self.cycle, self._frozen = True, 0, None
         self._wall_start = time.monotonic() - self.data.time
 
     def disconnect(self) -> None:

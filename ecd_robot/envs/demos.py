@@ -23,6 +23,7 @@ import numpy as np
 from ecd_robot.envs.expert import ExpertDataset, collect_expert_data
 from ecd_robot.envs.metaworld_env import EPISODE_STEPS, observation_dim
 from ecd_robot.envs.seeding import episode_seed
+from ecd_robot.envs.task_names import file_stem, metaworld_twin
 from ecd_robot.errors import CheckpointError, ConfigError
 
 # Demonstration seeds are drawn apart from training (100_003) and evaluation (7919) streams.
@@ -32,7 +33,7 @@ DEMO_SEED_STREAM = 200_003
 def has_scripted_expert(task: str) -> bool:
     from metaworld.policies import ENV_POLICY_MAP
 
-    return task in ENV_POLICY_MAP
+    return metaworld_twin(task) in ENV_POLICY_MAP
 
 
 def tasks_without_expert(tasks: tuple[str, ...]) -> list[str]:
@@ -167,7 +168,7 @@ class DemoSource:
         if self.directory is not None:
             return _concat([d for _, d in self._dir_parts(task)], self.episodes)
         seed = episode_seed(self.run_seed, DEMO_SEED_STREAM, task_index, 0) % 2**31
-        name = f"{task}-{self.obs_layout}-e{self.episodes}-n{self.noise}-s{seed}.npz"
+        name = f"{file_stem(task)}-{self.obs_layout}-e{self.episodes}-n{self.noise}-s{seed}.npz"
         path = self.cache / name
         if path.is_file():
             try:

@@ -20,8 +20,10 @@ from typing import Any
 
 import numpy as np
 
-from ecd_robot.envs.metaworld_env import ContinualWorldEnv, project_observation
+from ecd_robot.envs.metaworld_env import project_observation
 from ecd_robot.envs.sequences import validate_task_name
+from ecd_robot.envs.task_envs import make_task_env
+from ecd_robot.envs.task_names import metaworld_twin
 from ecd_robot.errors import NPZ_DAMAGE, CheckpointError, ConfigError
 
 TRANSITION_ARRAYS = ("obs", "action", "reward", "next_obs", "done", "episode")
@@ -81,11 +83,12 @@ class ExpertDataset:
 
 
 def scripted_policy(task_name: str) -> Any:
-    """Meta-World's hand-written expert for a task (it reads the full 39-D observation)."""
+    """Meta-World's hand-written expert for a task (it reads the full 39-D observation); a
+    `ur5e:` task's is its Meta-World twin's (the UR5e scene fills the 12 entries it observes)."""
     from metaworld.policies import ENV_POLICY_MAP
 
     validate_task_name(task_name)
-    return ENV_POLICY_MAP[task_name]()
+    return ENV_POLICY_MAP[metaworld_twin(task_name)]()
 
 
 # What rollouts execute: (39-D observation, the expert's clipped action) -> the action taken.
@@ -103,7 +106,7 @@ def expert_labelled_rollouts(
     expert labels every visited state: per-transition arrays (`expert_action` included) and
     per-episode success. Expert collection and DAgger's aggregation both roll out through here.
     """
-    env = ContinualWorldEnv(task_name, seed=seed, obs_layout="full39")
+    env = make_task_env(task_name, seed=seed, obs_layout="full39")
     expert_policy = scripted_policy(task_name)
     rows: dict[str, list] = {name: [] for name in (*TRANSITION_ARRAYS, "expert_action")}
     success = []

@@ -34,7 +34,12 @@ def metaworld_task_names() -> tuple[str, ...]:
 
 
 def validate_task_name(name: str) -> str:
-    """Return `name` if it is a Meta-World v3 task, else raise with the valid names."""
+    """Return `name` if it is a Meta-World v3 task or a `ur5e:` task scene (`envs.task_names`),
+    else raise with the valid names."""
+    from ecd_robot.envs.task_names import is_ur5e_task, validate_ur5e_task
+
+    if is_ur5e_task(name):
+        return validate_ur5e_task(name)
     valid = metaworld_task_names()
     if name not in valid:
         raise UnknownNameError("task", name, list(valid))
@@ -45,7 +50,8 @@ def resolve_sequence(spec: str) -> tuple[str, ...]:
     """Turn a sequence spec into task names.
 
     Accepted forms: a named sequence (`cw10`, `cw20`), `single:TASK` for a single-task reference
-    run, or a comma-separated list of Meta-World v3 task names.
+    run, or a comma-separated list of task names: Meta-World v3 tasks, and `ur5e:TASK` for a
+    task on the UR5e model (`envs.task_names`).
     """
     text = spec.strip()
     if not text:
