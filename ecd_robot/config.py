@@ -98,7 +98,9 @@ KL_DIRECTIONS = ("old_new", "new_old")
 class TrainConfig:
     """One continual run: which tasks, which method, how long, how it is evaluated and saved."""
 
-    sequence: str = "cw10"  # cw10, cw20, single:TASK, or comma-separated Meta-World v3 names
+    # cw10, cw20, single:TASK, or comma-separated task names: Meta-World v3 tasks, and
+    # ur5e:TASK for the task on the UR5e model (deploy/ur5e_env.py)
+    sequence: str = "cw10"
     method: str = "finetune"
     # How each task is learned: "sac" (interaction, the paper's protocol; with --demos the demos
     # fill half of every batch), "bc" (behaviour cloning of the task's head on its demos;
@@ -116,6 +118,9 @@ class TrainConfig:
     checkpoint_every: int = 100_000  # env steps; checkpoints also follow every task
     device: str = "cpu"  # cpu or cuda
     torch_threads: int = 1  # measured: one thread is fastest for the CW networks on 2 cores
+    # A trained policy (run directory, policy.pt or released name) whose trunk, and each task's
+    # own head (or its twin's on the other robot), start the run (continual/init_policy.py).
+    init_policy: str | None = None
     perfect_memory_batch_size: int = 512  # CW's reservoir runs replay with batch 512
     sac: SACConfig = field(default_factory=SACConfig)
     replay: ReplayConfig = field(default_factory=ReplayConfig)

@@ -134,7 +134,10 @@ class Trainer:
         run: RunDir,
         progress: ProgressCallback | None = None,
         reference_aucs: list[float | None] | None = None,
+        *,
+        start_weights: bool = True,
     ) -> None:
+        """`start_weights`: apply `config.init_policy` (a resumed run has its own weights)."""
         check_train_config(config)
         self.config = config
         self.run_dir = run
@@ -165,6 +168,8 @@ class Trainer:
             if norm is not None:
                 self.spec = dataclasses.replace(self.spec, obs_shift=norm[0], obs_scale=norm[1])
         self.sac = SAC(self.spec, config.sac, config.device)
+        if config.init_policy and start_weights:
+            self._start_from(config.init_policy)
         self.bc = BehaviourCloning(self.sac)
         self.method: ContinualMethod = make_method(config, len(self.tasks))
         self.demos = demo_source(config)
@@ -202,8 +207,9 @@ class Trainer:
         reference_aucs: list[float | None] | None = None,
     ) -> Trainer:
         """Rebuild a trainer from a run directory's latest checkpoint."""
-        trainer = cls(run.read_config(), run, progress, reference_aucs)
         checkpoint = run.resumable_checkpoint()
+        trainer = cls(run.read_config(), run, progress, reference_aucs,
+                      start_weights=checkpoint is None)  # fmt: skip
         if checkpoint is None:
             # Killed before the first checkpoint: start from scratch in the same directory.
             trainer._drop_metrics_after = 0
@@ -219,6 +225,18 @@ class Trainer:
         return trainer
 
     # ----------------------------------------------------------------------------- helpers
+    def _start_from(self, ref: str) -> None:
+        """The actor's weights from a trained policy (`continual.init_policy`)."""
+        from ecd_robot.continual.init_policy import initial_actor_state
+        from ecd_robot.policy import load_policy
+
+        policy = load_policy(ref)
+        state = initial_actor_state(
+            policy.actor, policy.tasks, policy.meta.obs_layout, self.tasks,
+            self.config.obs_layout, self.spec,
+        )  # fmt: skip
+        self.sac.actor.load_state_dict({k: v.to(self.config.device) for k, v in state.items()})
+
     def _context(self, index: int) -> TaskContext:
         return TaskContext(
             index, self.tasks[index], self.tasks, self.sac, self.buffer, self.rng, self.config
