@@ -292,7 +292,9 @@ class SafetyLayer:
 
     def _check_tracking(self, state, q_commanded: np.ndarray, now: float) -> None:
         joint_error = float(np.abs(q_commanded - state.q).max())
-        tcp_error = float(np.linalg.norm(tcp_position(q_commanded) - state.tcp_position))
+        # The command is usually the last one this layer guarded, whose TCP it already knows.
+        commanded_tcp = self._last_tcp if q_commanded is self._last_q else tcp_position(q_commanded)
+        tcp_error = float(np.linalg.norm(commanded_tcp - state.tcp_position))
         if (
             joint_error <= self.cfg.max_joint_tracking_error
             and tcp_error <= self.cfg.max_tcp_tracking_error
