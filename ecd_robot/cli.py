@@ -333,10 +333,14 @@ def _eval_ur5e_sim(
     cameras: tuple[Path | None, bool],
     out: Path | None,
     record: Path | None = None,
+    randomize: str | None = None,
 ) -> None:
     """`ecd eval --robot ur5e-sim`: each task's deterministic policy on the simulated UR5e and in
     Meta-World, seeds seed..seed+episodes-1."""
+    from ecd_robot.deploy.randomize import parse_randomization
     from ecd_robot.deploy.table_iv import plan_table_iv, run_table_iv
+
+    perturbations = parse_randomization(randomize)
 
     chosen = [t.strip() for t in tasks.split(",")] if tasks else None
     plan = plan_table_iv(source, checkpoint, chosen, *cameras)
@@ -349,6 +353,7 @@ def _eval_ur5e_sim(
     result = run_table_iv(
         plan, list(range(seed, seed + episodes)), record_dir=record,
         on_task=lambda task: console.print(f"[bold]{task}[/bold]"), on_episode=_print_episode,
+        randomize=perturbations,
     )  # fmt: skip
     _print_ur5e_table([r["summary"] for r in result["tasks"]])
     write_text_safely(out, json.dumps(result, indent=2) + "\n")
@@ -406,6 +411,15 @@ def eval_cmd(
         Optional[Path],  # noqa: UP045
         typer.Option(help="record every episode to MCAP in this directory (frames included)"),
     ] = None,
+    randomize: Annotated[
+        Optional[str],  # noqa: UP045
+        typer.Option(
+            help="--robot ur5e-sim: perturb every episode, NAME=MAG,... (camera_position mm, "
+            "camera_rotation deg, camera_focal, lighting, contrast, marker_size, pixel_noise, "
+            "dropout, observation_latency s, command_latency s, servo_lag s, object_mass, "
+            "friction; see README)"
+        ),
+    ] = None,
 ) -> None:
     """Evaluate a policy on its tasks and print a per-task success table: in Meta-World, or
     (--robot ur5e-sim) on the simulated UR5e through the full deployment pipeline next to
@@ -418,10 +432,12 @@ def eval_cmd(
     source = str(target) if target is not None else policy_opt
     if robot == "ur5e-sim":
         cameras = (calibration, ground_truth_calibration)
-        _eval_ur5e_sim(source, checkpoint, tasks, episodes, seed, cameras, out, record)
+        _eval_ur5e_sim(source, checkpoint, tasks, episodes, seed, cameras, out, record, randomize)
         return
     if robot != "metaworld":
         raise ConfigError(f"unknown robot {robot!r}; valid: metaworld, ur5e-sim")
+    if randomize:
+        raise ConfigError("--randomize perturbs the simulated UR5e: use --robot ur5e-sim")
     if source == "scripted":
         raise ConfigError("--policy scripted is for --robot ur5e-sim (the deployment pipeline)")
     policy = load_policy(source, checkpoint)

@@ -95,13 +95,15 @@ def run_deployment_episode(
     succeeded: Callable[[], bool] | None = None,
     stop_at_success: bool = True,
     final_metadata: Callable[[], dict] = dict,
+    detector: Callable[[MarkerDetector], MarkerDetector] | None = None,
 ) -> tuple[LoopOutcome | None, RecorderStats | None]:
     """One deployment episode on a connected driver behind a fresh `stack`: start it, move to
     the task's start pose (`go_to_start`; a dry run leaves the arm where the operator put it),
     run the loop, and record it to `recording` with `info`, the code's provenance and the
     stack's safety and control settings as its episode metadata. The
     recording is finished even when the episode raised (outcome None in its metadata);
-    `final_metadata()` adds to its outcome (the simulator's final distance)."""
+    `final_metadata()` adds to its outcome (the simulator's final distance); `detector` wraps
+    the scene's marker detector (a randomised deployment's print size and dropout)."""
     recorder = None
     if recording is not None:
         episode = {**(info or {}), **stack_metadata(stack)}
@@ -114,9 +116,10 @@ def run_deployment_episode(
         stack.start()
         if go_to_start:
             move_to_start(stack, scene)
-        detector = MarkerDetector(scene.marker_sides(), scene.marker_normals())
+        markers = MarkerDetector(scene.marker_sides(), scene.marker_normals())
         outcome = closed_loop(
-            stack, grab_frame, camera, detector, ObservationBuilder(scene), policy, max_steps,
+            stack, grab_frame, camera, markers if detector is None else detector(markers),
+            ObservationBuilder(scene), policy, max_steps,
             policy_hz, succeeded=succeeded, stop_at_success=stop_at_success, recorder=recorder,
         )  # fmt: skip
     finally:
@@ -192,6 +195,12 @@ def _loop(
         # fingers and reads as closing again, just as it goes out of sight.
         builder.follow_grasp(stack.state.tcp_position, stack.state.gripper_closed, now)
         status, missing = builder.status(now)
+        if steps == 1 and status == "stop":
+            # A marker the first frame missed (a dropped detection, a hand in the way) gets
+            # the same grace as a lost one: frames while the arm holds, `stop_after` at most.
+            detections, status, missing = _acquire(stack, grab_frame, camera, detector, builder,
+                                                   cycles, detections)  # fmt: skip
+            now = stack.now()
         if steps == 1 and (implausible := first_frame_problems(detections, builder.scene)):
             # Before the first command: a camera model that does not fit today's camera.
             stack.stop("calibration", "; ".join(implausible) + "; recalibrate (ecd calibrate)")
@@ -221,6 +230,32 @@ def _loop(
                 break
     median_ms = 1000 * float(np.median(timings)) if timings else 0.0
     return LoopOutcome(ended_by, steps, success, median_ms, seen, stack.events)
+
+
+def _acquire(
+    stack: ControlStack,
+    grab_frame: Callable[[], np.ndarray],
+    camera: CameraModel,
+    detector: MarkerDetector,
+    builder: ObservationBuilder,
+    cycles: int,
+    detections: dict,
+) -> tuple[dict, str, list[str]]:
+    """Before the first action: hold the arm and look again, one policy period at a time,
+    until every object has been seen or `builder.stop_after` has passed. Returns the last
+    frame's detections (with what earlier frames saw) and the builder's status."""
+    deadline = stack.now() + builder.stop_after
+    seen = dict(detections)
+    status, missing = builder.status(stack.now())
+    while status == "stop" and stack.now() < deadline:
+        for _ in range(cycles):
+            stack.cycle()  # the goal is unchanged: the arm holds where it is
+        now = stack.now()
+        found = detector.detect(grab_frame(), camera)
+        builder.update(found, now, camera)
+        seen.update(found)
+        status, missing = builder.status(now)
+    return seen, status, missing
 
 
 @dataclass(frozen=True)

@@ -18,6 +18,7 @@ from ecd_robot.control.control import ControlConfig, ControlStack
 from ecd_robot.control.safety import SafetyEvent, SafetyLayer
 from ecd_robot.deploy.loop import run_deployment_episode
 from ecd_robot.deploy.policies import ActionFn
+from ecd_robot.deploy.randomize import EpisodePerturbation, NominalModel
 from ecd_robot.drivers.mujoco_driver import MujocoUR5eDriver
 from ecd_robot.perception.calibration import load_calibration
 from ecd_robot.perception.camera import CameraModel
@@ -37,6 +38,7 @@ class EpisodeResult:
     events: list[SafetyEvent] = field(default_factory=list)
     perception_ms: float = 0.0  # median per frame: detection + observation
     observations: list[np.ndarray] = field(default_factory=list)  # what the policy saw
+    randomization: dict | None = None  # the episode's draw (`deploy.randomize`), if any
 
 
 @dataclass
@@ -51,17 +53,22 @@ class SimDeployment:
     record_dir: Path | None = None  # each episode to <record_dir>/<task>-seed<NNN>.mcap
     policy_info: dict = field(default_factory=dict)  # what the recording says of the policy
     last_recording_dropped: int = 0  # messages the last episode's recording could not keep
+    # Perturbations {name: magnitude} (`deploy.randomize`), drawn per episode from its seed.
+    randomize: dict[str, float] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         self.scene = task_scene(self.task)
         self.model = build_scene(self.task)
+        self.nominal = NominalModel.of(self.model, [o.name for o in self.scene.objects])
         self.driver = self._new_driver()
         self.camera = SimCamera(self.model, "scene_camera", IMAGE_WIDTH, IMAGE_HEIGHT)
 
-    def _new_driver(self) -> MujocoUR5eDriver:
+    def _new_driver(self, draw: EpisodePerturbation | None = None) -> MujocoUR5eDriver:
         return MujocoUR5eDriver(
-            model=self.model, gripper_speed=self.gripper_speed, grip_force=self.scene.grip_force
-        )
+            draw.servo_settings() if draw else None, model=self.model,
+            gripper_speed=self.gripper_speed, grip_force=self.scene.grip_force,
+            command_latency=draw.command_latency if draw else 0.0,
+        )  # fmt: skip
 
     def close(self) -> None:
         self.camera.close()
@@ -81,13 +88,18 @@ class SimDeployment:
 
     def run_episode(self, seed: int) -> EpisodeResult:
         rng = np.random.default_rng(seed)
+        draw = EpisodePerturbation.draw(self.randomize, seed) if self.randomize else None
+        if draw is not None:
+            draw.apply_to_model(self.model, self.nominal)
         # Every episode is a fresh simulated robot at its home keyframe: a protective stop in
         # one episode is that episode's failure, never cleared on a person's behalf.
-        self.driver = self._new_driver()
+        self.driver = self._new_driver(draw)
         self.driver.connect()
         state = sample_task_state(self.scene, rng)
         place(self.model, self.driver.data, self.scene, state)
         camera = self.calibration if self.calibration is not None else self.camera_model()
+        if draw is not None:
+            camera = draw.calibration(camera)
         stack = ControlStack(self.driver, SafetyLayer(), ControlConfig(policy_hz=self.policy_hz))
         info = {
             "task": self.task, "seed": seed, "robot": "ur5e-sim", "policy_hz": self.policy_hz,
@@ -95,22 +107,30 @@ class SimDeployment:
             "calibration": "ground truth" if self.calibration is None else "calibrated",
             "object_mw": state.obj, "goal_mw": state.goal, **self.policy_info,
         }  # fmt: skip
+        if draw is not None:
+            info["randomization"] = draw.describe()
+
+        def grab_frame() -> np.ndarray:
+            frame = self.camera.render(self.driver.data)
+            return frame if draw is None else draw.delayed(draw.frame(frame), self.policy_hz)
 
         def progress() -> tuple[bool, float]:
             return task_success(self.model, self.driver.data, self.scene, state)
 
         outcome, stats = run_deployment_episode(
-            stack, self.scene, lambda: self.camera.render(self.driver.data), camera,
+            stack, self.scene, grab_frame, camera,
             self.policy, max_steps=self.max_steps, policy_hz=self.policy_hz, go_to_start=True,
             recording=self.recording_path(seed), info=info, succeeded=lambda: progress()[0],
             stop_at_success=self.stop_at_success,
             final_metadata=lambda: {"final_distance_m": progress()[1]},
+            detector=None if draw is None else draw.detector,
         )  # fmt: skip
         if stats is not None:
             self.last_recording_dropped = stats.dropped
         return EpisodeResult(
             self.task, seed, outcome.succeeded, outcome.steps, progress()[1], outcome.ended_by,
             outcome.events, outcome.perception_ms, outcome.observations,
+            None if draw is None else draw.describe(),
         )  # fmt: skip
 
 
@@ -162,6 +182,7 @@ def episode_row(result: EpisodeResult) -> dict:
         "final_distance_m": round(result.final_distance, 4),
         "perception_ms": round(result.perception_ms, 2),
         "stops": sorted({e.rule for e in result.events if e.action == "stop"}),
+        **({} if result.randomization is None else {"randomization": result.randomization}),
     }
 
 
@@ -177,12 +198,13 @@ def ur5e_sim_table(
     on_episode: Callable[[dict], None] | None = None,
     record_dir: Path | None = None,
     policy_info: dict | None = None,
+    randomize: dict[str, float] | None = None,
 ) -> dict:
     """Table IV's two cells for one task: the policy's success on the simulated UR5e (full
     pipeline, one episode per seed) and, with `compare`, in Meta-World on the same seeds."""
     deployment = SimDeployment(
         task, policy, max_steps=max_steps, policy_hz=policy_hz, calibration=camera,
-        record_dir=record_dir, policy_info=policy_info or {},
+        record_dir=record_dir, policy_info=policy_info or {}, randomize=randomize or {},
     )  # fmt: skip
     rows = []
     try:

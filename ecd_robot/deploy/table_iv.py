@@ -13,6 +13,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ecd_robot.deploy.policies import DeployPolicy, PolicyHead, open_policy
+from ecd_robot.deploy.randomize import spec_text
 from ecd_robot.deploy.sim import deployment_camera, ur5e_sim_table
 from ecd_robot.errors import ConfigError
 from ecd_robot.perception.camera import CameraModel
@@ -79,9 +80,12 @@ def run_table_iv(
     record_dir: Path | None = None,
     on_task: Callable[[str], None] | None = None,
     on_episode: Callable[[dict], None] | None = None,
+    randomize: dict[str, float] | None = None,
 ) -> dict:
     """Every planned task's episodes, one per seed; the record `ecd eval --robot ur5e-sim`
-    writes: the robot, the policy, the seeds and each task's summary and episode rows."""
+    writes: the robot, the policy, the seeds and each task's summary and episode rows. With
+    `randomize` ({name: magnitude}, `deploy.randomize`) every episode is perturbed; the
+    Meta-World column stays nominal."""
     records = []
     for task in plan.tasks:
         if on_task is not None:
@@ -89,7 +93,10 @@ def run_table_iv(
         table = ur5e_sim_table(
             task, plan.heads[task], seeds, camera=plan.cameras[task], compare=compare,
             max_steps=max_steps, on_episode=on_episode, record_dir=record_dir,
-            policy_info=plan.policy.info,
+            policy_info=plan.policy.info, randomize=randomize,
         )  # fmt: skip
         records.append(table)
-    return {"robot": "ur5e-sim", "policy": plan.policy.name, "seeds": seeds, "tasks": records}
+    out = {"robot": "ur5e-sim", "policy": plan.policy.name, "seeds": seeds, "tasks": records}
+    if randomize:
+        out["randomize"] = spec_text(randomize)
+    return out

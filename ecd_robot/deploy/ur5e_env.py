@@ -27,6 +27,13 @@ from ecd_robot.control.action_adapter import ActionAdapter
 from ecd_robot.control.control import ControlConfig, ControlStack
 from ecd_robot.control.safety import SafetyLayer
 from ecd_robot.deploy.loop import act_through_stack, move_to_start
+from ecd_robot.deploy.randomize import (
+    EpisodePerturbation,
+    NominalModel,
+    check_magnitude,
+    parse_randomization,
+    refuse_camera_perturbations,
+)
 from ecd_robot.drivers.mujoco_driver import DriverSnapshot, MujocoUR5eDriver
 from ecd_robot.envs.metaworld_env import (
     ACTION_DIM,
@@ -67,7 +74,10 @@ class UR5eTaskEnv:
         episode_steps: int = EPISODE_STEPS,
         perception: str = "truth",
         policy_hz: float = 10.0,
+        randomize: dict[str, float] | str | None = None,
     ) -> None:
+        """`randomize`: perturbations {name: magnitude} or `NAME=MAG,...` (`deploy.randomize`),
+        drawn afresh every episode from the env's seeded generator."""
         if obs_layout not in ("cw12", "full39"):
             raise ConfigError(f"observation layout {obs_layout!r} is unknown; use cw12")
         if perception not in PERCEPTIONS:
@@ -82,7 +92,16 @@ class UR5eTaskEnv:
         self.episode_steps = episode_steps
         self.perception = perception
         self.policy_hz = policy_hz
+        self.randomize = (
+            parse_randomization(randomize) if isinstance(randomize, str | None) else randomize
+        )
+        for name, magnitude in self.randomize.items():
+            check_magnitude(name, magnitude)
+        if perception == "truth":
+            refuse_camera_perturbations(self.randomize, "perception truth")
         self.model = build_scene(self.scene.name)
+        self._nominal = NominalModel.of(self.model, [o.name for o in self.scene.objects])
+        self._draw: EpisodePerturbation | None = None
         self.driver = self._new_driver()
         self._rng = np.random.default_rng(seed)
         self._start: DriverSnapshot | None = None  # the arm at the start pose, made once
@@ -91,8 +110,11 @@ class UR5eTaskEnv:
         self.last_info: dict[str, Any] = {}
 
     def _new_driver(self) -> MujocoUR5eDriver:
-        return MujocoUR5eDriver(model=self.model, gripper_speed=0.02,
-                                grip_force=self.scene.grip_force)  # fmt: skip
+        draw = self._draw
+        return MujocoUR5eDriver(
+            draw.servo_settings() if draw else None, model=self.model, gripper_speed=0.02,
+            grip_force=self.scene.grip_force, command_latency=draw.command_latency if draw else 0.0,
+        )  # fmt: skip
 
     # -- ContinualWorldEnv's interface ---------------------------------------------------------
     @property
@@ -106,6 +128,9 @@ class UR5eTaskEnv:
     def reset(self) -> np.ndarray:
         """A fresh seeded placement; the arm at the task's start, gripper open, stack started."""
         self.state = sample_task_state(self.scene, self._rng)
+        if self.randomize:
+            self._draw = EpisodePerturbation.draw(self.randomize, int(self._rng.integers(2**31)))
+            self._draw.apply_to_model(self.model, self._nominal)
         driver = self.driver = self._new_driver()
         if self._start is None:
             driver.connect()
@@ -125,9 +150,9 @@ class UR5eTaskEnv:
         if self.perception == "camera":
             self._start_perception()
         self._steps, self._success, self._needs_reset = 0, False, False
-        self.last_info = {}
-        obs = self._observe()
-        if obs is None:  # the first frame already misses a marker
+        self.last_info = {} if self._draw is None else {"randomization": self._draw.describe()}
+        obs = self._first_observation()
+        if obs is None:  # no frame showed every marker
             raise ConfigError(f"{self.task_name}: the camera sees no markers at the start "
                               f"({self.last_info.get('cause', '')})")  # fmt: skip
         return self._layout(obs)
@@ -156,7 +181,7 @@ class UR5eTaskEnv:
         obs = None if stopped else self._observe()
         terminated = obs is None
         if stopped:
-            self.last_info = {"ended_by": "safety", "cause": self._stop_cause()}
+            self.last_info |= {"ended_by": "safety", "cause": self._stop_cause()}
         if obs is None:
             obs = self._truth_observation()  # what the episode ended in (nothing acts on it)
         reward = self.reward_fn(self._reward_inputs(action, obs, success))
@@ -201,24 +226,49 @@ class UR5eTaskEnv:
         self._camera_model = sim_camera_truth(self.model, self.driver.data, "scene_camera",
                                               IMAGE_WIDTH, IMAGE_HEIGHT)  # fmt: skip
         self._detector = MarkerDetector(self.scene.marker_sides(), self.scene.marker_normals())
+        if self._draw is not None:
+            self._camera_model = self._draw.calibration(self._camera_model)
+            self._detector = self._draw.detector(self._detector)
         self._builder = ObservationBuilder(self.scene)
 
     def _observe(self) -> np.ndarray | None:
-        """The 12-D observation now; None (with the cause in `last_info`) when perception has
-        lost a marker for longer than the deployment allows."""
+        """The 12-D observation now (as late as the randomisation's latency makes it); None
+        (with the cause in `last_info`, the arm stopped) when perception has lost a marker for
+        longer than the deployment allows."""
+        obs, missing = self._perceive()
+        if obs is None:
+            self.stack.stop("perception", f"markers {missing} not seen")
+            self.last_info |= {"ended_by": "perception", "cause": f"markers {missing} not seen"}
+        return obs
+
+    def _perceive(self) -> tuple[np.ndarray | None, list[str]]:
+        draw = self._draw
         if self.perception == "truth":
-            return self._truth_observation()
+            obs = self._truth_observation()
+            return (obs if draw is None else draw.delayed(obs, self.policy_hz)), []
         now, state = self.stack.now(), self.stack.state
-        detections = self._detector.detect(self._camera.render(self.driver.data),
-                                           self._camera_model)  # fmt: skip
+        frame = self._camera.render(self.driver.data)
+        if draw is not None:
+            frame = draw.delayed(draw.frame(frame), self.policy_hz)
+        detections = self._detector.detect(frame, self._camera_model)
         self._builder.update(detections, now, self._camera_model)
         self._builder.follow_grasp(state.tcp_position, state.gripper_closed, now)
         status, missing = self._builder.status(now)
         if status == "stop":
-            self.stack.stop("perception", f"markers {missing} not seen")
-            self.last_info = {"ended_by": "perception", "cause": f"markers {missing} not seen"}
-            return None
-        return self._builder.observation(state.tcp_position)
+            return None, missing
+        return self._builder.observation(state.tcp_position), missing
+
+    def _first_observation(self) -> np.ndarray | None:
+        """As the deployment loop starts (`deploy.loop._acquire`): a marker the first frames
+        miss gets `stop_after` seconds of frames while the arm holds."""
+        obs, _ = self._perceive()
+        if self.perception == "camera":
+            deadline = self.stack.now() + self._builder.stop_after
+            while obs is None and self.stack.now() < deadline:
+                for _ in range(self._cycles):
+                    self.stack.cycle()
+                obs, _ = self._perceive()
+        return obs if obs is not None else self._observe()
 
     def _layout(self, obs12: np.ndarray) -> np.ndarray:
         if self.obs_layout == "cw12":

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -81,6 +82,7 @@ class MujocoUR5eDriver:
         scene: Path | None = None,
         gripper_speed: float = 0.04,  # m/s of each finger's target (a 2F-85 spans 0.01-0.075)
         grip_force: float | None = None,  # N on the driven finger; None: desc.GRIPPER_FORCE
+        command_latency: float = 0.0,  # s every command takes to reach the arm (whole periods)
     ) -> None:
         settings = settings if settings is not None else ServoSettings()
         self.settings = settings
@@ -107,6 +109,11 @@ class MujocoUR5eDriver:
                 f"{self.model.opt.timestep} s"
             )
         self._substeps = round(substeps)
+        if not (math.isfinite(command_latency) and command_latency >= 0):
+            raise DriverError(f"command_latency must be >= 0 s, got {command_latency}")
+        # Commands in flight: each reaches the servo this many periods after it was sent.
+        self._latency_periods = round(command_latency / settings.period)
+        self._in_flight: deque[np.ndarray] = deque()
         m = self.model
         self._qadr = np.array([m.joint(n).qposadr[0] for n in desc.JOINT_NAMES])
         self._dadr = np.array([m.joint(n).dofadr[0] for n in desc.JOINT_NAMES])
@@ -179,7 +186,7 @@ class MujocoUR5eDriver:
         mujoco.mj_setState(self.model, self.data, snap.physics, kind)
         mujoco.mj_forward(self.model, self.data)
         self._servo_q, self._servo_qd = snap.servo_q.copy(), snap.servo_qd.copy()
-        self._last_command = snap.last_command.copy()
+        self._last_command, self._in_flight = snap.last_command.copy(), deque()
         self._finger_target, self._finger_goal = snap.finger_target, snap.finger_goal
         self._gripper_closed = snap.gripper_closed
         self.protective_stop, self.protective_stop_reason = False, ""
@@ -249,7 +256,9 @@ class MujocoUR5eDriver:
         if spike > 0:  # the controller keeps servoing the previous target meanwhile
             self._advance(max(1, round(spike / self.settings.period)))
         if cycle not in self.faults.dropped_cycles:
-            self._last_command = q
+            self._in_flight.append(q)
+        if len(self._in_flight) > self._latency_periods:
+            self._last_command = self._in_flight.popleft()
         self._advance(1)
 
     def idle(self) -> None:
@@ -258,6 +267,7 @@ class MujocoUR5eDriver:
         self._advance(1)
 
     def _reset_servo(self, q: np.ndarray) -> None:
+        self._in_flight = deque()  # a stop or a reset discards what was still on its way
         self._last_command = np.array(q, dtype=float)
         self._servo_q = np.array(q, dtype=float)
         self._servo_qd = np.zeros(6)

@@ -1,0 +1,280 @@
+"""Domain randomisation of the simulated UR5e deployment (`ecd eval --robot ur5e-sim --randomize
+NAME=MAG,...`, the UR5e environments, `ecd robustness`).
+
+Each perturbation is named, takes one magnitude in a stated unit, and is applied at exactly that
+magnitude, in a direction or sign drawn per episode from the episode's seed: an episode at
+`camera_position=5` runs with a calibration whose camera is 5 mm from the true one, in a random
+direction. A robustness curve over magnitudes then reads directly as "how accurate must it be".
+
+`python -c "from ecd_robot.deploy.randomize import describe; print(describe())"` lists them, as
+does `ecd robustness --help`.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field
+
+import cv2
+import mujoco
+import numpy as np
+
+from ecd_robot.drivers.base import ServoSettings
+from ecd_robot.errors import ConfigError, UnknownNameError
+from ecd_robot.perception.aruco import MarkerDetector
+from ecd_robot.perception.camera import CameraModel
+
+
+@dataclass(frozen=True)
+class Perturbation:
+    name: str
+    unit: str
+    what: str
+    high: float  # the largest magnitude that means something (refused above)
+    low: float = 0.0
+    needs_camera: bool = False  # acts on the camera, its images or its detections
+
+
+PERTURBATIONS: dict[str, Perturbation] = {
+    p.name: p
+    for p in (
+        Perturbation("camera_position", "mm", "the calibration's camera position is this far "
+                     "from the true one, in a random direction", 500.0, needs_camera=True),
+        Perturbation("camera_rotation", "deg", "the calibration's camera orientation is off by "
+                     "this angle about a random axis", 45.0, needs_camera=True),
+        Perturbation("camera_focal", "fraction", "the calibration's focal lengths are off by this "
+                     "fraction (random sign)", 0.5, needs_camera=True),
+        Perturbation("lighting", "fraction", "the scene's lights are this fraction brighter or "
+                     "dimmer (random sign)", 0.95, needs_camera=True),
+        Perturbation("contrast", "fraction", "the image's contrast is reduced by this fraction "
+                     "(faded prints, glare)", 0.95, needs_camera=True),
+        Perturbation("marker_size", "fraction", "the printed markers are this fraction larger or "
+                     "smaller than the size the detector assumes (random sign)", 0.5,
+                     needs_camera=True),
+        Perturbation("pixel_noise", "grey levels", "Gaussian sensor noise of this standard "
+                     "deviation on every pixel", 100.0, needs_camera=True),
+        Perturbation("dropout", "probability", "each marker's detection is lost in a frame with "
+                     "this probability", 1.0, needs_camera=True),
+        Perturbation("observation_latency", "s", "the policy acts on the observation from this "
+                     "long ago (in whole policy steps: 0.1 s at 10 Hz)", 2.0),
+        Perturbation("command_latency", "s", "every servo command reaches the arm this late "
+                     "(in whole 2 ms servo periods)", 0.5),
+        Perturbation("servo_lag", "s", "servoJ's lookahead time (nominal 0.05 s; the controller "
+                     "takes 0.03-0.2 s)", 0.2, 0.03),
+        Perturbation("object_mass", "fraction", "the objects are this fraction heavier or lighter "
+                     "(random sign)", 0.9),
+        Perturbation("friction", "fraction", "every surface's sliding friction is this fraction "
+                     "higher or lower (random sign)", 0.9),
+    )
+}  # fmt: skip
+
+
+def describe() -> str:
+    """One line per perturbation: name, unit, what it does."""
+    return "\n".join(f"{p.name} ({p.unit}): {p.what}" for p in PERTURBATIONS.values())
+
+
+def check_magnitude(name: str, magnitude: float) -> float:
+    if name not in PERTURBATIONS:
+        raise UnknownNameError("randomisation", name, list(PERTURBATIONS))
+    p = PERTURBATIONS[name]
+    if not math.isfinite(magnitude) or not p.low <= magnitude <= p.high:
+        raise ConfigError(
+            f"randomisation {name} takes a magnitude in [{p.low:g}, {p.high:g}] {p.unit}, "
+            f"got {magnitude}"
+        )
+    return float(magnitude)
+
+
+def parse_randomization(text: str | None) -> dict[str, float]:
+    """`NAME=MAG,NAME=MAG` -> {name: magnitude}, every part checked; empty -> {}."""
+    out: dict[str, float] = {}
+    for part in (text or "").split(","):
+        if not part.strip():
+            continue
+        name, sep, value = (s.strip() for s in part.partition("="))
+        if not sep:
+            raise ConfigError(f"randomisation {part.strip()!r} needs a magnitude: NAME=MAG")
+        try:
+            magnitude = float(value)
+        except ValueError:
+            raise ConfigError(f"randomisation {name}: {value!r} is not a number") from None
+        if name in out:
+            raise ConfigError(f"randomisation {name} is given twice")
+        out[name] = check_magnitude(name, magnitude)
+    return out
+
+
+def spec_text(spec: dict[str, float]) -> str:
+    return ",".join(f"{k}={v:g}" for k, v in spec.items())
+
+
+def _unit_vector(rng: np.random.Generator) -> np.ndarray:
+    v = rng.normal(size=3)
+    return v / np.linalg.norm(v)
+
+
+def _sign(rng: np.random.Generator) -> float:
+    return 1.0 if rng.random() < 0.5 else -1.0
+
+
+@dataclass
+class EpisodePerturbation:
+    """One episode's draw of a randomisation: every direction and sign fixed, and the state
+    its per-frame parts (noise, dropout, delays) carry through the episode."""
+
+    spec: dict[str, float]
+    rng: np.random.Generator
+    camera_offset: np.ndarray = field(default_factory=lambda: np.zeros(3))  # m, base frame
+    camera_turn: np.ndarray = field(default_factory=lambda: np.zeros(3))  # rotation vector
+    focal_scale: float = 1.0
+    light_scale: float = 1.0
+    marker_scale: float = 1.0  # printed size over the size the detector assumes
+    mass_scale: float = 1.0
+    friction_scale: float = 1.0
+    _delayed: deque = field(default_factory=deque)
+
+    @staticmethod
+    def draw(spec: dict[str, float], seed: int) -> EpisodePerturbation:
+        rng = np.random.default_rng([seed, 0x5EED])
+        s = spec.get
+        return EpisodePerturbation(
+            spec, rng,
+            camera_offset=_unit_vector(rng) * s("camera_position", 0.0) / 1000.0,
+            camera_turn=_unit_vector(rng) * math.radians(s("camera_rotation", 0.0)),
+            focal_scale=1.0 + _sign(rng) * s("camera_focal", 0.0),
+            light_scale=1.0 + _sign(rng) * s("lighting", 0.0),
+            marker_scale=1.0 + _sign(rng) * s("marker_size", 0.0),
+            mass_scale=1.0 + _sign(rng) * s("object_mass", 0.0),
+            friction_scale=1.0 + _sign(rng) * s("friction", 0.0),
+        )  # fmt: skip
+
+    def describe(self) -> dict[str, object]:
+        """What this episode ran with, for its record."""
+        return {
+            "randomize": spec_text(self.spec),
+            "camera_offset_mm": np.round(1000 * self.camera_offset, 2).tolist(),
+            "camera_turn_deg": round(math.degrees(float(np.linalg.norm(self.camera_turn))), 3),
+            "focal_scale": self.focal_scale, "light_scale": self.light_scale,
+            "marker_scale": self.marker_scale, "mass_scale": self.mass_scale,
+            "friction_scale": self.friction_scale,
+        }  # fmt: skip
+
+    # -- the world ---------------------------------------------------------------------------
+    def servo_settings(self) -> ServoSettings:
+        nominal = ServoSettings.lookahead_time
+        return ServoSettings(lookahead_time=self.spec.get("servo_lag", nominal))
+
+    @property
+    def command_latency(self) -> float:
+        return self.spec.get("command_latency", 0.0)
+
+    def apply_to_model(self, model: mujoco.MjModel, nominal: NominalModel) -> None:
+        """Lights, object masses and friction for this episode (from the nominal values, so
+        episodes never compound)."""
+        nominal.restore(model)
+        model.light_diffuse[:] = nominal.light_diffuse * self.light_scale
+        model.light_ambient[:] = nominal.light_ambient * self.light_scale
+        model.light_specular[:] = nominal.light_specular * self.light_scale
+        model.vis.headlight.diffuse[:] = nominal.headlight[0] * self.light_scale
+        model.vis.headlight.ambient[:] = nominal.headlight[1] * self.light_scale
+        bodies = nominal.object_bodies
+        model.body_mass[bodies] = nominal.body_mass[bodies] * self.mass_scale
+        model.body_inertia[bodies] = nominal.body_inertia[bodies] * self.mass_scale
+        model.geom_friction[:, 0] = nominal.geom_friction[:, 0] * self.friction_scale
+
+    # -- perception --------------------------------------------------------------------------
+    def calibration(self, true: CameraModel) -> CameraModel:
+        """The camera model perception works with: the true one, off by the draw."""
+        turn, _ = cv2.Rodrigues(self.camera_turn.reshape(3, 1))
+        pose = true.T_base_cam.copy()
+        pose[:3, :3] = turn @ pose[:3, :3]
+        pose[:3, 3] = pose[:3, 3] + self.camera_offset
+        K = true.K.copy()
+        K[0, 0] *= self.focal_scale
+        K[1, 1] *= self.focal_scale
+        return CameraModel(K, true.dist.copy(), true.width, true.height, pose)
+
+    def frame(self, rgb: np.ndarray) -> np.ndarray:
+        """The image as the camera delivers it: contrast lost, sensor noise added."""
+        contrast, noise = self.spec.get("contrast", 0.0), self.spec.get("pixel_noise", 0.0)
+        if not contrast and not noise:
+            return rgb
+        image = rgb.astype(np.float32)
+        if contrast:
+            image = image.mean() + (image - image.mean()) * (1.0 - contrast)
+        if noise:
+            image = image + self.rng.normal(scale=noise, size=image.shape)
+        return np.clip(np.rint(image), 0, 255).astype(np.uint8)
+
+    def detector(self, detector: MarkerDetector) -> MarkerDetector:
+        """The detector as deployed: believing the nominal print size (the print is off by
+        `marker_scale`), and losing each detection with the dropout probability."""
+        if self.marker_scale != 1.0:
+            detector.sides = {i: side / self.marker_scale for i, side in detector.sides.items()}
+        if self.spec.get("dropout", 0.0):
+            return _DroppingDetector(detector, self.spec["dropout"], self.rng)
+        return detector
+
+    def delayed(self, value, policy_hz: float):
+        """`value` (a frame or an observation) delayed by the observation latency, in whole
+        policy steps; the first value stands in for the ones before it."""
+        steps = round(self.spec.get("observation_latency", 0.0) * policy_hz)
+        if steps == 0:
+            return value
+        if not self._delayed:
+            self._delayed.extend([value] * steps)
+        self._delayed.append(value)
+        return self._delayed.popleft()
+
+
+class _DroppingDetector:
+    """A detector whose every marker detection is lost with probability `p` per frame."""
+
+    def __init__(self, inner: MarkerDetector, p: float, rng: np.random.Generator) -> None:
+        self.inner, self.p, self.rng = inner, p, rng
+
+    def detect(self, rgb: np.ndarray, camera: CameraModel) -> dict:
+        found = self.inner.detect(rgb, camera)
+        return {i: pose for i, pose in found.items() if self.rng.random() >= self.p}
+
+
+@dataclass
+class NominalModel:
+    """A task model's nominal lights, masses and friction, kept to randomise from."""
+
+    light_diffuse: np.ndarray
+    light_ambient: np.ndarray
+    light_specular: np.ndarray
+    body_mass: np.ndarray
+    body_inertia: np.ndarray
+    geom_friction: np.ndarray
+    object_bodies: list[int]
+    headlight: tuple[np.ndarray, np.ndarray]  # diffuse, ambient
+
+    @staticmethod
+    def of(model: mujoco.MjModel, object_names: list[str]) -> NominalModel:
+        return NominalModel(
+            model.light_diffuse.copy(), model.light_ambient.copy(), model.light_specular.copy(),
+            model.body_mass.copy(), model.body_inertia.copy(), model.geom_friction.copy(),
+            [model.body(n).id for n in object_names],
+            (model.vis.headlight.diffuse.copy(), model.vis.headlight.ambient.copy()),
+        )  # fmt: skip
+
+    def restore(self, model: mujoco.MjModel) -> None:
+        model.light_diffuse[:], model.light_ambient[:] = self.light_diffuse, self.light_ambient
+        model.light_specular[:] = self.light_specular
+        model.body_mass[:], model.body_inertia[:] = self.body_mass, self.body_inertia
+        model.geom_friction[:] = self.geom_friction
+        model.vis.headlight.diffuse[:], model.vis.headlight.ambient[:] = self.headlight
+
+
+def refuse_camera_perturbations(spec: dict[str, float], where: str) -> None:
+    """Camera perturbations mean nothing to ground-truth observations: refused, not ignored."""
+    camera = [n for n in spec if PERTURBATIONS[n].needs_camera]
+    if camera:
+        raise ConfigError(
+            f"randomisations {', '.join(camera)} act on the camera; {where} observes the ground "
+            "truth (use camera perception)"
+        )
