@@ -21,7 +21,7 @@ from rich.table import Table
 # Headless offscreen rendering unless the user chose a backend (before anything imports mujoco).
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-from ecd_robot.config import SECTIONS, TrainConfig, apply_overrides, load_config_file
+from ecd_robot.config import SECTIONS, TrainConfig, apply_overrides, load_config_file, provenance
 from ecd_robot.errors import ConfigError, EcdError, UnknownNameError
 from ecd_robot.option_limits import check_options
 from ecd_robot.outputs import output_dir, output_file, write_text_safely
@@ -1057,6 +1057,67 @@ def _deploy_hardware(
     if json_out is not None:
         record = {"task": task, "policy": policy, "robot_ip": robot_ip, "episodes": rows}
         write_text_safely(json_out, json.dumps(record, indent=2))
+
+
+@app.command()
+@handle_errors
+def robustness(
+    policy: Annotated[
+        str, typer.Argument(help="run directory, policy.pt, released policy, or 'scripted'")
+    ],
+    out: Annotated[Path, typer.Option(help="report directory (re-run it to continue a grid)")],
+    grid: Annotated[
+        Optional[str],  # noqa: UP045
+        typer.Option(
+            help="NAME=M1:M2:...,NAME=... (default: every perturbation at 2-4 magnitudes; "
+            "see README)"
+        ),
+    ] = None,
+    tasks: Annotated[
+        Optional[str], typer.Option(help="comma-separated subset of the Table IV tasks")  # noqa: UP045
+    ] = None,
+    episodes: Annotated[int, typer.Option(help="episodes per cell (seeds seed..)")] = 10,
+    seed: Annotated[int, typer.Option(help="first episode seed")] = 5000,
+    workers: Annotated[int, typer.Option(help="episode processes (0: in-process)")] = 2,
+    calibration: CalibrationOption = None,
+    ground_truth_calibration: GroundTruthOption = False,
+) -> None:
+    """Success on the simulated UR5e under a grid of perturbation magnitudes: a table, plots,
+    failure causes and the magnitude at which success halves (deploy/randomize.py)."""
+    from ecd_robot.deploy.table_iv import plan_table_iv
+    from ecd_robot.experiments import robustness as rb
+
+    if episodes < 1 or workers < 0:
+        raise ConfigError("--episodes must be >= 1 and --workers >= 0")
+    chosen = tuple(t.strip() for t in tasks.split(",")) if tasks else rb.TABLE_IV_TASKS
+    cells = rb.plan_cells(rb.parse_grid(grid), chosen)
+    # Everything refusable is refused here, before any episode: the policy, its heads, the
+    # calibrations and the output directory.
+    plan = plan_table_iv(policy, None, list(chosen), calibration, ground_truth_calibration)
+    output_dir(out, create=True)
+    seeds = list(range(seed, seed + episodes))
+
+    def progress(row: dict, done: int, total: int) -> None:
+        what = (
+            "nominal"
+            if row["perturbation"] is None
+            else f"{row['perturbation']}={row['magnitude']:g}"
+        )
+        console.print(f"[{done}/{total}] {what} {row['task']}: success {row['success']:.2f}")
+
+    rows = rb.run_grid(
+        policy, plan.policy.info, cells, seeds, out, workers=workers, calibration=calibration,
+        ground_truth=ground_truth_calibration, on_cell=progress,
+    )  # fmt: skip
+    header = (f"# Robustness of {plan.policy.name} on the simulated UR5e\n\n{episodes} episodes "
+              f"per cell, seeds {seeds[0]}..{seeds[-1]}, tasks {', '.join(chosen)}.")  # fmt: skip
+    meta = {"policy": plan.policy.name, **plan.policy.info, "seeds": seeds,
+            "tasks": list(chosen), "provenance": provenance()}  # fmt: skip
+    summary = rb.write_report(rows, chosen, out, header, meta)
+    for name, p in summary["perturbations"].items():
+        where = rb.halves_text(p["half_at"], p["magnitudes"][-1])
+        console.print(f"{name}: mean success halves at {where} {p['unit']}")
+    console.print(f"written: {out / 'robustness.md'}, robustness.json, robustness-*.png")
 
 
 def _print_episode(row: dict) -> None:

@@ -1,0 +1,83 @@
+"""`ecd robustness` (issue 20): the grid, its arithmetic, its report, and an interrupted grid that
+continues where it stopped (and refuses to mix in another grid's cells)."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+from typer.testing import CliRunner
+
+from ecd_robot.cli import app
+from ecd_robot.errors import ConfigError, UnknownNameError
+from ecd_robot.experiments.robustness import (
+    DEFAULT_GRID,
+    PERTURBATIONS,
+    half_success_magnitude,
+    parse_grid,
+    plan_cells,
+)
+
+
+def test_grids_parse_and_bad_ones_are_refused():
+    assert parse_grid("camera_position=2:5,dropout=0.5") == {
+        "camera_position": (2.0, 5.0), "dropout": (0.5,),
+    }  # fmt: skip
+    assert parse_grid(None) == DEFAULT_GRID and set(DEFAULT_GRID) == set(PERTURBATIONS)
+    with pytest.raises(UnknownNameError):
+        parse_grid("wobble=1")
+    with pytest.raises(ConfigError, match="needs magnitudes"):
+        parse_grid("dropout=")
+    with pytest.raises(ConfigError, match="not numbers"):
+        parse_grid("dropout=0.1:x")
+    with pytest.raises(ConfigError, match=r"\[0, 1\]"):
+        parse_grid("dropout=0.1:1.5")
+    cells = plan_cells({"dropout": (0.1, 0.2)}, ("push-v3", "hammer-v3"))
+    assert [c.perturbation for c in cells[:2]] == [None, None] and len(cells) == 6
+
+
+def test_the_halving_magnitude_is_interpolated_between_tried_magnitudes():
+    assert half_success_magnitude([5, 10, 20], [1.0, 0.6, 0.2], 1.0) == pytest.approx(12.5)
+    # Between the nominal (1.0 at 0) and 0.4 at 5: 0.5 is reached at 5 * 0.5 / 0.6.
+    assert half_success_magnitude([5, 10], [0.4, 0.0], 1.0) == pytest.approx(5 * 0.5 / 0.6)
+    assert half_success_magnitude([5, 10], [0.9, 0.8], 1.0) is None
+    assert half_success_magnitude([5], [0.0], 0.0) is None  # nothing to halve
+
+
+def test_a_grid_writes_its_report_and_a_rerun_only_runs_what_is_missing(tmp_path):
+    out = tmp_path / "report"
+    common = ["robustness", "scripted", "--out", str(out), "--tasks", "push-v3",
+              "--episodes", "1", "--workers", "0", "--ground-truth-calibration"]  # fmt: skip
+    args = [*common, "--seed", "7000"]
+    first = CliRunner().invoke(app, [*args, "--grid", "object_mass=0.5"])
+    assert first.exit_code == 0, first.output
+    assert first.output.count("success") >= 2  # the nominal and the one perturbed cell
+    record = json.loads((out / "robustness.json").read_text())
+    assert [c["perturbation"] for c in record["cells"]] == [None, "object_mass"]
+    assert record["summary"]["nominal"] == {"push-v3": 1.0}
+    assert (out / "robustness-object_mass.png").stat().st_size > 1000
+    assert "| object_mass | 0.5 fraction |" in (out / "robustness.md").read_text()
+    # A longer grid in the same directory runs only its new cell.
+    again = CliRunner().invoke(app, [*args, "--grid", "object_mass=0.5,servo_lag=0.1"])
+    assert again.exit_code == 0, again.output
+    assert "[3/3] servo_lag=0.1 push-v3" in again.output and "[1/3]" not in again.output
+    assert len((out / "cells.jsonl").read_text().splitlines()) == 3
+    # Other seeds would mix two grids: refused before any episode.
+    other = CliRunner().invoke(app, [*common, "--seed", "1", "--grid", "object_mass=0.5"])
+    assert other.exit_code != 0 and "another grid" in other.output
+
+
+def test_bad_requests_are_refused_before_any_episode(tmp_path):
+    runner = CliRunner()
+    a_file = tmp_path / "file"
+    a_file.write_text("x")
+    cases = {
+        ("--out", str(a_file)): "is a file",
+        ("--out", str(tmp_path / "r"), "--tasks", "reach-v3"): "reach-v3",
+        ("--out", str(tmp_path / "r"), "--grid", "dropout=7"): r"[0, 1]",
+        ("--out", str(tmp_path / "r"), "--episodes", "0"): "--episodes",
+    }
+    for extra, message in cases.items():
+        result = runner.invoke(app, ["robustness", "scripted", *extra])
+        assert result.exit_code != 0 and message in result.output, (extra, result.output)
+    assert not (tmp_path / "r" / "cells.jsonl").exists()
