@@ -336,12 +336,12 @@ def _eval_ur5e_sim(
     randomize: str | None = None,
 ) -> None:
     """`ecd eval --robot ur5e-sim`: each task's deterministic policy on the simulated UR5e and in
-    Meta-World, seeds seed..seed+episodes-1."""
+    Meta-World, seeds seed..seed+episodes-1. With `randomize`, the simulated UR5e runs twice,
+    nominal and perturbed: the sim-to-sim gap next to Meta-World's, one table."""
     from ecd_robot.deploy.randomize import parse_randomization
     from ecd_robot.deploy.table_iv import plan_table_iv, run_table_iv
 
     perturbations = parse_randomization(randomize)
-
     chosen = [t.strip() for t in tasks.split(",")] if tasks else None
     plan = plan_table_iv(source, checkpoint, chosen, *cameras)
     if out is None:
@@ -350,12 +350,25 @@ def _eval_ur5e_sim(
     out = output_file(out)  # before any episode: a late refusal would lose them all
     if record is not None:
         output_dir(record, "--record")
-    result = run_table_iv(
-        plan, list(range(seed, seed + episodes)), record_dir=record,
-        on_task=lambda task: console.print(f"[bold]{task}[/bold]"), on_episode=_print_episode,
-        randomize=perturbations,
-    )  # fmt: skip
-    _print_ur5e_table([r["summary"] for r in result["tasks"]])
+    seeds = list(range(seed, seed + episodes))
+
+    def run(spec: dict[str, float], label: str) -> dict:
+        recordings = record if record is None or not spec else record / "randomized"
+        return run_table_iv(
+            plan, seeds, record_dir=recordings, compare=not spec, randomize=spec,
+            on_task=lambda task: console.print(f"[bold]{task}[/bold]{label}"),
+            on_episode=_print_episode,
+        )  # fmt: skip
+
+    result = run({}, "")
+    if perturbations:
+        randomised = run(perturbations, f" ({randomize})")
+        for nominal, perturbed in zip(result["tasks"], randomised["tasks"], strict=True):
+            nominal["summary"]["ur5e_sim_randomized_success"] = perturbed["summary"][
+                "ur5e_sim_success"
+            ]
+        result["randomized"] = randomised
+    _print_ur5e_table([r["summary"] for r in result["tasks"]], randomize)
     write_text_safely(out, json.dumps(result, indent=2) + "\n")
     console.print(f"written: {out}")
 
@@ -1131,13 +1144,17 @@ def _print_episode(row: dict) -> None:
         console.print(f"  its recording dropped {row['recording_dropped']} messages (queue full)")
 
 
-def _print_ur5e_table(summaries: list[dict]) -> None:
-    table = Table("task", "UR5e (sim) success", "Meta-World success", "ratio", "episodes")
+def _print_ur5e_table(summaries: list[dict], randomize: str | None = None) -> None:
+    columns = ["task", "UR5e (sim) success"]
+    if randomize:
+        columns.append(f"UR5e (sim) {randomize}")
+    table = Table(*columns, "Meta-World success", "ratio", "episodes")
     for s in summaries:
         metaworld = s.get("metaworld_success")
         ratio = "-" if not metaworld else f"{s['ur5e_sim_success'] / metaworld:.2f}"
+        perturbed = [f"{s['ur5e_sim_randomized_success']:.2f}"] if randomize else []
         table.add_row(
-            s["task"], f"{s['ur5e_sim_success']:.2f}",
+            s["task"], f"{s['ur5e_sim_success']:.2f}", *perturbed,
             "-" if metaworld is None else f"{metaworld:.2f}", ratio, str(s["episodes"]),
         )  # fmt: skip
     console.print(table)

@@ -141,9 +141,15 @@ def test_ecd_eval_randomizes_every_episode_and_records_the_draw(tmp_path):
     ])  # fmt: skip
     assert result.exit_code == 0, result.output
     record = json.loads(out.read_text())
-    assert record["randomize"] == "object_mass=0.2,servo_lag=0.08"
-    row = record["tasks"][0]["episodes"][0]
+    # One command, three columns: nominal UR5e, perturbed UR5e, Meta-World.
+    summary = record["tasks"][0]["summary"]
+    assert {"ur5e_sim_success", "ur5e_sim_randomized_success", "metaworld_success"} <= set(summary)
+    assert "randomization" not in record["tasks"][0]["episodes"][0]  # the nominal run
+    perturbed = record["randomized"]
+    assert perturbed["randomize"] == "object_mass=0.2,servo_lag=0.08"
+    row = perturbed["tasks"][0]["episodes"][0]
     assert row["randomization"]["mass_scale"] in (0.8, 1.2)
+    assert "object_mass=0.2,servo_lag=0.08" in result.output  # the perturbed column's title
     refused = CliRunner().invoke(
         app, ["eval", "--policy", "cw10-ecd", "--randomize", "dropout=0.1"]
     )
