@@ -1133,6 +1133,31 @@ def robustness(
     console.print(f"written: {out / 'robustness.md'}, robustness.json, robustness-*.png")
 
 
+@app.command()
+@handle_errors
+def identify(
+    recordings: Annotated[list[Path], typer.Argument(help="recorded episodes (.mcap)")],
+    out: Annotated[
+        Path, typer.Option(help="where to write the estimates (JSON; --randomize reads it)")
+    ] = Path("identified.json"),
+    policy_hz: Annotated[float, typer.Option(help="the recorded loop's policy rate")] = 10.0,
+) -> None:
+    """Estimate the servo lag, command and observation latencies and the camera's frame rate
+    and jitter from recorded episodes; write them as a randomisation the simulation reads."""
+    from ecd_robot.deploy.identify import identify as estimate
+
+    out = output_file(out, suffix=".json")
+    result = estimate(list(recordings), policy_hz)
+    table = Table("quantity", "estimate", "standard error", "from")
+    for name, e in result["estimates"].items():
+        stderr = "-" if e["stderr"] != e["stderr"] else f"{e['stderr']:.4g}"
+        table.add_row(name, f"{e['value']:.4g} {e['unit']}", stderr, f"{e['n']} values")
+    console.print(table)
+    write_text_safely(out, json.dumps(result, indent=2) + "\n")
+    spec = ",".join(f"{k}={v:g}" for k, v in result["randomize"].items())
+    console.print(f"written: {out}; simulate this arm with --randomize {out} (= {spec})")
+
+
 def _print_episode(row: dict) -> None:
     console.print(
         f"seed {row['seed']}: {'success' if row['success'] else 'failure'} after {row['steps']} "

@@ -12,9 +12,11 @@ does `ecd robustness --help`.
 
 from __future__ import annotations
 
+import json
 import math
 from collections import deque
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import cv2
 import mujoco
@@ -88,7 +90,10 @@ def check_magnitude(name: str, magnitude: float) -> float:
 
 
 def parse_randomization(text: str | None) -> dict[str, float]:
-    """`NAME=MAG,NAME=MAG` -> {name: magnitude}, every part checked; empty -> {}."""
+    """`NAME=MAG,NAME=MAG` -> {name: magnitude}, every part checked; empty -> {}. A path to a
+    JSON file (`ecd identify`'s output) reads its "randomize" mapping."""
+    if text and text.strip().endswith(".json"):
+        return _from_file(Path(text.strip()))
     out: dict[str, float] = {}
     for part in (text or "").split(","):
         if not part.strip():
@@ -104,6 +109,21 @@ def parse_randomization(text: str | None) -> dict[str, float]:
             raise ConfigError(f"randomisation {name} is given twice")
         out[name] = check_magnitude(name, magnitude)
     return out
+
+
+def _from_file(path: Path) -> dict[str, float]:
+    try:
+        spec = json.loads(path.read_text())["randomize"]
+        return {str(k): check_magnitude(str(k), float(v)) for k, v in spec.items()}
+    except FileNotFoundError:
+        raise ConfigError(f"no randomisation file {path}") from None
+    except (json.JSONDecodeError, KeyError, TypeError, AttributeError, ValueError) as exc:
+        if isinstance(exc, ConfigError):
+            raise
+        raise ConfigError(
+            f'{path} is not a randomisation file (JSON with a "randomize" mapping of '
+            f"names to magnitudes, as ecd identify writes): {exc}"
+        ) from None
 
 
 def spec_text(spec: dict[str, float]) -> str:
