@@ -121,6 +121,11 @@ class TrainConfig:
     # A trained policy (run directory, policy.pt or released name) whose trunk, and each task's
     # own head (or its twin's on the other robot), start the run (continual/init_policy.py).
     init_policy: str | None = None
+    # The ur5e: tasks' environments (deploy/ur5e_env.py): observations from the ground truth or
+    # the rendered camera through ArUco, and perturbations NAME=MAG,... drawn every episode
+    # (deploy/randomize.py) for training, demonstrations, DAgger and evaluation alike.
+    ur5e_perception: str = "truth"
+    ur5e_randomize: str = ""
     perfect_memory_batch_size: int = 512  # CW's reservoir runs replay with batch 512
     sac: SACConfig = field(default_factory=SACConfig)
     replay: ReplayConfig = field(default_factory=ReplayConfig)

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import warnings
 
 import numpy as np
@@ -189,10 +190,15 @@ def test_ecd_train_learns_a_ur5e_sequence_with_a_memory(tmp_path):
     result = CliRunner().invoke(app, [
         "train", "--sequence", "ur5e:push-v3,ur5e:shelf-place-v3", "--learner", "bc",
         "--demos", "2", "--memory-size", "50", "--steps-per-task", "20", "--eval-every", "20",
-        "--eval-episodes", "1", "--method", "pd", "--out", str(out),
-        "--demo-cache", str(tmp_path / "demos"),
+        "--eval-episodes", "1", "--eval-workers", "0", "--method", "pd", "--out", str(out),
+        "--demo-cache", str(tmp_path / "demos"), "--ur5e-randomize", "object_mass=0.3",
     ])  # fmt: skip
     assert result.exit_code == 0, result.output
+    # The perturbation reached every environment the run built: evaluation's among them.
+    from ecd_robot.continual.evaluation import _ENV_CACHE
+
+    built = [envs for (name, _, options), envs in _ENV_CACHE.items() if name.startswith("ur5e:")]
+    assert built and all(env.randomize == {"object_mass": 0.3} for envs in built for env in envs)
     summary = json.loads((out / "summary.json").read_text())
     assert summary["tasks"] == ["ur5e:push-v3", "ur5e:shelf-place-v3"]
     assert sorted(p.name for p in (out / "memories").iterdir()) == [
@@ -200,3 +206,5 @@ def test_ecd_train_learns_a_ur5e_sequence_with_a_memory(tmp_path):
     ]  # fmt: skip
     demos = sorted(p.name for p in (tmp_path / "demos").iterdir())
     assert demos and all(":" not in name for name in demos)
+    # Demonstrations under a perturbation are cached apart from nominal ones.
+    assert all(re.search(r"-s\d+-[0-9a-f]{10}\.npz$", name) for name in demos), demos

@@ -20,7 +20,7 @@ import torch
 
 from ecd_robot.envs import ContinualWorldEnv
 from ecd_robot.envs.seeding import episode_seed
-from ecd_robot.envs.task_envs import make_task_env
+from ecd_robot.envs.task_envs import EnvOptions, make_task_env
 from ecd_robot.policy import Policy, PolicyMeta, identity_normalisation
 from ecd_robot.recording.metaworld import RolloutRecorders
 from ecd_robot.rl.networks import MultiHeadActor, NetworkSpec
@@ -41,6 +41,7 @@ class EvalJob:
     # The index the episodes' seeds are drawn by; None: task_index (each head its own task's
     # episodes). ClonEx's probes set it, so every head meets the same start states.
     seed_index: int | None = None
+    env_options: EnvOptions = ()  # how ur5e: tasks' environments are built
 
 
 @dataclass(frozen=True)
@@ -54,13 +55,13 @@ class TaskResult:
     episode_return: float
 
 
-_ENV_CACHE: dict[tuple[str, str], list[ContinualWorldEnv]] = {}
+_ENV_CACHE: dict[tuple[str, str, EnvOptions], list[ContinualWorldEnv]] = {}
 
 
-def _envs_for(name: str, layout: str, count: int) -> list[ContinualWorldEnv]:
-    envs = _ENV_CACHE.setdefault((name, layout), [])
+def _envs_for(name: str, layout: str, count: int, options: EnvOptions = ()) -> list:
+    envs = _ENV_CACHE.setdefault((name, layout, options), [])
     while len(envs) < count:
-        envs.append(make_task_env(name, seed=0, obs_layout=layout))
+        envs.append(make_task_env(name, seed=0, obs_layout=layout, options=options))
     return envs[:count]
 
 
@@ -76,7 +77,7 @@ def run_job(spec: NetworkSpec, actor_state: dict[str, np.ndarray], job: EvalJob)
     meta = PolicyMeta(job.tasks, job.obs_layout, spec, mean, std)
     policy = Policy(actor, meta)  # the same sampling and normalisation as every other runner
     n = job.n_stochastic + job.n_deterministic
-    envs = _envs_for(job.task_name, job.obs_layout, n)
+    envs = _envs_for(job.task_name, job.obs_layout, n, job.env_options)
     seed_index = job.task_index if job.seed_index is None else job.seed_index
     for i, env in enumerate(envs):
         env.reseed(episode_seed(job.seed, 0, seed_index, i))
@@ -125,8 +126,10 @@ class Evaluator:
         n_stochastic: int,
         n_deterministic: int,
         workers: int,
+        env_options: EnvOptions = (),
     ) -> None:
         self.tasks = tasks
+        self.env_options = env_options
         self.obs_layout = obs_layout
         self.n_stochastic = n_stochastic
         self.n_deterministic = n_deterministic
@@ -168,6 +171,7 @@ class Evaluator:
                 seed,
                 *norm,
                 None if record_dir is None else str(record_dir),
+                env_options=self.env_options,
             )
             for i in indices
         ]

@@ -9,7 +9,7 @@ from ecd_robot.continual.methods import ContinualMethod, Finetune, PerfectMemory
 from ecd_robot.continual.packnet import PackNet
 from ecd_robot.continual.regularizers import REGULARIZERS
 from ecd_robot.continual.replay_methods import REPLAY_METHODS
-from ecd_robot.errors import UnknownNameError
+from ecd_robot.errors import ConfigError, UnknownNameError
 
 METHODS: dict[str, type[ContinualMethod]] = {
     cls.name: cls for cls in (Finetune, PerfectMemory, *REPLAY_METHODS, *REGULARIZERS, PackNet, GPM)
@@ -29,7 +29,33 @@ def check_train_config(config: TrainConfig) -> None:
     them (`check_config`). Every caller that used to rely on `validate()` alone calls this."""
     method = method_class(config.method)  # first, as the config's own check once did
     config.validate()
+    check_ur5e_options(config)
     method.check_config(config)
+
+
+def check_ur5e_options(config: TrainConfig) -> None:
+    """The ur5e: tasks' perception and perturbations: valid, and only for a sequence that has
+    such tasks (elsewhere they would be silently ignored)."""
+    from ecd_robot.envs import resolve_sequence
+    from ecd_robot.envs.task_names import is_ur5e_task
+
+    nominal = config.ur5e_perception == "truth" and not config.ur5e_randomize
+    if nominal:
+        return
+    if not any(is_ur5e_task(t) for t in resolve_sequence(config.sequence)):
+        raise ConfigError(
+            "--ur5e-perception / --ur5e-randomize build ur5e: tasks' environments; the "
+            f"sequence {config.sequence!r} has none"
+        )
+    from ecd_robot.deploy.randomize import parse_randomization, refuse_camera_perturbations
+    from ecd_robot.deploy.ur5e_env import PERCEPTIONS
+
+    if config.ur5e_perception not in PERCEPTIONS:
+        raise ConfigError(f"--ur5e-perception must be one of {', '.join(PERCEPTIONS)}, got "
+                          f"{config.ur5e_perception!r}")  # fmt: skip
+    spec = parse_randomization(config.ur5e_randomize)
+    if config.ur5e_perception == "truth":
+        refuse_camera_perturbations(spec, "--ur5e-perception truth")
 
 
 def make_method(config: TrainConfig, num_tasks: int) -> ContinualMethod:

@@ -47,7 +47,7 @@ from ecd_robot.envs import (
 )
 from ecd_robot.envs.demos import demo_source
 from ecd_robot.envs.seeding import episode_seed
-from ecd_robot.envs.task_envs import make_task_env
+from ecd_robot.envs.task_envs import make_task_env, ur5e_env_options
 from ecd_robot.errors import (
     CheckpointError,
     ConfigError,
@@ -168,6 +168,7 @@ class Trainer:
             if norm is not None:
                 self.spec = dataclasses.replace(self.spec, obs_shift=norm[0], obs_scale=norm[1])
         self.sac = SAC(self.spec, config.sac, config.device)
+        self.env_options = ur5e_env_options(config.ur5e_perception, config.ur5e_randomize)
         if config.init_policy and start_weights:
             self._start_from(config.init_policy)
         self.bc = BehaviourCloning(self.sac)
@@ -190,6 +191,7 @@ class Trainer:
             config.eval_episodes,
             config.eval_deterministic_episodes,
             config.eval_workers,
+            self.env_options,
         )
         self.env: ContinualWorldEnv | None = None
         self._stop_signal: str | None = None
@@ -467,7 +469,7 @@ class Trainer:
             return action[0].numpy()
 
         arrays, success = expert_labelled_rollouts(
-            ctx.name, d.dagger_episodes, current_policy, seed % 2**31, layout
+            ctx.name, d.dagger_episodes, current_policy, seed % 2**31, layout, self.env_options
         )
         labels = arrays["expert_action"]
         if self.config.demo.bc_labels == "executed":
@@ -488,8 +490,9 @@ class Trainer:
         cfg, sac_cfg, s = self.config, self.config.sac, self.state
         i = ctx.index
         self.env = make_task_env(
-            ctx.name, seed=episode_seed(cfg.seed, 100_003, i, 0), obs_layout=cfg.obs_layout
-        )
+            ctx.name, seed=episode_seed(cfg.seed, 100_003, i, 0), obs_layout=cfg.obs_layout,
+            options=self.env_options,
+        )  # fmt: skip
         if s.task_step > 0 and s.env_rng is not None:
             self.env.set_rng_state(s.env_rng)
 

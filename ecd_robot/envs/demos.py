@@ -15,6 +15,7 @@ wrong file is refused with one line before anything trains or is written.
 from __future__ import annotations
 
 import contextlib
+import hashlib
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -23,7 +24,8 @@ import numpy as np
 from ecd_robot.envs.expert import ExpertDataset, collect_expert_data
 from ecd_robot.envs.metaworld_env import EPISODE_STEPS, observation_dim
 from ecd_robot.envs.seeding import episode_seed
-from ecd_robot.envs.task_names import file_stem, metaworld_twin
+from ecd_robot.envs.task_envs import EnvOptions, ur5e_env_options
+from ecd_robot.envs.task_names import file_stem, is_ur5e_task, metaworld_twin
 from ecd_robot.errors import CheckpointError, ConfigError
 
 # Demonstration seeds are drawn apart from training (100_003) and evaluation (7919) streams.
@@ -120,6 +122,7 @@ class DemoSource:
     cache: Path
     obs_layout: str
     run_seed: int
+    env_options: EnvOptions = ()  # how ur5e: tasks' environments are built
 
     @property
     def enabled(self) -> bool:
@@ -168,7 +171,11 @@ class DemoSource:
         if self.directory is not None:
             return _concat([d for _, d in self._dir_parts(task)], self.episodes)
         seed = episode_seed(self.run_seed, DEMO_SEED_STREAM, task_index, 0) % 2**31
-        name = f"{file_stem(task)}-{self.obs_layout}-e{self.episodes}-n{self.noise}-s{seed}.npz"
+        name = f"{file_stem(task)}-{self.obs_layout}-e{self.episodes}-n{self.noise}-s{seed}"
+        if is_ur5e_task(task) and any(value for _, value in self.env_options):
+            # Demonstrations under other perception or perturbations are other data.
+            name += "-" + hashlib.sha256(repr(self.env_options).encode()).hexdigest()[:10]
+        name += ".npz"
         path = self.cache / name
         if path.is_file():
             try:
@@ -177,7 +184,9 @@ class DemoSource:
                 data = None  # a damaged cache entry is collected again below
             if data is not None and data.expert_action is not None:
                 return data
-        data = collect_expert_data(task, self.episodes, self.noise, seed, self.obs_layout)
+        data = collect_expert_data(
+            task, self.episodes, self.noise, seed, self.obs_layout, self.env_options
+        )
         with contextlib.suppress(OSError):  # an unwritable cache costs a re-collection next time
             data.save(path)
         return data
@@ -193,4 +202,5 @@ def demo_source(config) -> DemoSource:
         cache=Path(d.demo_cache),
         obs_layout=config.obs_layout,
         run_seed=config.seed,
+        env_options=ur5e_env_options(config.ur5e_perception, config.ur5e_randomize),
     )

@@ -22,7 +22,7 @@ import numpy as np
 
 from ecd_robot.envs.metaworld_env import project_observation
 from ecd_robot.envs.sequences import validate_task_name
-from ecd_robot.envs.task_envs import make_task_env
+from ecd_robot.envs.task_envs import EnvOptions, make_task_env
 from ecd_robot.envs.task_names import metaworld_twin
 from ecd_robot.errors import NPZ_DAMAGE, CheckpointError, ConfigError
 
@@ -101,12 +101,13 @@ def expert_labelled_rollouts(
     choose: ActionChooser,
     seed: int,
     obs_layout: str = "cw12",
+    env_options: EnvOptions = (),
 ) -> tuple[dict[str, np.ndarray], np.ndarray]:
     """`episodes` episodes in which `choose` picks every executed action while the scripted
     expert labels every visited state: per-transition arrays (`expert_action` included) and
     per-episode success. Expert collection and DAgger's aggregation both roll out through here.
     """
-    env = make_task_env(task_name, seed=seed, obs_layout="full39")
+    env = make_task_env(task_name, seed=seed, obs_layout="full39", options=env_options)
     expert_policy = scripted_policy(task_name)
     rows: dict[str, list] = {name: [] for name in (*TRANSITION_ARRAYS, "expert_action")}
     success = []
@@ -143,8 +144,10 @@ def collect_expert_data(
     noise: float = 0.0,
     seed: int = 0,
     obs_layout: str = "cw12",
+    env_options: EnvOptions = (),
 ) -> ExpertDataset:
-    """Roll out the scripted expert for `episodes` 200-step episodes with Gaussian action noise."""
+    """Roll out the scripted expert for `episodes` 200-step episodes with Gaussian action noise
+    (a ur5e: task's environment built with `env_options`)."""
     if episodes <= 0:
         raise ConfigError(f"episodes must be positive, got {episodes}")
     if not noise >= 0:
@@ -154,7 +157,9 @@ def collect_expert_data(
     def noisy(_obs: np.ndarray, raw: np.ndarray) -> np.ndarray:
         return raw + rng.normal(scale=noise, size=raw.shape) if noise > 0 else raw
 
-    arrays, success = expert_labelled_rollouts(task_name, episodes, noisy, seed, obs_layout)
+    arrays, success = expert_labelled_rollouts(
+        task_name, episodes, noisy, seed, obs_layout, env_options
+    )
     meta = {
         "task": task_name,
         "obs_layout": obs_layout,

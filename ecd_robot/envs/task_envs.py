@@ -17,9 +17,20 @@ from ecd_robot.envs.task_names import is_ur5e_task
 _UR5E_ENV = "ecd_robot.deploy.ur5e_env:UR5eTaskEnv"
 
 
-def make_task_env(name: str, seed: int, obs_layout: str = "cw12") -> Any:
-    """The environment of task `name` (ContinualWorldEnv's interface either way)."""
+# How a run's ur5e: tasks are built: (("perception", ...), ("randomize", ...)), hashable so
+# evaluation jobs and caches can carry it; () is the default (ground truth, no perturbation).
+EnvOptions = tuple[tuple[str, str], ...]
+
+
+def ur5e_env_options(perception: str = "truth", randomize: str = "") -> EnvOptions:
+    return (("perception", perception), ("randomize", randomize))
+
+
+def make_task_env(name: str, seed: int, obs_layout: str = "cw12", options: EnvOptions = ()) -> Any:
+    """The environment of task `name` (ContinualWorldEnv's interface either way); `options`
+    apply to ur5e: tasks only."""
     if is_ur5e_task(name):
         module, cls = _UR5E_ENV.split(":")
-        return getattr(importlib.import_module(module), cls)(name, seed=seed, obs_layout=obs_layout)
+        env_cls = getattr(importlib.import_module(module), cls)
+        return env_cls(name, seed=seed, obs_layout=obs_layout, **dict(options))
     return ContinualWorldEnv(name, seed=seed, obs_layout=obs_layout)
