@@ -338,8 +338,8 @@ def _eval_ur5e_sim(
     """`ecd eval --robot ur5e-sim`: each task's deterministic policy on the simulated UR5e and in
     Meta-World, seeds seed..seed+episodes-1. With `randomize`, the simulated UR5e runs twice,
     nominal and perturbed: the sim-to-sim gap next to Meta-World's, one table."""
-    from ecd_robot.deploy.randomize import parse_randomization
     from ecd_robot.deploy.table_iv import plan_table_iv, run_table_iv
+    from ecd_robot.world.perturbations import parse_randomization
 
     perturbations = parse_randomization(randomize)
     chosen = [t.strip() for t in tasks.split(",")] if tasks else None

@@ -11,10 +11,10 @@ from typer.testing import CliRunner
 
 from ecd_robot.cli import app
 from ecd_robot.deploy.policies import scripted_policy
-from ecd_robot.deploy.randomize import parse_randomization
 from ecd_robot.deploy.sim import SimDeployment
 from ecd_robot.errors import ConfigError
 from ecd_robot.recording.writer import EpisodeRecorder
+from ecd_robot.world.perturbations import parse_randomization
 
 INJECTED = {"servo_lag": 0.1, "command_latency": 0.02, "observation_latency": 0.2}
 

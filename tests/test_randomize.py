@@ -9,17 +9,13 @@ import math
 import numpy as np
 import pytest
 
-from ecd_robot.deploy.randomize import (
-    PERTURBATIONS,
-    EpisodePerturbation,
-    NominalModel,
-    parse_randomization,
-)
+from ecd_robot.deploy.randomize import EpisodePerturbation, NominalModel
 from ecd_robot.deploy.ur5e_env import UR5eTaskEnv
 from ecd_robot.drivers.mujoco_driver import MujocoUR5eDriver
 from ecd_robot.errors import ConfigError, UnknownNameError
 from ecd_robot.perception.camera import CameraModel
 from ecd_robot.sim.scenes import build_scene
+from ecd_robot.world.perturbations import PERTURBATIONS, parse_randomization
 
 
 def test_specs_parse_and_every_bad_one_is_refused_with_the_reason():

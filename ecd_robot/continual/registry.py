@@ -47,8 +47,8 @@ def check_ur5e_options(config: TrainConfig) -> None:
             "--ur5e-perception / --ur5e-randomize build ur5e: tasks' environments; the "
             f"sequence {config.sequence!r} has none"
         )
-    from ecd_robot.deploy.randomize import parse_randomization, refuse_camera_perturbations
-    from ecd_robot.deploy.ur5e_env import PERCEPTIONS
+    from ecd_robot.envs.task_names import PERCEPTIONS
+    from ecd_robot.world.perturbations import parse_randomization, refuse_camera_perturbations
 
     if config.ur5e_perception not in PERCEPTIONS:
         raise ConfigError(f"--ur5e-perception must be one of {', '.join(PERCEPTIONS)}, got "

@@ -13,10 +13,10 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ecd_robot.deploy.policies import DeployPolicy, PolicyHead, open_policy
-from ecd_robot.deploy.randomize import spec_text
 from ecd_robot.deploy.sim import deployment_camera, ur5e_sim_table
 from ecd_robot.errors import ConfigError
 from ecd_robot.perception.camera import CameraModel
+from ecd_robot.world.perturbations import spec_text
 from ecd_robot.world.tasks import TASKS
 
 

@@ -27,13 +27,7 @@ from ecd_robot.control.action_adapter import ActionAdapter
 from ecd_robot.control.control import ControlConfig, ControlStack
 from ecd_robot.control.safety import SafetyLayer
 from ecd_robot.deploy.loop import act_through_stack, move_to_start
-from ecd_robot.deploy.randomize import (
-    EpisodePerturbation,
-    NominalModel,
-    check_magnitude,
-    parse_randomization,
-    refuse_camera_perturbations,
-)
+from ecd_robot.deploy.randomize import EpisodePerturbation, NominalModel
 from ecd_robot.drivers.mujoco_driver import DriverSnapshot, MujocoUR5eDriver
 from ecd_robot.envs.metaworld_env import (
     ACTION_DIM,
@@ -42,7 +36,7 @@ from ecd_robot.envs.metaworld_env import (
     Step,
     observation_dim,
 )
-from ecd_robot.envs.task_names import metaworld_twin
+from ecd_robot.envs.task_names import PERCEPTIONS, metaworld_twin
 from ecd_robot.errors import ConfigError
 from ecd_robot.perception.aruco import MarkerDetector
 from ecd_robot.perception.observation import ObservationBuilder, observation_12d
@@ -50,9 +44,13 @@ from ecd_robot.sim.camera import SimCamera, sim_camera_truth
 from ecd_robot.sim.rewards import REWARDS, RewardInputs
 from ecd_robot.sim.scenes import build_scene, object_position_mw, place, task_success
 from ecd_robot.world.frames import METAWORLD_ACTION_SCALE_M, base_to_mw, hand_point_mw
+from ecd_robot.world.perturbations import (
+    check_magnitude,
+    parse_randomization,
+    refuse_camera_perturbations,
+)
 from ecd_robot.world.tasks import IMAGE_HEIGHT, IMAGE_WIDTH, sample_task_state, task_scene
 
-PERCEPTIONS = ("truth", "camera")
 # Meta-World's observation [3]: the fingers' distance over 10 cm, clipped to [0, 1].
 GRIPPER_SPAN_M = 0.1
 # Meta-World's fingertips' centre (`tcp_center`, what its rewards measure to the object) lies

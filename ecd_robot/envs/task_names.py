@@ -7,6 +7,8 @@ from __future__ import annotations
 from ecd_robot.errors import UnknownNameError
 
 UR5E_PREFIX = "ur5e:"
+# How a UR5e environment observes: the ground truth, or the rendered camera through ArUco.
+PERCEPTIONS = ("truth", "camera")
 
 
 def is_ur5e_task(name: str) -> bool:

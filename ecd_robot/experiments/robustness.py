@@ -22,9 +22,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ecd_robot.deploy.randomize import PERTURBATIONS, check_magnitude
 from ecd_robot.errors import ConfigError, UnknownNameError
 from ecd_robot.outputs import output_dir, write_text_safely
+from ecd_robot.world.perturbations import PERTURBATIONS, check_magnitude
 
 TABLE_IV_TASKS = ("push-v3", "push-wall-v3", "shelf-place-v3", "hammer-v3")
 # Magnitudes each perturbation is tried at by default: from about what a careful setup
