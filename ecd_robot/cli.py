@@ -1100,8 +1100,6 @@ def robustness(
     from ecd_robot.deploy.table_iv import plan_table_iv
     from ecd_robot.experiments import robustness as rb
 
-    if episodes < 1 or workers < 0:
-        raise ConfigError("--episodes must be >= 1 and --workers >= 0")
     chosen = tuple(t.strip() for t in tasks.split(",")) if tasks else rb.TABLE_IV_TASKS
     cells = rb.plan_cells(rb.parse_grid(grid), chosen)
     # Everything refusable is refused here, before any episode: the policy, its heads, the

@@ -117,6 +117,7 @@ CONFLICTS: list[tuple[str, str, str, str]] = [
     ("calibrate", "sim", "hardware", "choose one: the simulated camera or the real one"),
     ("deploy", "ground_truth_calibration", "calibration", "the sim's true camera or a file"),
     ("eval", "ground_truth_calibration", "calibration", "the sim's true camera or a file"),
+    ("robustness", "ground_truth_calibration", "calibration", "the sim's true camera or a file"),
     ("deploy", "no_record", "record_dir", "record nothing, or record there"),
     ("deploy", "hardware", "ground_truth_calibration", "the real camera has no ground truth"),
     ("deploy", "hardware", "compare", "a real arm has no Meta-World twin to compare with"),

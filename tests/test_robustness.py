@@ -76,6 +76,13 @@ def test_bad_requests_are_refused_before_any_episode(tmp_path):
         ("--out", str(tmp_path / "r"), "--tasks", "reach-v3"): "reach-v3",
         ("--out", str(tmp_path / "r"), "--grid", "dropout=7"): r"[0, 1]",
         ("--out", str(tmp_path / "r"), "--episodes", "0"): "--episodes",
+        (
+            "--out",
+            str(tmp_path / "r"),
+            "--ground-truth-calibration",
+            "--calibration",
+            "c.yaml",
+        ): "contradict",
     }
     for extra, message in cases.items():
         result = runner.invoke(app, ["robustness", "scripted", *extra])
