@@ -172,7 +172,7 @@ class DemoSource:
             return _concat([d for _, d in self._dir_parts(task)], self.episodes)
         seed = episode_seed(self.run_seed, DEMO_SEED_STREAM, task_index, 0) % 2**31
         name = f"{file_stem(task)}-{self.obs_layout}-e{self.episodes}-n{self.noise}-s{seed}"
-        if is_ur5e_task(task) and any(value for _, value in self.env_options):
+        if is_ur5e_task(task) and self.env_options not in ((), ur5e_env_options()):
             # Demonstrations under other perception or perturbations are other data.
             name += "-" + hashlib.sha256(repr(self.env_options).encode()).hexdigest()[:10]
         name += ".npz"
