@@ -61,7 +61,8 @@ def test_a_grid_writes_its_report_and_a_rerun_only_runs_what_is_missing(tmp_path
     again = CliRunner().invoke(app, [*args, "--grid", "object_mass=0.5,servo_lag=0.1"])
     assert again.exit_code == 0, again.output
     assert "[3/3] servo_lag=0.1 push-v3" in again.output and "[1/3]" not in again.output
-    assert len((out / "cells.jsonl").read_text().splitlines()) == 3
+    cells = [json.loads(line) for line in (out / "cells.jsonl").read_text().splitlines()]
+    assert len(cells) == 3 and all(len(c["commit"]) == 40 for c in cells)
     # Other seeds would mix two grids: refused before any episode.
     other = CliRunner().invoke(app, [*common, "--seed", "1", "--grid", "object_mass=0.5"])
     assert other.exit_code != 0 and "another grid" in other.output

@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ecd_robot.config import provenance
 from ecd_robot.errors import ConfigError, UnknownNameError
 from ecd_robot.outputs import output_dir, write_text_safely
 from ecd_robot.world.perturbations import PERTURBATIONS, check_magnitude
@@ -174,9 +175,10 @@ def run_grid(
     log = out / "cells.jsonl"
     done = _load_done(log, identity)
     todo = [c for c in cells if c.key not in done]
+    commit = provenance()["git_commit"]  # each cell says which code ran it
 
     def finished(row: dict) -> None:
-        row = {**row, "identity": identity}
+        row = {**row, "identity": identity, "commit": commit}
         with log.open("a") as f:
             f.write(json.dumps(row) + "\n")
         done[Cell(row["perturbation"], row["magnitude"], row["task"]).key] = row
@@ -332,6 +334,8 @@ def write_report(
     rows: list[dict], tasks: tuple[str, ...], out: Path, header: str, meta: dict
 ) -> dict:
     summary = summarise(rows, tasks)
+    # The commits the cells ran at (cells from before this field existed say nothing).
+    meta = {**meta, "cell_commits": sorted({r["commit"] for r in rows if "commit" in r})}
     write_text_safely(
         out / "robustness.json",
         json.dumps({**meta, "summary": summary, "cells": rows}, indent=1) + "\n",
