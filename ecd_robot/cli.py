@@ -878,12 +878,15 @@ def distill(
 
 @app.command("tasks")
 def tasks_cmd() -> None:
-    """List the named sequences and every Meta-World v3 task name."""
+    """List the named sequences, every Meta-World v3 task name and the UR5e model's tasks."""
     from ecd_robot.envs import NAMED_SEQUENCES, metaworld_task_names
+    from ecd_robot.envs.task_names import ur5e_task_names
 
     for name, seq in NAMED_SEQUENCES.items():
         console.print(f"[bold]{name}[/bold] ({len(seq)}): {', '.join(seq[:10])}")
     console.print("[bold]Meta-World v3 tasks[/bold]: " + ", ".join(metaworld_task_names()))
+    console.print("[bold]UR5e tasks[/bold] (the same tasks on the UR5e model, through the "
+                  "deployment stack): " + ", ".join(ur5e_task_names()))  # fmt: skip
 
 
 # Options that `deploy --hardware` and `calibrate --hardware` share.

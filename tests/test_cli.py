@@ -183,11 +183,18 @@ def test_sigterm_checkpoints_and_resume_finishes(tmp_path):
         "robot emulate",
         "sweep",
         "report",
+        "robustness",
+        "identify",
     ],
 )
 def test_help_for_every_command(command):
     result = invoke(*command.split(), "--help")
     assert result.exit_code == 0 and "Usage" in result.output
+
+
+def test_tasks_lists_the_ur5e_tasks_too():
+    result = invoke("tasks")
+    assert result.exit_code == 0 and "ur5e:push-v3" in result.output
 
 
 @pytest.mark.parametrize("path", sorted(Path(__file__).parent.parent.glob("configs/*.yaml")))
