@@ -214,6 +214,28 @@ def test_contradicting_flags_are_refused(places, args, needles):
     _refused(args, places["root"], *needles)
 
 
+# Issue 20's inputs: UR5e task names, starting policies, perturbations, recordings. Each is one
+# line naming what is wrong, before any episode runs or anything is written.
+@pytest.mark.parametrize(
+    "args, needles",
+    [
+        (["train", "--sequence", "ur5e:reach-v3"], ["ur5e:reach-v3", "ur5e:push-v3"]),
+        (["train", "--sequence", "ur5e:push-v3", "--init-policy", "nope"], ["no policy 'nope'"]),
+        (["train", "--sequence", "push-v3", "--ur5e-randomize", "dropout=0.1"], ["has none"]),
+        (["eval", "--robot", "ur5e-sim", "--policy", "scripted", "--randomize", "shake=1"],
+         ["shake", "camera_position"]),
+        (["eval", "--robot", "ur5e-sim", "--policy", "scripted", "--randomize", "dropout=-1"],
+         ["dropout", "[0, 1]"]),
+        (["eval", "--robot", "ur5e-sim", "--policy", "scripted", "--randomize", "x.json"],
+         ["no randomisation file"]),
+        (["robustness", "scripted", "--out", "r", "--grid", "servo_lag=0.5"], ["[0.03, 0.2]"]),
+        (["identify", "missing.mcap"], ["no recording at missing.mcap"]),
+    ],
+)  # fmt: skip
+def test_sim_to_real_inputs_are_refused_before_any_episode(places, args, needles):
+    _refused(args, places["root"], *needles)
+
+
 # Class 3, silent peers: the robot's RTDE handshake and the viewer's server (viser binds in a
 # thread, and waited forever for an address this machine does not have).
 def test_the_viewer_refuses_an_address_it_cannot_listen_on(places):
