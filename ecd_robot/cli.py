@@ -1097,6 +1097,9 @@ def robustness(
     workers: Annotated[int, typer.Option(help="episode processes (0: in-process)")] = 2,
     calibration: CalibrationOption = None,
     ground_truth_calibration: GroundTruthOption = False,
+    report_only: Annotated[
+        bool, typer.Option(help="run nothing: the report of the cells finished so far")
+    ] = False,
 ) -> None:
     """Success on the simulated UR5e under a grid of perturbation magnitudes: a table, plots,
     failure causes and the magnitude at which success halves (deploy/randomize.py)."""
@@ -1121,7 +1124,7 @@ def robustness(
 
     rows = rb.run_grid(
         policy, plan.policy.info, cells, seeds, out, workers=workers, calibration=calibration,
-        ground_truth=ground_truth_calibration, on_cell=progress,
+        ground_truth=ground_truth_calibration, on_cell=progress, run=not report_only,
     )  # fmt: skip
     header = (f"# Robustness of {plan.policy.name} on the simulated UR5e\n\n{episodes} episodes "
               f"per cell, seeds {seeds[0]}..{seeds[-1]}, tasks {', '.join(chosen)}.")  # fmt: skip

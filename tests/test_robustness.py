@@ -63,6 +63,13 @@ def test_a_grid_writes_its_report_and_a_rerun_only_runs_what_is_missing(tmp_path
     assert "[3/3] servo_lag=0.1 push-v3" in again.output and "[1/3]" not in again.output
     cells = [json.loads(line) for line in (out / "cells.jsonl").read_text().splitlines()]
     assert len(cells) == 3 and all(len(c["commit"]) == 40 for c in cells)
+    # The report of what is finished, running nothing: a grid still to run shows its done part.
+    partial = CliRunner().invoke(app, [*args, "--grid", "object_mass=0.5,friction=0.5",
+                                       "--report-only"])  # fmt: skip
+    assert partial.exit_code == 0, partial.output
+    assert "friction=0.5" not in partial.output
+    summary = json.loads((out / "robustness.json").read_text())["summary"]
+    assert list(summary["perturbations"]) == ["object_mass"]
     # Other seeds would mix two grids: refused before any episode.
     other = CliRunner().invoke(app, [*common, "--seed", "1", "--grid", "object_mass=0.5"])
     assert other.exit_code != 0 and "another grid" in other.output

@@ -163,8 +163,10 @@ def run_grid(
     calibration: Path | None = None,
     ground_truth: bool = False,
     on_cell: Callable[[dict, int, int], None] | None = None,
+    run: bool = True,
 ) -> list[dict]:
-    """Every cell not yet in `out/cells.jsonl`, in `workers` processes (0: this one)."""
+    """Every cell not yet in `out/cells.jsonl`, in `workers` processes (0: this one); the
+    planned cells' records, in plan order. Without `run`: only those already finished."""
     output_dir(out, create=True)
     identity = _identity(
         policy_info.get("policy", source),
@@ -185,12 +187,14 @@ def run_grid(
         if on_cell is not None:
             on_cell(row, len(done), len(cells))
 
+    if not run:
+        todo = []
     if workers == 0:
         for cell in todo:
             finished(run_cell(source, cell, seeds, calibration, ground_truth))
     else:
         _run_parallel(source, todo, seeds, calibration, ground_truth, workers, finished)
-    return [done[c.key] for c in cells]
+    return [done[c.key] for c in cells if c.key in done]
 
 
 def _run_parallel(source, todo, seeds, calibration, ground_truth, workers, finished) -> None:
@@ -232,8 +236,11 @@ def half_success_magnitude(
 
 def summarise(rows: list[dict], tasks: tuple[str, ...]) -> dict:
     """Per perturbation: magnitudes, success per task and mean, failure causes, and where the
-    mean success halves."""
+    mean success halves. Only magnitudes that every task has finished are summarised (an
+    interrupted grid's report shows what is complete)."""
     nominal = {r["task"]: r["success"] for r in rows if r["perturbation"] is None}
+    if set(nominal) != set(tasks):
+        raise ConfigError("the nominal cells are not all finished yet: nothing to compare with")
     out: dict = {
         "nominal": nominal,
         "nominal_mean": float(np.mean([nominal[t] for t in tasks])),
@@ -241,8 +248,11 @@ def summarise(rows: list[dict], tasks: tuple[str, ...]) -> dict:
     }
     for name in dict.fromkeys(r["perturbation"] for r in rows if r["perturbation"]):
         mine = [r for r in rows if r["perturbation"] == name]
-        magnitudes = sorted({r["magnitude"] for r in mine})
         by = {(r["magnitude"], r["task"]): r for r in mine}
+        magnitudes = sorted(m for m in {r["magnitude"] for r in mine}
+                            if all((m, t) in by for t in tasks))  # fmt: skip
+        if not magnitudes:
+            continue
         per_task = {t: [by[(m, t)]["success"] for m in magnitudes] for t in tasks}
         mean = [float(np.mean([per_task[t][i] for t in tasks])) for i in range(len(magnitudes))]
         causes = [
