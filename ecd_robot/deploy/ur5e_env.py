@@ -143,6 +143,7 @@ class UR5eTaskEnv:
         self.adapter = ActionAdapter(scale_m=METAWORLD_ACTION_SCALE_M)
         self._cycles = self.stack.cycles_per_step(self.policy_hz)
         self._tcp_init = self._fingertips_mw()
+        self._pad_y_init, _ = self._pads()
         self._obj_init = object_position_mw(self.model, driver.data, self.scene)
         self._obj_rest = self._obj_rotation_matrix()
         if self.perception == "camera":
@@ -287,17 +288,24 @@ class UR5eTaskEnv:
         body = self.model.body(self.scene.objects[0].name).id
         return self.driver.data.xmat[body].reshape(3, 3).copy()
 
-    def _reward_inputs(self, action: np.ndarray, obs: np.ndarray, success: bool) -> RewardInputs:
+    def _pads(self) -> tuple[tuple[float, float], float]:
+        """The finger pads' y (Meta-World's left pad, the larger, first) and how far the
+        gripper is open (Meta-World's observation [3])."""
         data = self.driver.data
         fingers = [base_to_mw(data.xpos[self.model.body(n).id])
                    for n in ("finger_left", "finger_right")]  # fmt: skip
-        pad_y = sorted((float(f[1]) for f in fingers), reverse=True)
+        high, low = sorted((float(f[1]) for f in fingers), reverse=True)
         opened = min(1.0, float(np.linalg.norm(fingers[0] - fingers[1])) / GRIPPER_SPAN_M)
+        return (high, low), opened
+
+    def _reward_inputs(self, action: np.ndarray, obs: np.ndarray, success: bool) -> RewardInputs:
+        data = self.driver.data
+        pad_y, opened = self._pads()
         turned = self._obj_rotation_matrix() @ self._obj_rest.T
         angle = math.acos(float(np.clip((np.trace(turned) - 1.0) / 2.0, -1.0, 1.0)))
         return RewardInputs(
             action=action, hand=np.asarray(obs[:3], float), tcp=self._fingertips_mw(),
-            pad_y=(pad_y[0], pad_y[1]), gripper_opened=opened,
+            pad_y=pad_y, gripper_opened=opened, pad_y_init=self._pad_y_init,
             obj=object_position_mw(self.model, data, self.scene), goal=self.state.goal,
             obj_init=self._obj_init, tcp_init=self._tcp_init, obj_rotation=angle,
             success=success,

@@ -40,6 +40,7 @@ class RewardInputs:
     tcp_init: np.ndarray  # the fingertips' centre where the episode started
     obj_rotation: float = 0.0  # rad, the main object turned away from its resting pose
     success: bool = False  # the task's success test at this state
+    pad_y_init: tuple[float, float] = (0.0, 0.0)  # the pads' y where the episode started
 
 
 def gripper_caging(
@@ -144,6 +145,46 @@ def shelf_place_reward(x: RewardInputs) -> float:
     return SUCCESS_REWARD if to_target < target_radius else float(reward)
 
 
+def push_back_caging(x: RewardInputs, obj_radius: float) -> float:
+    """SawyerPushBackEnvV3's own `_gripper_caging_reward`: margins from where the pads started,
+    a tighter grip band, and caging and gripping averaged (not multiplied)."""
+    pad_margin, grip_margin, xz_margin = 0.05, obj_radius + 0.003, 0.01
+    to_left, to_right = x.pad_y[0] - x.obj[1], x.obj[1] - x.pad_y[1]
+    left_margin = abs(abs(x.obj[1] - x.pad_y_init[0]) - pad_margin)
+    right_margin = abs(abs(x.obj[1] - x.pad_y_init[1]) - pad_margin)
+
+    def band(distance: float, high: float, margin: float) -> float:
+        return float(tolerance(distance, bounds=(obj_radius, high), margin=margin,
+                               sigmoid="long_tail"))  # fmt: skip
+
+    y_caging = hamacher_product(band(to_right, pad_margin, right_margin),
+                                band(to_left, pad_margin, left_margin))  # fmt: skip
+    y_gripping = hamacher_product(band(to_right, grip_margin, right_margin),
+                                  band(to_left, grip_margin, left_margin))  # fmt: skip
+    xz = [0, 2]
+    xz_caging = tolerance(
+        float(np.linalg.norm(x.tcp[xz] - x.obj[xz])), bounds=(0, xz_margin),
+        margin=float(np.linalg.norm(x.obj_init[xz] - x.tcp_init[xz])) - xz_margin,
+        sigmoid="long_tail",
+    )  # fmt: skip
+    caging = hamacher_product(y_caging, float(xz_caging))
+    gripping = y_gripping if caging > 0.95 else 0.0
+    return float((caging + gripping) / 2)
+
+
+def push_back_reward(x: RewardInputs) -> float:
+    """push-back-v3 (SawyerPushBackEnvV3, v2 reward): the puck pulled back toward the arm."""
+    target_radius, obj_radius = 0.05, 0.007
+    tcp_to_obj = float(np.linalg.norm(x.obj - x.tcp))
+    to_target = float(np.linalg.norm(x.obj - x.goal))
+    to_target_init = float(np.linalg.norm(x.obj_init - x.goal))
+    in_place = _in_place(to_target, target_radius, to_target_init)
+    reward = hamacher_product(push_back_caging(x, obj_radius), in_place)
+    if tcp_to_obj < 0.01 and 0 < x.gripper_opened < 0.55 and to_target_init - to_target > 0.01:
+        reward += 1.0 + 5.0 * in_place
+    return SUCCESS_REWARD if to_target < target_radius else float(reward)
+
+
 HAMMER_HANDLE_LENGTH = 0.14  # m, Meta-World's
 HAMMER_HEAD_OFFSET = np.array([0.16, 0.06, 0.0])  # the head from the handle origin (MW axes)
 
@@ -171,6 +212,7 @@ def hammer_reward(x: RewardInputs) -> float:
 
 REWARDS: dict[str, Callable[[RewardInputs], float]] = {
     "push-v3": push_reward,
+    "push-back-v3": push_back_reward,
     "push-wall-v3": push_wall_reward,
     "shelf-place-v3": shelf_place_reward,
     "hammer-v3": hammer_reward,

@@ -4,7 +4,8 @@ rig that watches them. `sim.scenes` builds these in MuJoCo; the real arm reads t
 
 Each task keeps Meta-World v3's object dimensions, masses, placement ranges (sampled as Continual
 World does, a fresh seeded configuration per reset) and success test: push-v3, push-wall-v3,
-shelf-place-v3 and hammer-v3 (`SceneError` lists them). The objects are in `world.objects`.
+shelf-place-v3 and hammer-v3, and push-back-v3 (CW10's; the same puck, not in the paper's Table
+IV) (`SceneError` lists them). The objects are in `world.objects`.
 
 Where a Meta-World fixture moves with the goal (the shelf), it is a box placed with the goal at
 every reset. The goal's marker always lies on the table, at a fixed offset from the goal point:
@@ -197,6 +198,12 @@ TASKS: dict[str, TaskScene] = {
     "push-v3": TaskScene(
         "push-v3", (puck(),), (-0.1, 0.6, 0.02), (0.1, 0.7, 0.02), (-0.1, 0.8, 0.01),
         (0.1, 0.9, 0.02), success_radius=0.05, grip_force=PUCK_GRIP_FORCE,
+    ),
+    # CW10's push-back: the puck starts far (Meta-World y 0.8-0.85) and is pulled back to a goal
+    # near the arm; the table rig frames both ends (tests/test_sim_perception.py).
+    "push-back-v3": TaskScene(
+        "push-back-v3", (puck(),), (-0.1, 0.8, 0.02), (0.1, 0.85, 0.02), (-0.1, 0.6, 0.0199),
+        (0.1, 0.7, 0.0201), success_radius=0.07, grip_force=PUCK_GRIP_FORCE,
     ),
     "push-wall-v3": TaskScene(
         "push-wall-v3", (puck(),), (-0.05, 0.6, 0.015), (0.05, 0.65, 0.015), (-0.05, 0.85, 0.01),
