@@ -96,3 +96,32 @@ def test_bad_requests_are_refused_before_any_episode(tmp_path):
         result = runner.invoke(app, ["robustness", "scripted", *extra])
         assert result.exit_code != 0 and message in result.output, (extra, result.output)
     assert not (tmp_path / "r" / "cells.jsonl").exists()
+
+
+def test_ctrl_c_stops_a_grid_at_once_and_keeps_its_finished_cells(tmp_path):
+    """Ctrl-C while a worker runs a cell: the grid stops (the cell in flight is dropped, not
+    waited for), the finished cells stay, and the same command would continue from them."""
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    out = tmp_path / "grid"
+    command = [sys.executable, "-m", "ecd_robot.cli", "robustness", "scripted", "--out", str(out),
+               "--tasks", "push-v3", "--grid", "dropout=0.5", "--episodes", "3", "--workers", "1",
+               "--ground-truth-calibration"]  # fmt: skip
+    child = subprocess.Popen(
+        command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+        env={**os.environ, "MUJOCO_GL": "egl"},
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )  # fmt: skip
+    try:
+        first = child.stdout.readline()  # the nominal cell, finished
+        assert "[1/2] nominal push-v3" in first, first
+        child.send_signal(signal.SIGINT)  # the dropout cell is running in the worker now
+        rest, _ = child.communicate(timeout=60)  # a bound on hanging, not a speed target
+    finally:
+        child.kill()
+    assert child.returncode != 0 and "Ctrl-C" in rest, rest
+    cells = (out / "cells.jsonl").read_text().splitlines()
+    assert len(cells) == 1 and json.loads(cells[0])["perturbation"] is None

@@ -211,8 +211,11 @@ def _run_parallel(source, todo, seeds, calibration, ground_truth, workers, finis
             for future in ready:
                 finished(future.result())
     except BaseException:
-        for future in pending:
-            future.cancel()
+        # Ctrl-C or a failed cell: the workers' cells in flight are dropped (they would run to
+        # their end, up to a minute, before the interpreter could exit); finished ones are kept.
+        # The executor has no public way to stop a running task, so its processes are ended.
+        for process in list(getattr(pool, "_processes", {}).values()):
+            process.terminate()
         pool.shutdown(wait=False, cancel_futures=True)
         raise
     pool.shutdown()
