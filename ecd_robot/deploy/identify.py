@@ -5,9 +5,9 @@ made to match a given arm (`ecd eval --robot ur5e-sim --randomize identified.jso
 - **Servo lag and command latency**, from every servo cycle's command and measured joints: the
   controller's servoJ follows its target through a first-order lag (`servo_lag`, the lookahead
   time), after the command's transport delay (`command_latency`, whole servo periods). Both are
-  fitted together by least squares of the measured joints against the commands filtered so,
-  over every cycle in which the arm moves; the filter's response to a changing command differs
-  from a delay's in shape (second order), which separates the two.
+  fitted together by least squares of the measured joint velocities against the velocities of
+  the commands delayed and filtered so; on a smooth motion a lag and a delay shift the position
+  alike, but they shape its velocity differently, which separates the two.
 - **Observation latency**, from the observations: while the gripper carries an object, the
   perceived object follows the measured hand; the lag (whole policy steps) that best aligns
   the object's perceived motion with the hand's, less the observation builder's own smoothing
