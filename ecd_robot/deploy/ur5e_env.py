@@ -34,6 +34,7 @@ from ecd_robot.envs.metaworld_env import (
     EPISODE_STEPS,
     OBS12_INDICES,
     Step,
+    checked_action,
     observation_dim,
 )
 from ecd_robot.envs.task_names import PERCEPTIONS, metaworld_twin
@@ -166,12 +167,7 @@ class UR5eTaskEnv:
         markers end the episode as a failure (terminated, with `last_info`'s cause)."""
         if self._needs_reset:
             raise RuntimeError("step() called before reset() or after the episode ended")
-        action = np.asarray(action, dtype=np.float64).reshape(-1)
-        if action.shape != (ACTION_DIM,):
-            raise ConfigError(f"action must have {ACTION_DIM} entries, got shape {action.shape}")
-        if not np.all(np.isfinite(action)):
-            raise ConfigError(f"action contains NaN or inf: {action}")
-        action = np.clip(action, -1.0, 1.0)
+        action = checked_action(action)
         stopped = act_through_stack(self.stack, self.adapter, lambda _obs: action, action,
                                     self._cycles)  # fmt: skip
         self._steps += 1

@@ -42,6 +42,17 @@ def project_observation(obs39: np.ndarray, layout: str) -> np.ndarray:
     return np.asarray(out, dtype=np.float32)
 
 
+def checked_action(action: np.ndarray) -> np.ndarray:
+    """A 4-D action of finite numbers, clipped to [-1, 1]; anything else refused by name (every
+    task environment's `step` takes its action through here)."""
+    action = np.asarray(action, dtype=np.float64).reshape(-1)
+    if action.shape != (ACTION_DIM,):
+        raise ConfigError(f"action must have {ACTION_DIM} entries, got shape {action.shape}")
+    if not np.all(np.isfinite(action)):
+        raise ConfigError(f"action contains NaN or inf: {action}")
+    return np.clip(action, -1.0, 1.0)
+
+
 @dataclass(frozen=True)
 class Step:
     """What one environment step returns."""
@@ -132,12 +143,7 @@ class ContinualWorldEnv:
         """Apply a 4-D action in [-1, 1]; truncates at the episode limit."""
         if self._needs_reset:
             raise RuntimeError("step() called before reset() or after the episode ended")
-        action = np.asarray(action, dtype=np.float64).reshape(-1)
-        if action.shape != (ACTION_DIM,):
-            raise ConfigError(f"action must have {ACTION_DIM} entries, got shape {action.shape}")
-        if not np.all(np.isfinite(action)):
-            raise ConfigError(f"action contains NaN or inf: {action}")
-        obs, reward, terminated, _, info = self._env.step(np.clip(action, -1.0, 1.0))
+        obs, reward, terminated, _, info = self._env.step(checked_action(action))
         self._steps += 1
         self._success = self._success or bool(info["success"])
         truncated = self._steps >= self.episode_steps
