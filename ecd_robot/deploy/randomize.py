@@ -145,6 +145,14 @@ class EpisodePerturbation:
         return self._delayed.popleft()
 
 
+def driver_options(draw: EpisodePerturbation | None) -> dict[str, object]:
+    """The simulated driver's servo settings and command latency for an episode's draw: the
+    keyword arguments of `MujocoUR5eDriver`; none (its nominal ones) without a draw."""
+    if draw is None:
+        return {}
+    return {"settings": draw.servo_settings(), "command_latency": draw.command_latency}
+
+
 class _DroppingDetector:
     """A detector whose every marker detection is lost with probability `p` per frame."""
 

@@ -18,7 +18,7 @@ from ecd_robot.control.control import ControlConfig, ControlStack
 from ecd_robot.control.safety import SafetyEvent, SafetyLayer
 from ecd_robot.deploy.loop import run_deployment_episode
 from ecd_robot.deploy.policies import ActionFn
-from ecd_robot.deploy.randomize import EpisodePerturbation, NominalModel
+from ecd_robot.deploy.randomize import EpisodePerturbation, NominalModel, driver_options
 from ecd_robot.drivers.mujoco_driver import MujocoUR5eDriver
 from ecd_robot.perception.calibration import load_calibration
 from ecd_robot.perception.camera import CameraModel
@@ -65,10 +65,11 @@ class SimDeployment:
 
     def _new_driver(self, draw: EpisodePerturbation | None = None) -> MujocoUR5eDriver:
         return MujocoUR5eDriver(
-            draw.servo_settings() if draw else None, model=self.model,
-            gripper_speed=self.gripper_speed, grip_force=self.scene.grip_force,
-            command_latency=draw.command_latency if draw else 0.0,
-        )  # fmt: skip
+            model=self.model,
+            gripper_speed=self.gripper_speed,
+            grip_force=self.scene.grip_force,
+            **driver_options(draw),
+        )
 
     def close(self) -> None:
         self.camera.close()

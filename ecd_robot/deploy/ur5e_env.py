@@ -27,7 +27,7 @@ from ecd_robot.control.action_adapter import ActionAdapter
 from ecd_robot.control.control import ControlConfig, ControlStack
 from ecd_robot.control.safety import SafetyLayer
 from ecd_robot.deploy.loop import act_through_stack, move_to_start
-from ecd_robot.deploy.randomize import EpisodePerturbation, NominalModel
+from ecd_robot.deploy.randomize import EpisodePerturbation, NominalModel, driver_options
 from ecd_robot.drivers.mujoco_driver import DriverSnapshot, MujocoUR5eDriver
 from ecd_robot.envs.metaworld_env import (
     ACTION_DIM,
@@ -109,11 +109,12 @@ class UR5eTaskEnv:
         self.last_info: dict[str, Any] = {}
 
     def _new_driver(self) -> MujocoUR5eDriver:
-        draw = self._draw
         return MujocoUR5eDriver(
-            draw.servo_settings() if draw else None, model=self.model, gripper_speed=0.02,
-            grip_force=self.scene.grip_force, command_latency=draw.command_latency if draw else 0.0,
-        )  # fmt: skip
+            model=self.model,
+            gripper_speed=0.02,
+            grip_force=self.scene.grip_force,
+            **driver_options(self._draw),
+        )
 
     # -- ContinualWorldEnv's interface ---------------------------------------------------------
     @property
