@@ -255,10 +255,14 @@ class MujocoUR5eDriver:
         spike = self.faults.latency_spikes.get(cycle, 0.0)
         if spike > 0:  # the controller keeps servoing the previous target meanwhile
             self._advance(max(1, round(spike / self.settings.period)))
-        if cycle not in self.faults.dropped_cycles:
-            self._in_flight.append(q)
-        if len(self._in_flight) > self._latency_periods:
-            self._last_command = self._in_flight.popleft()
+        if self._latency_periods == 0:  # the usual case, every servo cycle: no queue
+            if cycle not in self.faults.dropped_cycles:
+                self._last_command = q
+        else:
+            if cycle not in self.faults.dropped_cycles:
+                self._in_flight.append(q)
+            if len(self._in_flight) > self._latency_periods:
+                self._last_command = self._in_flight.popleft()
         self._advance(1)
 
     def idle(self) -> None:
