@@ -6,6 +6,7 @@ import dataclasses
 import functools
 import inspect
 import json
+import math
 import os
 import sys
 import time
@@ -1154,7 +1155,7 @@ def identify(
     result = estimate(list(recordings), policy_hz)
     table = Table("quantity", "estimate", "standard error", "from")
     for name, e in result["estimates"].items():
-        stderr = "-" if e["stderr"] != e["stderr"] else f"{e['stderr']:.4g}"
+        stderr = "-" if math.isnan(e["stderr"]) else f"{e['stderr']:.4g}"  # one recording
         table.add_row(name, f"{e['value']:.4g} {e['unit']}", stderr, f"{e['n']} values")
     console.print(table)
     write_text_safely(out, json.dumps(result, indent=2) + "\n")

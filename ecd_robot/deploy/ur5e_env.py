@@ -92,10 +92,10 @@ class UR5eTaskEnv:
         self.perception = perception
         self.policy_hz = policy_hz
         self.randomize = (
-            parse_randomization(randomize) if isinstance(randomize, str | None) else randomize
+            parse_randomization(randomize)  # checks every part
+            if isinstance(randomize, str | None)
+            else {name: check_magnitude(name, m) for name, m in randomize.items()}
         )
-        for name, magnitude in self.randomize.items():
-            check_magnitude(name, magnitude)
         if perception == "truth":
             refuse_camera_perturbations(self.randomize, "perception truth")
         self.model = build_scene(self.scene.name)
