@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import math
 
+import mujoco
 import numpy as np
 import pytest
 
@@ -14,7 +15,8 @@ from ecd_robot.deploy.ur5e_env import UR5eTaskEnv
 from ecd_robot.drivers.mujoco_driver import MujocoUR5eDriver
 from ecd_robot.errors import ConfigError, UnknownNameError
 from ecd_robot.perception.camera import CameraModel
-from ecd_robot.sim.scenes import build_scene
+from ecd_robot.sim.scenes import build_scene, place
+from ecd_robot.world.tasks import TaskState, sample_task_state, task_scene
 from ecd_robot.world.perturbations import PERTURBATIONS, parse_randomization
 
 
@@ -56,7 +58,7 @@ def test_a_draw_is_seeded_and_has_exactly_the_stated_magnitude():
 
 def test_model_perturbations_start_from_the_nominal_model_every_episode():
     model = build_scene("push-v3")
-    nominal = NominalModel.of(model, ["obj"])
+    nominal = NominalModel.of(model, task_scene("push-v3"))
     puck = model.body("obj").id
     for seed in range(4):
         draw = EpisodePerturbation.draw(
@@ -150,3 +152,43 @@ def test_ecd_eval_randomizes_every_episode_and_records_the_draw(tmp_path):
         app, ["eval", "--policy", "cw10-ecd", "--randomize", "dropout=0.1"]
     )
     assert refused.exit_code != 0 and "use --robot ur5e-sim" in refused.output
+
+
+@pytest.mark.parametrize("task", ["push-wall-v3", "hammer-v3", "shelf-place-v3"])
+def test_table_height_moves_the_table_and_everything_on_it_but_not_the_arm(task):
+    model = build_scene(task)
+    scene = task_scene(task)
+    nominal = NominalModel.of(model, scene)
+    state = sample_task_state(scene, np.random.default_rng(0))
+
+    def settled(draw: EpisodePerturbation | None) -> tuple[mujoco.MjData, TaskState]:
+        data = mujoco.MjData(model)
+        mujoco.mj_resetDataKeyframe(model, data, model.key("home").id)
+        placed = state
+        if draw is not None:
+            draw.apply_to_model(model, nominal)
+            placed = draw.on_table(state)
+        else:
+            nominal.restore(model)
+        place(model, data, scene, placed)
+        data.ctrl[:] = data.qpos[: model.nu]  # hold the arm where it is
+        mujoco.mj_step(model, data, 200)
+        return data, placed
+
+    base, _ = settled(None)
+    draw = EpisodePerturbation.draw({"table_height": 20.0}, 1)
+    assert abs(draw.table_offset) == pytest.approx(0.020)
+    lifted, placed = settled(draw)
+    dz = draw.table_offset
+    np.testing.assert_allclose(placed.goal - state.goal, [0, 0, dz])
+    for name in [o.name for o in scene.objects]:  # at rest on the moved table, not fallen
+        body = model.body(name).id
+        assert lifted.xpos[body][2] - base.xpos[body][2] == pytest.approx(dz, abs=2e-3)
+    for box in ["table", *(box.name for box in scene.statics)]:
+        geom = model.geom(box).id
+        assert lifted.geom_xpos[geom][2] - base.geom_xpos[geom][2] == pytest.approx(dz)
+    arm = model.body("base").id
+    np.testing.assert_allclose(lifted.xpos[arm], base.xpos[arm])
+    assert "table_offset_mm" in draw.describe()
+    nominal.restore(model)
+    np.testing.assert_array_equal(model.body_pos, nominal.body_pos)

@@ -188,3 +188,17 @@ def test_a_browser_can_only_open_the_recordings_it_was_offered(recordings, tmp_p
             viewer.show(viewer.time.value)  # no exception, and the scene still poses
     finally:
         viewer.close()
+
+
+def test_the_scenes_fixed_boxes_are_drawn_where_the_table_puts_them():
+    from ecd_robot.viewer.scene import EpisodeScene
+
+    server = viser.ViserServer(port=0, verbose=False)
+    try:
+        EpisodeScene(server, "hammer-v3")  # the nail box stands on the table
+        url = f"ws://127.0.0.1:{server.get_port()}"
+        with connect(url, subprotocols=[f"viser-v{viser.__version__}"]) as ws:
+            names = {str(m.get("name", "")) for m in messages(ws)}
+        assert len([n for n in names if n.startswith("/fixed/geom_")]) == 4
+    finally:
+        server.stop()

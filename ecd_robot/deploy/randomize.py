@@ -24,6 +24,7 @@ from ecd_robot.drivers.base import ServoSettings
 from ecd_robot.perception.aruco import MarkerDetector
 from ecd_robot.perception.camera import CameraModel
 from ecd_robot.world.perturbations import spec_text
+from ecd_robot.world.tasks import TaskScene, TaskState
 
 
 def _unit_vector(rng: np.random.Generator) -> np.ndarray:
@@ -49,6 +50,7 @@ class EpisodePerturbation:
     marker_scale: float = 1.0  # printed size over the size the detector assumes
     mass_scale: float = 1.0
     friction_scale: float = 1.0
+    table_offset: float = 0.0  # m, the true table over the one the task frame assumes
     _delayed: deque = field(default_factory=deque)
 
     @staticmethod
@@ -64,6 +66,7 @@ class EpisodePerturbation:
             marker_scale=1.0 + _sign(rng) * s("marker_size", 0.0),
             mass_scale=1.0 + _sign(rng) * s("object_mass", 0.0),
             friction_scale=1.0 + _sign(rng) * s("friction", 0.0),
+            table_offset=_sign(rng) * s("table_height", 0.0) / 1000.0,
         )  # fmt: skip
 
     def describe(self) -> dict[str, object]:
@@ -75,6 +78,7 @@ class EpisodePerturbation:
             "focal_scale": self.focal_scale, "light_scale": self.light_scale,
             "marker_scale": self.marker_scale, "mass_scale": self.mass_scale,
             "friction_scale": self.friction_scale,
+            "table_offset_mm": round(1000 * self.table_offset, 3),
         }  # fmt: skip
 
     # -- the world ---------------------------------------------------------------------------
@@ -87,8 +91,8 @@ class EpisodePerturbation:
         return self.spec.get("command_latency", 0.0)
 
     def apply_to_model(self, model: mujoco.MjModel, nominal: NominalModel) -> None:
-        """Lights, object masses and friction for this episode (from the nominal values, so
-        episodes never compound)."""
+        """Lights, object masses, friction and the table's height for this episode (from the
+        nominal values, so episodes never compound)."""
         nominal.restore(model)
         model.light_diffuse[:] = nominal.light_diffuse * self.light_scale
         model.light_ambient[:] = nominal.light_ambient * self.light_scale
@@ -99,6 +103,15 @@ class EpisodePerturbation:
         model.body_mass[bodies] = nominal.body_mass[bodies] * self.mass_scale
         model.body_inertia[bodies] = nominal.body_inertia[bodies] * self.mass_scale
         model.geom_friction[:, 0] = nominal.geom_friction[:, 0] * self.friction_scale
+        model.body_pos[nominal.table_bodies, 2] += self.table_offset
+
+    def on_table(self, state: TaskState) -> TaskState:
+        """A sampled configuration on this episode's table: object and goal (and so the goal
+        marker, the fixture and the success test) as far up or down as the table is."""
+        if not self.table_offset:
+            return state
+        lift = np.array([0.0, 0.0, self.table_offset])
+        return TaskState(state.obj + lift, state.goal + lift)
 
     # -- perception --------------------------------------------------------------------------
     def calibration(self, true: CameraModel) -> CameraModel:
@@ -176,14 +189,18 @@ class NominalModel:
     geom_friction: np.ndarray
     object_bodies: list[int]
     headlight: tuple[np.ndarray, np.ndarray]  # diffuse, ambient
+    body_pos: np.ndarray
+    table_bodies: list[int]  # the table (with the static boxes) and the objects on slide joints
 
     @staticmethod
-    def of(model: mujoco.MjModel, object_names: list[str]) -> NominalModel:
+    def of(model: mujoco.MjModel, scene: TaskScene) -> NominalModel:
         return NominalModel(
             model.light_diffuse.copy(), model.light_ambient.copy(), model.light_specular.copy(),
             model.body_mass.copy(), model.body_inertia.copy(), model.geom_friction.copy(),
-            [model.body(n).id for n in object_names],
+            [model.body(o.name).id for o in scene.objects],
             (model.vis.headlight.diffuse.copy(), model.vis.headlight.ambient.copy()),
+            model.body_pos.copy(),
+            [model.body("table").id, *(model.body(o.name).id for o in scene.objects if o.slide)],
         )  # fmt: skip
 
     def restore(self, model: mujoco.MjModel) -> None:
@@ -191,4 +208,5 @@ class NominalModel:
         model.light_specular[:] = self.light_specular
         model.body_mass[:], model.body_inertia[:] = self.body_mass, self.body_inertia
         model.geom_friction[:] = self.geom_friction
+        model.body_pos[:] = self.body_pos
         model.vis.headlight.diffuse[:], model.vis.headlight.ambient[:] = self.headlight

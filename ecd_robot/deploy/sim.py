@@ -59,7 +59,7 @@ class SimDeployment:
     def __post_init__(self) -> None:
         self.scene = task_scene(self.task)
         self.model = build_scene(self.task)
-        self.nominal = NominalModel.of(self.model, [o.name for o in self.scene.objects])
+        self.nominal = NominalModel.of(self.model, self.scene)
         self.driver = self._new_driver()
         self.camera = SimCamera(self.model, "scene_camera", IMAGE_WIDTH, IMAGE_HEIGHT)
 
@@ -97,6 +97,8 @@ class SimDeployment:
         self.driver = self._new_driver(draw)
         self.driver.connect()
         state = sample_task_state(self.scene, rng)
+        if draw is not None:
+            state = draw.on_table(state)
         place(self.model, self.driver.data, self.scene, state)
         camera = self.calibration if self.calibration is not None else self.camera_model()
         if draw is not None:

@@ -99,7 +99,7 @@ class UR5eTaskEnv:
         if perception == "truth":
             refuse_camera_perturbations(self.randomize, "perception truth")
         self.model = build_scene(self.scene.name)
-        self._nominal = NominalModel.of(self.model, [o.name for o in self.scene.objects])
+        self._nominal = NominalModel.of(self.model, self.scene)
         self._draw: EpisodePerturbation | None = None
         self.driver = self._new_driver()
         self._rng = np.random.default_rng(seed)
@@ -131,6 +131,7 @@ class UR5eTaskEnv:
         if self.randomize:
             self._draw = EpisodePerturbation.draw(self.randomize, int(self._rng.integers(2**31)))
             self._draw.apply_to_model(self.model, self._nominal)
+            self.state = self._draw.on_table(self.state)
         driver = self.driver = self._new_driver()
         if self._start is None:
             driver.connect()

@@ -44,6 +44,7 @@ DEFAULT_GRID: dict[str, tuple[float, ...]] = {
     "servo_lag": (0.03, 0.1, 0.2),
     "object_mass": (0.5, 0.9),
     "friction": (0.5, 0.9),
+    "table_height": (5.0, 10.0, 20.0),
 }
 
 

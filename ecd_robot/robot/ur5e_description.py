@@ -357,7 +357,11 @@ def build_scene() -> str:
             '    <light pos="0 0 2.5" dir="0 0 -1" directional="true" castshadow="false"/>',
             '    <light pos="-0.2 1.2 1.5" dir="0 -0.6 -1" directional="true" castshadow="false" '
             'diffuse="0.3 0.3 0.3"/>',
-            '    <geom name="table" type="plane" size="1.2 1.2 0.05" material="table"/>',
+            # A body of its own (not the world's) so that a perturbed table height moves it:
+            # MuJoCo places the world body's geoms once, at compile time.
+            '    <body name="table">',
+            '      <geom name="table" type="plane" size="1.2 1.2 0.05" material="table"/>',
+            "    </body>",
             "  </worldbody>",
             "</mujoco>",
             "",

@@ -60,8 +60,9 @@ def scene_spec(task: str) -> mujoco.MjSpec:
         size=[scene.goal_plate / 2, scene.goal_plate / 2, STICKER_THICKNESS / 2],
         material=add_marker_material(spec, scene.goal_marker_id), contype=0, conaffinity=0,
     )  # fmt: skip
+    table = spec.body("table")  # statics stand on the table (and move with its height)
     for box in scene.statics:
-        spec.worldbody.add_geom(
+        table.add_geom(
             name=box.name, type=mujoco.mjtGeom.mjGEOM_BOX, size=list(box.half_size),
             pos=list(mw_to_base(box.pos_mw)), quat=QUAT_RZ_90,
             rgba=list(box.rgba),

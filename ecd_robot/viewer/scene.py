@@ -59,6 +59,7 @@ class EpisodeScene:
         self._robot: list[tuple[int, object]] = []
         robot_bodies = {self.model.body(n).id for n in (*ARM_BODIES, *GRIPPER_BODIES)}
         fixtures = {self.model.body("goal_fixture").id} if self.scene.goal_fixture else set()
+        fixed = {0, self.model.body("table").id}  # the world and the table with its boxes
         # Geoms that move with the goal hang under this node; it follows the observed goal.
         self.fixture_root = server.scene.add_frame("/goal_fixture", show_axes=False)
         mujoco.mj_kinematics(self.model, self.data)
@@ -68,7 +69,7 @@ class EpisodeScene:
                 handle = add_geom(server, f"/robot/geom_{g}", self.model, g)
                 if handle is not None:
                     self._robot.append((g, handle))
-            elif body == 0 and self.model.geom_type[g] != mujoco.mjtGeom.mjGEOM_PLANE:
+            elif body in fixed and self.model.geom_type[g] != mujoco.mjtGeom.mjGEOM_PLANE:
                 handle = add_geom(server, f"/fixed/geom_{g}", self.model, g)
                 if handle is not None:  # walls and the nail box: where they were built
                     handle.position = self.data.geom_xpos[g]

@@ -54,6 +54,9 @@ PERTURBATIONS: dict[str, Perturbation] = {
                      "(random sign)", 0.9),
         Perturbation("friction", "fraction", "every surface's sliding friction is this fraction "
                      "higher or lower (random sign)", 0.9),
+        Perturbation("table_height", "mm", "the table and everything on it (objects, goal, "
+                     "fixtures) are this far higher or lower than the task frame assumes "
+                     "(random sign); the arm's base stays", 100.0),
     )
 }  # fmt: skip
 

@@ -9,6 +9,8 @@
   <worldbody>
     <light pos="0 0 2.5" dir="0 0 -1" directional="true" castshadow="false"/>
     <light pos="-0.2 1.2 1.5" dir="0 -0.6 -1" directional="true" castshadow="false" diffuse="0.3 0.3 0.3"/>
-    <geom name="table" type="plane" size="1.2 1.2 0.05" material="table"/>
+    <body name="table">
+      <geom name="table" type="plane" size="1.2 1.2 0.05" material="table"/>
+    </body>
   </worldbody>
 </mujoco>
