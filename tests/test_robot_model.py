@@ -12,8 +12,10 @@ from ecd_robot.robot.kinematics import (
     MujocoKinematics,
     cross_check,
     dh_forward,
+    dh_tcp_position,
     load_mujoco_model,
     rotation_angle_deg,
+    tcp_from_tool0,
 )
 
 
@@ -36,6 +38,14 @@ def test_dh_forward_matches_a_hand_computed_pose():
     t = dh_forward(np.zeros(6))
     np.testing.assert_allclose(t[:3, 3], [-0.8172, -0.2329, 0.0628], atol=1e-9)
     np.testing.assert_allclose(t[:3, 2], [0, -1, 0], atol=1e-9)
+
+
+def test_the_safety_layers_scalar_tcp_position_is_the_dh_chains():
+    rng = np.random.default_rng(0)
+    for q in rng.uniform(-2 * np.pi, 2 * np.pi, (1000, 6)):
+        np.testing.assert_allclose(
+            dh_tcp_position(q), tcp_from_tool0(dh_forward(q))[:3, 3], atol=1e-12
+        )
 
 
 def test_home_keyframe_points_the_tool_down_inside_the_reach():

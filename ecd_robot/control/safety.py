@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ecd_robot.errors import ConfigError
-from ecd_robot.robot.kinematics import JOINT_LOWER, JOINT_UPPER, dh_forward, tcp_from_tool0
+from ecd_robot.robot.kinematics import JOINT_LOWER, JOINT_UPPER, dh_tcp_position
 from ecd_robot.world.workspace import WORKSPACE_HIGH, WORKSPACE_LOW
 
 
@@ -63,7 +63,7 @@ class SafetyEvent:
 
 
 def tcp_position(q: np.ndarray) -> np.ndarray:
-    return tcp_from_tool0(dh_forward(q))[:3, 3]
+    return dh_tcp_position(q)
 
 
 @dataclass

@@ -133,6 +133,11 @@ class MujocoUR5eDriver:
         self._ff = np.array(desc.SERVO_KV) / np.array(desc.SERVO_KP)
         self._arm_bodies = {m.body(n).id for n in ARM_BODIES}
         self._robot_bodies = self._arm_bodies | {m.body(n).id for n in GRIPPER_BODIES}
+        # Per body: is it the arm's, the robot's (arm or gripper)? For the contact scan.
+        self._is_arm, self._is_robot = np.zeros(m.nbody, bool), np.zeros(m.nbody, bool)
+        self._is_arm[list(self._arm_bodies)] = True
+        self._is_robot[list(self._robot_bodies)] = True
+        self._pair_names: dict[tuple[int, int], str] = {}
         self._joint_speed_limit = np.array(desc.JOINT_VELOCITY_LIMIT)
         self.connected = False
         self.protective_stop = False
@@ -288,9 +293,7 @@ class MujocoUR5eDriver:
                     self._trip(f"target needs {speed:.1f}x the joint speed limit")
             self.data.ctrl[self._act] = self._servo_q + self._ff * self._servo_qd
             step = self.gripper_speed * self.settings.period
-            self._finger_target += float(
-                np.clip(self._finger_goal - self._finger_target, -step, step)
-            )
+            self._finger_target += min(max(self._finger_goal - self._finger_target, -step), step)
             if self._gripper_closed and self._fingers_stalled():
                 self._finger_target = self._finger_goal
             self.data.ctrl[self._gripper_act] = self._finger_target
@@ -319,21 +322,26 @@ class MujocoUR5eDriver:
         contact or None) at this physics step. Net, like the controller's estimate of the
         external wrench: a grasp's squeeze is internal and cancels; pressing on the table does
         not (and spreads over several contacts, none of which alone need exceed the limit)."""
-        force, net, where = np.zeros(6), np.zeros(3), ""
-        for i in range(self.data.ncon):
-            contact = self.data.contact[i]
-            body1 = self.model.geom_bodyid[contact.geom1]
-            body2 = self.model.geom_bodyid[contact.geom2]
-            if not {body1, body2} & self._robot_bodies or contact.dist > 0:
-                continue
-            if {body1, body2} & self._arm_bodies:
-                return net, where, self._contact_names(contact)
-            mujoco.mj_contactForce(self.model, self.data, i, force)
+        net = np.zeros(3)
+        n = self.data.ncon
+        if n == 0:
+            return net, "", None
+        contacts = self.data.contact  # per-contact arrays, scanned at once (every servo period)
+        body1 = self.model.geom_bodyid[contacts.geom1]
+        body2 = self.model.geom_bodyid[contacts.geom2]
+        touching = (self._is_robot[body1] | self._is_robot[body2]) & (contacts.dist <= 0)
+        if not touching.any():
+            return net, "", None
+        arm = np.flatnonzero(touching & (self._is_arm[body1] | self._is_arm[body2]))
+        pressing = np.flatnonzero(touching[: arm[0] if arm.size else n])
+        force = np.zeros(6)
+        for i in pressing:
+            mujoco.mj_contactForce(self.model, self.data, int(i), force)
             # mj_contactForce is in the contact frame (rows of `frame`), acting on geom2.
-            on_geom2 = contact.frame.reshape(3, 3).T @ force[:3]
-            net += on_geom2 if body2 in self._robot_bodies else -on_geom2
-            where = where or self._contact_names(contact)
-        return net, where, None
+            on_geom2 = contacts.frame[i].reshape(3, 3).T @ force[:3]
+            net += on_geom2 if self._is_robot[body2[i]] else -on_geom2
+        where = self._contact_names(int(pressing[0])) if pressing.size else ""
+        return net, where, self._contact_names(int(arm[0])) if arm.size else None
 
     def _check_deviation(self) -> None:
         """The arm far from where its servo wants it (blocked, overloaded): protective stop."""
@@ -341,13 +349,18 @@ class MujocoUR5eDriver:
         if deviation > self.max_deviation:
             self._trip(f"position deviation {deviation:.3f} rad (blocked or overloaded)")
 
-    def _contact_names(self, contact) -> str:
-        """ "body / body", with the geoms' names where they have one (which shelf board)."""
-        names = []
-        for g in (contact.geom1, contact.geom2):
-            body, geom = self.model.body(self.model.geom_bodyid[g]).name, self.model.geom(g).name
-            names.append(f"{body} ({geom})" if geom else body)
-        return " / ".join(names)
+    def _contact_names(self, index: int) -> str:
+        """ "body / body" of contact `index`, with the geoms' names where they have one (which
+        shelf board)."""
+        pair = int(self.data.contact.geom1[index]), int(self.data.contact.geom2[index])
+        if pair not in self._pair_names:  # asked every servo period a finger touches something
+            names = []
+            for g in pair:
+                body = self.model.body(self.model.geom_bodyid[g]).name
+                geom = self.model.geom(g).name
+                names.append(f"{body} ({geom})" if geom else body)
+            self._pair_names[pair] = " / ".join(names)
+        return self._pair_names[pair]
 
     def _trip(self, reason: str) -> None:
         """Protective stop: hold where the arm is now, refuse commands until cleared."""

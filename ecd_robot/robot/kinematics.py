@@ -70,6 +70,46 @@ def dh_forward(q: np.ndarray) -> np.ndarray:
     return t
 
 
+# Per joint (cos alpha, sin alpha, a, d): what `dh_tcp_position` composes with the joint angle.
+_DH_CONSTANTS = tuple(
+    (math.cos(al), math.sin(al), a, d)
+    for al, a, d in zip(desc.DH_ALPHA, desc.DH_A, desc.DH_D, strict=True)
+)
+
+
+def dh_tcp_position(q: np.ndarray) -> np.ndarray:
+    """The TCP position of `tcp_from_tool0(dh_forward(q))`, in scalar arithmetic: the safety
+    layer needs it on every 500 Hz cycle, where 4x4 array products cost 4x as much."""
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0
+    px = py = pz = 0.0
+    for angle, (ca, sa, a, d) in zip(q, _DH_CONSTANTS, strict=True):
+        c, s = math.cos(angle), math.sin(angle)
+        # Joint frame = Rz(angle) Tz(d) Tx(a) Rx(alpha): translation (a c, a s, d) and the
+        # rotation's columns (c, s, 0), (-s ca, c ca, sa), (s sa, -c sa, ca).
+        tx, ty = a * c, a * s
+        px += r00 * tx + r01 * ty + r02 * d
+        py += r10 * tx + r11 * ty + r12 * d
+        pz += r20 * tx + r21 * ty + r22 * d
+        m01, m11, m02, m12 = -s * ca, c * ca, s * sa, -c * sa
+        r00, r01, r02 = (
+            r00 * c + r01 * s,
+            r00 * m01 + r01 * m11 + r02 * sa,
+            r00 * m02 + r01 * m12 + r02 * ca,
+        )
+        r10, r11, r12 = (
+            r10 * c + r11 * s,
+            r10 * m01 + r11 * m11 + r12 * sa,
+            r10 * m02 + r11 * m12 + r12 * ca,
+        )
+        r20, r21, r22 = (
+            r20 * c + r21 * s,
+            r20 * m01 + r21 * m11 + r22 * sa,
+            r20 * m02 + r21 * m12 + r22 * ca,
+        )
+    offset = desc.TCP_OFFSET  # along tool0's z axis
+    return np.array([px + offset * r02, py + offset * r12, pz + offset * r22])
+
+
 def tcp_from_tool0(t_base_tool0: np.ndarray) -> np.ndarray:
     """The TCP is TCP_OFFSET along tool0's z axis."""
     t = t_base_tool0.copy()
