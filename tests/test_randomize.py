@@ -16,8 +16,8 @@ from ecd_robot.drivers.mujoco_driver import MujocoUR5eDriver
 from ecd_robot.errors import ConfigError, UnknownNameError
 from ecd_robot.perception.camera import CameraModel
 from ecd_robot.sim.scenes import build_scene, place
-from ecd_robot.world.tasks import TaskState, sample_task_state, task_scene
 from ecd_robot.world.perturbations import PERTURBATIONS, parse_randomization
+from ecd_robot.world.tasks import TaskState, sample_task_state, task_scene
 
 
 def test_specs_parse_and_every_bad_one_is_refused_with_the_reason():
@@ -192,3 +192,23 @@ def test_table_height_moves_the_table_and_everything_on_it_but_not_the_arm(task)
     assert "table_offset_mm" in draw.describe()
     nominal.restore(model)
     np.testing.assert_array_equal(model.body_pos, nominal.body_pos)
+
+
+def test_a_stop_on_the_way_to_the_start_is_that_episodes_failure_not_the_end_of_the_run():
+    from ecd_robot.deploy.policies import scripted_policy
+    from ecd_robot.deploy.sim import SimDeployment
+
+    # 0.1 s of command latency: the arm lags its commands enough to trip the tracking monitor
+    # while moving to hammer's start.
+    late = {"command_latency": 0.1}
+    deployment = SimDeployment("hammer-v3", scripted_policy("hammer-v3"), max_steps=5,
+                               randomize=late)  # fmt: skip
+    try:
+        result = deployment.run_episode(5000)
+    finally:
+        deployment.close()
+    assert (result.ended_by, result.steps, result.success) == ("safety", 0, False)
+    assert "tracking_error" in [e.rule for e in result.events if e.action == "stop"]
+    # The environment drives its start with a nominal servo: the same latency cannot stop it.
+    env = UR5eTaskEnv("ur5e:hammer-v3", seed=0, randomize=late)
+    assert env.reset().shape == (12,)

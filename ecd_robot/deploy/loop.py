@@ -46,6 +46,17 @@ def move_to_start(stack: ControlStack, scene: TaskScene) -> None:
     stack.hold(start, GRIPPER_OPEN_S)  # the gripper may still be opening
 
 
+def _drive_to_start(stack: ControlStack, scene: TaskScene) -> LoopOutcome | None:
+    """`move_to_start`; a safety stop on the way (a late or lagging arm trips the tracking
+    monitor) is the episode's failure, with no step run, as a stop in the loop is: one
+    episode of an evaluation or a robustness grid, not the end of all of them."""
+    try:
+        move_to_start(stack, scene)
+    except SafetyStop:
+        return LoopOutcome("safety", 0, False, 0.0, [], stack.events)
+    return None
+
+
 @dataclass
 class LoopOutcome:
     ended_by: str  # "success" | "steps" | "perception" | "calibration" | "safety"
@@ -114,14 +125,14 @@ def run_deployment_episode(
     stats = None
     try:
         stack.start()
-        if go_to_start:
-            move_to_start(stack, scene)
-        markers = MarkerDetector(scene.marker_sides(), scene.marker_normals())
-        outcome = closed_loop(
-            stack, grab_frame, camera, markers if detector is None else detector(markers),
-            ObservationBuilder(scene), policy, max_steps,
-            policy_hz, succeeded=succeeded, stop_at_success=stop_at_success, recorder=recorder,
-        )  # fmt: skip
+        outcome = _drive_to_start(stack, scene) if go_to_start else None
+        if outcome is None:
+            markers = MarkerDetector(scene.marker_sides(), scene.marker_normals())
+            outcome = closed_loop(
+                stack, grab_frame, camera, markers if detector is None else detector(markers),
+                ObservationBuilder(scene), policy, max_steps, policy_hz, succeeded=succeeded,
+                stop_at_success=stop_at_success, recorder=recorder,
+            )  # fmt: skip
     finally:
         if recorder is not None:
             stats = recorder.close(outcome_metadata(outcome) | final_metadata())

@@ -108,13 +108,23 @@ class UR5eTaskEnv:
         self._steps, self._success, self._needs_reset = 0, False, True
         self.last_info: dict[str, Any] = {}
 
-    def _new_driver(self) -> MujocoUR5eDriver:
+    def _new_driver(self, draw: EpisodePerturbation | None = None) -> MujocoUR5eDriver:
         return MujocoUR5eDriver(
             model=self.model,
             gripper_speed=0.02,
             grip_force=self.scene.grip_force,
-            **driver_options(self._draw),
+            **driver_options(draw),
         )
+
+    def _drive_to_start(self) -> DriverSnapshot:
+        """The arm at the task's start, driven there once through the stack by a nominal
+        driver: an episode's late or lagging servo (which may trip the stack on the way) does
+        not decide where every episode starts."""
+        driver = self.driver = self._new_driver()
+        driver.connect()
+        place(self.model, driver.data, self.scene, self.state)
+        move_to_start(self._new_stack(), self.scene)
+        return driver.snapshot()
 
     # -- ContinualWorldEnv's interface ---------------------------------------------------------
     @property
@@ -132,15 +142,10 @@ class UR5eTaskEnv:
             self._draw = EpisodePerturbation.draw(self.randomize, int(self._rng.integers(2**31)))
             self._draw.apply_to_model(self.model, self._nominal)
             self.state = self._draw.on_table(self.state)
-        driver = self.driver = self._new_driver()
         if self._start is None:
-            driver.connect()
-            place(self.model, driver.data, self.scene, self.state)
-            stack = self._new_stack()
-            move_to_start(stack, self.scene)
-            self._start = driver.snapshot()
-        else:
-            driver.restore(self._start)
+            self._start = self._drive_to_start()
+        driver = self.driver = self._new_driver(self._draw)
+        driver.restore(self._start)
         place(self.model, driver.data, self.scene, self.state)
         self.stack = self._new_stack()
         self.adapter = ActionAdapter(scale_m=METAWORLD_ACTION_SCALE_M)
