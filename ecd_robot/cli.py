@@ -166,8 +166,7 @@ def _resolve_config(config_file: Path | None, flags: dict[str, Any]) -> TrainCon
     config = apply_overrides(config, _overrides_from_flags(flags))
     from ecd_robot.continual.registry import check_train_config
 
-    check_train_config(config)
-    return config
+    return check_train_config(config)
 
 
 def _check_resume_flags(saved: TrainConfig, flags: dict[str, Any]) -> None:

@@ -7,6 +7,10 @@ import os
 import pytest
 
 os.environ.setdefault("MUJOCO_GL", "egl")
+# The suite's many short trainings run with autograd: "auto" would compile (seconds per
+# process and network shape) for a few hundred updates. The compiled backend and the "auto"
+# choice itself have their own tests (test_manual_grad).
+os.environ["ECD_UPDATE_BACKEND"] = "autograd"
 
 from ecd_robot.config import SACConfig, TrainConfig
 

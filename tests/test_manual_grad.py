@@ -89,7 +89,7 @@ def pd_hooks(sac: SAC, cls: type[PolicyDistillation] = PolicyDistillation) -> Po
 def test_backends_train_like_autograd_including_a_methods_kl_term(backend, tasks):
     task = torch.full((32,), 1) if tasks == "one" else torch.arange(32) % 3
     torch.manual_seed(0)
-    reference = SAC(SPEC, SACConfig())
+    reference = SAC(SPEC, SACConfig(update_backend="autograd"))
     other = SAC(SPEC, dataclasses.replace(SACConfig(), update_backend=backend))
     other.load_state_dict(reference.state_dict())
     hooks = {id(reference): pd_hooks(reference), id(other): pd_hooks(other)}
@@ -175,6 +175,36 @@ def test_manual_backend_catches_a_non_finite_loss_before_the_step():
     with pytest.raises(NonFiniteLossError):
         sac.update(b)
     torch.testing.assert_close(sac.actor.trunk[0].weight, weights, rtol=0, atol=0)
+
+
+def test_auto_backend_is_compiled_where_the_method_allows_it_and_recorded(monkeypatch):
+    from ecd_robot.continual.registry import check_train_config
+
+    monkeypatch.delenv("ECD_UPDATE_BACKEND")  # the suite pins autograd (conftest)
+    assert SACConfig().update_backend == "auto"
+    assert check_train_config(TrainConfig()).sac.update_backend == "compiled"
+    for method in ("packnet", "gpm"):  # they need autograd, and get it without a flag
+        assert check_train_config(TrainConfig(method=method)).sac.update_backend == "autograd"
+    explicit = TrainConfig(sac=SACConfig(update_backend="manual"))
+    assert check_train_config(explicit).sac.update_backend == "manual"
+    with pytest.raises(ConfigError, match="update-backend autograd"):  # asked for, not chosen
+        check_train_config(TrainConfig(method="gpm", sac=SACConfig(update_backend="compiled")))
+    monkeypatch.setenv("ECD_UPDATE_BACKEND", "manual")
+    assert check_train_config(TrainConfig()).sac.update_backend == "manual"
+    assert SAC(SPEC, SACConfig()).config.update_backend == "manual"  # a SAC built directly
+    monkeypatch.setenv("ECD_UPDATE_BACKEND", "jax")
+    with pytest.raises(ConfigError, match="ECD_UPDATE_BACKEND must be one of"):
+        check_train_config(TrainConfig())
+
+
+def test_the_compile_cache_outlives_tmp(monkeypatch, tmp_path):
+    from ecd_robot.rl.manual_grad import keep_compile_cache
+
+    monkeypatch.delenv("TORCHINDUCTOR_CACHE_DIR", raising=False)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    assert keep_compile_cache() == str(tmp_path / "ecd" / "torchinductor")
+    monkeypatch.setenv("TORCHINDUCTOR_CACHE_DIR", str(tmp_path / "mine"))
+    assert keep_compile_cache() == str(tmp_path / "mine")  # a user's own choice stands
 
 
 def test_unknown_backend_is_a_config_error():

@@ -1,5 +1,6 @@
 """Sweeps: expansion of the grid, resume planning, a tiny sweep on a real local Ray instance."""
 
+import dataclasses
 import json
 import socket
 from pathlib import Path
@@ -130,6 +131,13 @@ def test_plan_classifies_new_resume_finished_and_refuses_changed_configs(tmp_pat
     finished = RunDir.create(out / "runs" / "seed=2", runs[2].config, ("window-close-v3",))
     finished.write_summary({"finished": True})
     assert [p.status for p in plan_sweep(s, runs, out)] == [NEW, RESUME, FINISHED]
+    # A run records the backend "auto" gave it; the "auto" sweep still knows it as its own.
+    assert runs[0].config.sac.update_backend == "auto"
+    resolved = dataclasses.replace(
+        runs[0].config, sac=dataclasses.replace(runs[0].config.sac, update_backend="compiled")
+    )
+    RunDir.create(out / "runs" / "seed=0", resolved, ("window-close-v3",))
+    assert [p.status for p in plan_sweep(s, runs, out)] == [RESUME, RESUME, FINISHED]
     # The same names with another config: refused, naming the field and both values.
     changed = tiny_spec(seeds=(0, 1, 2), steps_per_task=400)
     with pytest.raises(ConfigError, match=r"steps_per_task 300 \(saved\) vs 400 \(sweep\)"):

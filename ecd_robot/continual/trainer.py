@@ -138,7 +138,7 @@ class Trainer:
         start_weights: bool = True,
     ) -> None:
         """`start_weights`: apply `config.init_policy` (a resumed run has its own weights)."""
-        check_train_config(config)
+        config = check_train_config(config)
         self.config = config
         self.run_dir = run
         self.progress = progress

@@ -55,7 +55,10 @@ def run_status(path: Path, config: TrainConfig) -> str:
             raise RunDirectoryError(f"{path} exists but is not a run directory; move it away")
         return NEW
     saved = run.read_record()["config"]
-    clashes = _differences(saved, config.to_dict())
+    wanted = config.to_dict()
+    if wanted["sac"]["update_backend"] == "auto":  # whatever it resolved to when it started
+        wanted["sac"]["update_backend"] = saved.get("sac", {}).get("update_backend", "auto")
+    clashes = _differences(saved, wanted)
     if clashes:
         raise ConfigError(
             f"run {path} was started with another config: {'; '.join(clashes)}; "
@@ -180,6 +183,7 @@ def train_run(path: str, config: dict[str, Any], report: Callable[[dict], None])
     import os
 
     os.environ.setdefault("MUJOCO_GL", "egl")
+    from ecd_robot.continual.registry import check_train_config
     from ecd_robot.continual.trainer import Trainer
     from ecd_robot.errors import TrainingInterrupted
 
@@ -210,6 +214,7 @@ def train_run(path: str, config: dict[str, Any], report: Callable[[dict], None])
         else:
             from ecd_robot.envs import resolve_sequence
 
+            config_obj = check_train_config(config_obj)  # records the backend "auto" gets
             run = RunDir.create(run.path, config_obj, resolve_sequence(config_obj.sequence))
             trainer = Trainer(config_obj, run, progress=progress)
         summary = trainer.run()

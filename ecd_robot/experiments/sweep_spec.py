@@ -210,7 +210,7 @@ def expand(spec: SweepSpec) -> list[PlannedRun]:
         seen[name] = values
         config = apply_overrides(base, data)
         try:
-            check_train_config(config)
+            check_train_config(config)  # the run resolves an "auto" backend when it starts
         except ConfigError as exc:
             raise ConfigError(f"sweep run {name}: {exc}") from None
         runs.append(PlannedRun(name, values, config))

@@ -21,6 +21,7 @@ differentiates the policy-distillation KL by hand too (`kl_gradients`).
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -470,10 +471,22 @@ def kl_gradients(sac, term: KlTerm) -> tuple[torch.Tensor, list[torch.Tensor]]:
 _COMPILED: dict[str, object] = {}
 
 
+def keep_compile_cache() -> str:
+    """Where torch.compile keeps what it built: $TORCHINDUCTOR_CACHE_DIR if set, else
+    $XDG_CACHE_HOME/ecd/torchinductor (~/.cache/ecd/torchinductor), which outlives the /tmp
+    that inductor would use: the ~20 s first compilation is paid once per machine, not once
+    per boot."""
+    if not os.environ.get("TORCHINDUCTOR_CACHE_DIR"):
+        base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+        os.environ["TORCHINDUCTOR_CACHE_DIR"] = os.path.join(base, "ecd", "torchinductor")
+    return os.environ["TORCHINDUCTOR_CACHE_DIR"]
+
+
 def _compiled(name: str, fn):
     """`fn` compiled once per process (graphs are shared by every SAC of the same architecture
     and batch shape: parameters are graph inputs, not constants)."""
     if name not in _COMPILED:
+        keep_compile_cache()
         _COMPILED[name] = torch.compile(fn, fullgraph=True, dynamic=False, options=COMPILE_OPTIONS)
     return _COMPILED[name]
 

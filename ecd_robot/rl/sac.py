@@ -9,6 +9,7 @@ hooks with the same meaning.
 from __future__ import annotations
 
 import copy
+import dataclasses
 import logging
 from dataclasses import dataclass, field
 
@@ -27,7 +28,7 @@ from ecd_robot.rl.manual_grad import (
 from ecd_robot.rl.networks import MultiHeadActor, MultiHeadCritic, NetworkSpec
 from ecd_robot.rl.optim import adam_step
 from ecd_robot.rl.replay import Batch
-from ecd_robot.rl.settings import UPDATE_BACKENDS, SACConfig, cw_target_entropy
+from ecd_robot.rl.settings import UPDATE_BACKENDS, SACConfig, auto_update_backend, cw_target_entropy
 
 log = logging.getLogger(__name__)
 
@@ -68,6 +69,8 @@ class SAC:
 
     def __init__(self, spec: NetworkSpec, config: SACConfig, device: str = "cpu") -> None:
         self.spec = spec
+        if config.update_backend == "auto":  # a run's config arrives resolved (registry)
+            config = dataclasses.replace(config, update_backend=auto_update_backend())
         self.config = config
         self.device = torch.device(device)
         self.actor = MultiHeadActor(spec).to(self.device)

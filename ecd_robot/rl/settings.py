@@ -6,12 +6,28 @@ the `ecd train` flags, so they stay as they are.
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass
 
+from ecd_robot.errors import ConfigError
 from ecd_robot.rl.network_constants import CONTINUAL_WORLD_NETWORK
 
 # How an update's gradients are computed (`SACConfig.update_backend`, rl/sac.py).
-UPDATE_BACKENDS = ("autograd", "manual", "compiled")
+UPDATE_BACKENDS = ("auto", "autograd", "manual", "compiled")
+# What "auto" picks when a run's method allows it (`continual.registry` falls back to autograd
+# for the methods that need it); this environment variable picks another.
+AUTO_BACKEND_ENV = "ECD_UPDATE_BACKEND"
+
+
+def auto_update_backend() -> str:
+    """The backend "auto" means on this machine: $ECD_UPDATE_BACKEND, else "compiled" (which
+    itself falls back to "manual", with a warning, where no compiler works)."""
+    chosen = os.environ.get(AUTO_BACKEND_ENV, "compiled")
+    if chosen not in UPDATE_BACKENDS or chosen == "auto":
+        raise ConfigError(
+            f"${AUTO_BACKEND_ENV} must be one of autograd, manual, compiled; got {chosen!r}"
+        )
+    return chosen
 
 # Continual World's target entropy: act_dim * log(sigma_target * sqrt(2*pi*e)), sigma_target=0.089.
 CW_TARGET_SIGMA = 0.089
@@ -49,7 +65,7 @@ class SACConfig:
     reset_optimizer_on_task_change: bool = True
     reset_critic_on_task_change: bool = False
     # How an update's gradients are computed: autograd; "manual" (the same gradients written out,
-    # ecd_robot/rl/manual_grad.py); or "compiled" (manual, fused by torch.compile: ~1.5x the
+    # ecd_robot/rl/manual_grad.py); "compiled" (manual, fused by torch.compile: ~1.5x the
     # updates/s of autograd on the 2-core CPU; ~20 s of compilation once per machine, ~3 s per
-    # process after).
-    update_backend: str = "autograd"
+    # process after); or "auto": the fastest the run's method allows (`auto_update_backend`).
+    update_backend: str = "auto"
