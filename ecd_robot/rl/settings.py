@@ -29,6 +29,7 @@ def auto_update_backend() -> str:
         )
     return chosen
 
+
 # Continual World's target entropy: act_dim * log(sigma_target * sqrt(2*pi*e)), sigma_target=0.089.
 CW_TARGET_SIGMA = 0.089
 
