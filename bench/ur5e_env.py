@@ -2,9 +2,10 @@
 Meta-World's own environment of the same task, measured in the same process, with the scripted
 expert acting (the policy's own cost is left out of neither: both call the same expert).
 
-Prints one JSON line: per task, ground-truth UR5e steps/s (resets included), the camera-
-perception variant (`--camera`), Meta-World's steps/s, their ratio, and where a UR5e step's
-time goes (profile of the servo cycle's parts: IK, driver/physics, safety). Issue 20's target:
+Prints one JSON line: per task, ground-truth UR5e steps per CPU second of this process (resets
+included; records without "clock" used wall seconds), the camera-perception variant
+(`--camera`), Meta-World's steps/s, their ratio, and where a UR5e step's time goes (profile of
+the servo cycle's parts: IK, driver/physics, safety). Issue 20's target:
 >= 100 policy steps/s per core with ground truth.
 
 Usage: python bench/ur5e_env.py [--steps 600] [--tasks push-v3,hammer-v3] [--camera]
@@ -39,14 +40,16 @@ PARTS = {  # the servo cycle's parts, by the function that is each (cumulative t
 
 
 def steps_per_s(env, act, steps: int) -> float:
+    """Steps per second of this process's CPU time: what "per core" means, and steadier than
+    wall time on a shared machine (time stolen by other processes is not counted)."""
     obs = env.reset()
-    started = time.perf_counter()
+    started = time.process_time()
     for _ in range(steps):
         step = env.step(act(obs))
         obs = step.obs
         if step.terminated or step.truncated:
             obs = env.reset()
-    return steps / (time.perf_counter() - started)
+    return steps / (time.process_time() - started)
 
 
 def cycle_shares(env, act, steps: int) -> dict[str, float]:
@@ -98,8 +101,9 @@ def main() -> None:
                             text=True, check=False).stdout.strip()  # fmt: skip
     truth = [r["ur5e_truth_steps_s"] for r in rows.values()]
     print(json.dumps({
-        "bench": "ur5e_env", "commit": commit, "machine": f"{platform.machine()} "
-        f"{os.cpu_count()} cpus", "steps": args.steps, "tasks": rows,
+        "bench": "ur5e_env", "clock": "process_time", "commit": commit,
+        "machine": f"{platform.machine()} {os.cpu_count()} cpus",
+        "steps": args.steps, "tasks": rows,
         "ur5e_truth_steps_s_mean": round(float(np.mean(truth)), 1), "target_steps_s": 100,
     }))  # fmt: skip
 

@@ -164,13 +164,13 @@ def test_table_height_moves_the_table_and_everything_on_it_but_not_the_arm(task)
     def settled(draw: EpisodePerturbation | None) -> tuple[mujoco.MjData, TaskState]:
         data = mujoco.MjData(model)
         mujoco.mj_resetDataKeyframe(model, data, model.key("home").id)
-        placed = state
+        placed, lift = state, 0.0
         if draw is not None:
             draw.apply_to_model(model, nominal)
-            placed = draw.on_table(state)
+            placed, lift = draw.on_table(state), draw.table_offset
         else:
             nominal.restore(model)
-        place(model, data, scene, placed)
+        place(model, data, scene, placed, lift)
         data.ctrl[:] = data.qpos[: model.nu]  # hold the arm where it is
         mujoco.mj_step(model, data, 200)
         return data, placed
@@ -184,12 +184,21 @@ def test_table_height_moves_the_table_and_everything_on_it_but_not_the_arm(task)
     for name in [o.name for o in scene.objects]:  # at rest on the moved table, not fallen
         body = model.body(name).id
         assert lifted.xpos[body][2] - base.xpos[body][2] == pytest.approx(dz, abs=2e-3)
+    goal = model.body("goal").id  # the goal marker lies on the moved table, not inside it
+    assert lifted.xpos[goal][2] - base.xpos[goal][2] == pytest.approx(dz)
     for box in ["table", *(box.name for box in scene.statics)]:
         geom = model.geom(box).id
         assert lifted.geom_xpos[geom][2] - base.geom_xpos[geom][2] == pytest.approx(dz)
     arm = model.body("base").id
     np.testing.assert_allclose(lifted.xpos[arm], base.xpos[arm])
     assert "table_offset_mm" in draw.describe()
+    # The perception sees every marker on a raised table (its goal marker was once buried).
+    env = UR5eTaskEnv(f"ur5e:{task}", seed=2, perception="camera", randomize="table_height=5")
+    raised = 0
+    for _ in range(6):
+        assert env.reset().shape == (12,)
+        raised += env._draw.table_offset > 0
+    assert raised  # (seed 2's draws: both signs)
     nominal.restore(model)
     np.testing.assert_array_equal(model.body_pos, nominal.body_pos)
 

@@ -212,6 +212,9 @@ def _loop(
             detections, status, missing = _acquire(stack, grab_frame, camera, detector, builder,
                                                    cycles, detections)  # fmt: skip
             now = stack.now()
+            if status == "safety":
+                ended_by = "safety"
+                break
         if steps == 1 and (implausible := first_frame_problems(detections, builder.scene)):
             # Before the first command: a camera model that does not fit today's camera.
             stack.stop("calibration", "; ".join(implausible) + "; recalibrate (ecd calibrate)")
@@ -254,19 +257,32 @@ def _acquire(
 ) -> tuple[dict, str, list[str]]:
     """Before the first action: hold the arm and look again, one policy period at a time,
     until every object has been seen or `builder.stop_after` has passed. Returns the last
-    frame's detections (with what earlier frames saw) and the builder's status."""
+    frame's detections (with what earlier frames saw) and the builder's status ("safety" if a
+    stop ended the wait)."""
     deadline = stack.now() + builder.stop_after
     seen = dict(detections)
     status, missing = builder.status(stack.now())
     while status == "stop" and stack.now() < deadline:
-        for _ in range(cycles):
-            stack.cycle()  # the goal is unchanged: the arm holds where it is
+        try:
+            hold_one_step(stack, cycles)
+        except SafetyStop:
+            return seen, "safety", missing
         now = stack.now()
         found = detector.detect(grab_frame(), camera)
         builder.update(found, now, camera)
         seen.update(found)
         status, missing = builder.status(now)
     return seen, status, missing
+
+
+def hold_one_step(stack: ControlStack, cycles: int) -> None:
+    """One policy period with the arm held where it is: its goal given again (as
+    `ControlStack.hold` does), so the safety layer's stale-target watchdog sees a live source
+    of targets, then the period's servo cycles. Raises SafetyStop."""
+    if stack.set_goal(stack.goal) is None:
+        raise SafetyStop(f"safety stop: {stack.safety.stop_reason}")
+    for _ in range(cycles):
+        stack.cycle()
 
 
 @dataclass(frozen=True)

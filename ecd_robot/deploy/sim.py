@@ -99,7 +99,7 @@ class SimDeployment:
         state = sample_task_state(self.scene, rng)
         if draw is not None:
             state = draw.on_table(state)
-        place(self.model, self.driver.data, self.scene, state)
+        place(self.model, self.driver.data, self.scene, state, draw.table_offset if draw else 0.0)
         camera = self.calibration if self.calibration is not None else self.camera_model()
         if draw is not None:
             camera = draw.calibration(camera)

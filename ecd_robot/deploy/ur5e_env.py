@@ -26,7 +26,7 @@ import numpy as np
 from ecd_robot.control.action_adapter import ActionAdapter
 from ecd_robot.control.control import ControlConfig, ControlStack
 from ecd_robot.control.safety import SafetyLayer
-from ecd_robot.deploy.loop import act_through_stack, move_to_start
+from ecd_robot.deploy.loop import act_through_stack, hold_one_step, move_to_start
 from ecd_robot.deploy.randomize import EpisodePerturbation, NominalModel, driver_options
 from ecd_robot.drivers.mujoco_driver import DriverSnapshot, MujocoUR5eDriver
 from ecd_robot.envs.metaworld_env import (
@@ -146,7 +146,8 @@ class UR5eTaskEnv:
             self._start = self._drive_to_start()
         driver = self.driver = self._new_driver(self._draw)
         driver.restore(self._start)
-        place(self.model, driver.data, self.scene, self.state)
+        lift = self._draw.table_offset if self._draw is not None else 0.0
+        place(self.model, driver.data, self.scene, self.state, lift)
         self.stack = self._new_stack()
         self.adapter = ActionAdapter(scale_m=METAWORLD_ACTION_SCALE_M)
         self._cycles = self.stack.cycles_per_step(self.policy_hz)
@@ -267,8 +268,7 @@ class UR5eTaskEnv:
         if self.perception == "camera":
             deadline = self.stack.now() + self._builder.stop_after
             while obs is None and self.stack.now() < deadline:
-                for _ in range(self._cycles):
-                    self.stack.cycle()
+                hold_one_step(self.stack, self._cycles)
                 obs, _ = self._perceive()
         return obs if obs is not None else self._observe()
 

@@ -89,9 +89,17 @@ def scene_spec(task: str) -> mujoco.MjSpec:
     return spec
 
 
-def place(model: mujoco.MjModel, data: mujoco.MjData, scene: TaskScene, state: TaskState) -> None:
+def place(
+    model: mujoco.MjModel,
+    data: mujoco.MjData,
+    scene: TaskScene,
+    state: TaskState,
+    table_offset: float = 0.0,
+) -> None:
     """Put the free object (at rest, as it lies on the table) and the goal marker (and fixture)
-    where `state` says; objects on slide joints (the nail) go back to joint position 0."""
+    where `state` says; objects on slide joints (the nail) go back to joint position 0. On a
+    table `table_offset` m above the nominal one (a randomised table height, whose `state` is
+    lifted with it) the goal marker lies on the moved surface."""
     for i, obj in enumerate(scene.objects):
         joint = model.joint(f"{obj.name}_joint")
         adr, dof = joint.qposadr[0], joint.dofadr[0]
@@ -103,7 +111,8 @@ def place(model: mujoco.MjModel, data: mujoco.MjData, scene: TaskScene, state: T
         data.qpos[adr : adr + 3] = mw_to_base(state.obj)
         data.qpos[adr + 3 : adr + 7] = obj.rest_quat
         data.qvel[dof : dof + 6] = 0
-    data.mocap_pos[model.body("goal").mocapid[0]] = goal_marker_position(scene, state.goal)
+    marker = goal_marker_position(scene, state.goal) + np.array([0.0, 0.0, table_offset])
+    data.mocap_pos[model.body("goal").mocapid[0]] = marker
     if scene.goal_fixture:
         data.mocap_pos[model.body("goal_fixture").mocapid[0]] = mw_to_base(state.goal)
     mujoco.mj_forward(model, data)
