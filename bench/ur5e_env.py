@@ -32,10 +32,10 @@ from ecd_robot.deploy.ur5e_env import UR5eTaskEnv
 from ecd_robot.envs.metaworld_env import ContinualWorldEnv
 
 PARTS = {  # the servo cycle's parts, by the function that is each (cumulative time)
-    "ik": "control.py:331(_ik_step)",
-    "driver_and_physics": "mujoco_driver.py:238(servo_joint)",
-    "safety_command": "safety.py:184(guard_command)",
-    "safety_state": "safety.py:266(check_state)",
+    "ik": ("control.py", "_ik_step"),
+    "driver_and_physics": ("mujoco_driver.py", "servo_joint"),
+    "safety_command": ("safety.py", "guard_command"),
+    "safety_state": ("safety.py", "check_state"),
 }
 
 
@@ -59,10 +59,9 @@ def cycle_shares(env, act, steps: int) -> dict[str, float]:
     profile.disable()
     stats = pstats.Stats(profile).stats
     found = {}
-    for (path, line, name), (_, _, _, cumulative, _) in stats.items():
-        key = f"{os.path.basename(path)}:{line}({name})"
+    for (path, _, name), (_, _, _, cumulative, _) in stats.items():
         for part, where in PARTS.items():
-            if key == where:
+            if (os.path.basename(path), name) == where:
                 found[part] = cumulative
     step_total = next(
         (c for (p, _, n), (_, _, _, c, _) in stats.items() if n == "step" and "ur5e_env" in p),
