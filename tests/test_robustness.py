@@ -75,6 +75,26 @@ def test_a_grid_writes_its_report_and_a_rerun_only_runs_what_is_missing(tmp_path
     assert other.exit_code != 0 and "another grid" in other.output
 
 
+def test_a_grid_knows_its_cells_in_a_checkout_at_another_path(tmp_path):
+    from ecd_robot.experiments.robustness import _identity, _load_done
+
+    here = _identity("/here/policies/p/policy.pt", "ab" * 32, [5000, 5001], "rig")
+    row = {"perturbation": None, "magnitude": 0.0, "task": "push-v3", "success": 1.0,
+           "identity": {**here, "policy": "/elsewhere/policies/p/policy.pt"}}  # fmt: skip
+    log = tmp_path / "cells.jsonl"
+    log.write_text(json.dumps(row) + "\n")
+    assert list(_load_done(log, here)) == [(None, 0.0, "push-v3")]
+    for other in ({**here, "policy_sha256": "cd" * 32}, {**here, "seeds": [1, 2]},
+                  {**here, "calibration": "ground truth"}):  # fmt: skip
+        with pytest.raises(ConfigError, match="another grid"):
+            _load_done(log, other)
+    scripted = _identity("scripted", None, [5000, 5001], "rig")  # no weights: by name
+    log.write_text(json.dumps({**row, "identity": scripted}) + "\n")
+    assert list(_load_done(log, scripted)) == [(None, 0.0, "push-v3")]
+    with pytest.raises(ConfigError, match="another grid"):
+        _load_done(log, {**scripted, "policy": "other"})
+
+
 def test_bad_requests_are_refused_before_any_episode(tmp_path):
     runner = CliRunner()
     a_file = tmp_path / "file"

@@ -129,6 +129,17 @@ def _identity(policy_name: str, sha: str | None, seeds: list[int], calibration: 
     return {"policy": policy_name, "policy_sha256": sha, "seeds": seeds, "calibration": calibration}
 
 
+def _same_grid(saved: dict, identity: dict) -> bool:
+    """Cells of this grid: the same seeds and calibration, and the same policy, known by its
+    weights' sha256 where it has one (the same file in a checkout at another path), else by its
+    name (the scripted experts)."""
+    if any(saved.get(key) != identity[key] for key in ("seeds", "calibration")):
+        return False
+    if identity["policy_sha256"] is not None:
+        return saved.get("policy_sha256") == identity["policy_sha256"]
+    return saved.get("policy") == identity["policy"]
+
+
 def _load_done(path: Path, identity: dict) -> dict[tuple, dict]:
     """The cells an earlier run of the same grid finished; refused if they are another's."""
     done: dict[tuple, dict] = {}
@@ -144,7 +155,7 @@ def _load_done(path: Path, identity: dict) -> dict[tuple, dict]:
             raise ConfigError(
                 f"{path}:{number} is not JSON; move the file away to start over"
             ) from None
-        if row.get("identity") != identity:
+        if not _same_grid(row.get("identity") or {}, identity):
             raise ConfigError(
                 f"{path} holds cells of another grid ({row.get('identity')}); give another --out"
             )
