@@ -179,3 +179,23 @@ def test_events_reach_the_callback():
 def test_bad_safety_config_is_rejected(kwargs):
     with pytest.raises(ConfigError):
         SafetyConfig(**kwargs)
+
+
+def test_a_lookahead_the_tracking_monitor_cannot_follow_is_said_before_any_motion():
+    import warnings
+
+    from ecd_robot.control.control import ControlConfig, ControlStack, lookahead_lag_warning
+    from ecd_robot.drivers.base import ServoSettings
+    from ecd_robot.drivers.mujoco_driver import MujocoUR5eDriver
+
+    cfg, limits = ControlConfig(), SafetyConfig()
+    assert lookahead_lag_warning(0.05, cfg, limits) is None  # the nominal setting
+    assert lookahead_lag_warning(0.1, cfg, limits) is None  # kept its episodes in the grid
+    message = lookahead_lag_warning(0.2, cfg, limits)  # stopped all 40 of them
+    assert message is not None and "0.16 rad and 40 mm" in message and "0.1 s or less" in message
+    driver = MujocoUR5eDriver(ServoSettings(lookahead_time=0.2))
+    with pytest.warns(RuntimeWarning, match="servoJ lookahead 0.2 s"):
+        ControlStack(driver)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        ControlStack(MujocoUR5eDriver())  # nominal: silent

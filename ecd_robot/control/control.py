@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import logging
 import time
+import warnings
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -25,7 +26,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ecd_robot.control.ik import IkConfig, TcpIk
-from ecd_robot.control.safety import SafetyEvent, SafetyLayer
+from ecd_robot.control.safety import SafetyConfig, SafetyEvent, SafetyLayer
 from ecd_robot.drivers.base import DriverError, RobotDriver, RobotState
 from ecd_robot.errors import ConfigError, EcdError
 from ecd_robot.robot.kinematics import JOINT_LOWER, JOINT_UPPER
@@ -94,6 +95,24 @@ class ControlConfig:
 CycleListener = Callable[[RobotState, np.ndarray], None]
 
 
+def lookahead_lag_warning(lookahead: float, cfg: ControlConfig, limits: SafetyConfig) -> str | None:
+    """servoJ's lookahead makes the arm trail its commands by about speed x lookahead. Where
+    that reaches the safety layer's tracking limits at the planner's top speeds, the stack will
+    stop on its own moves (results/robustness: at 0.2 s, every episode on the way to its start
+    pose): said before any motion, rather than found as a tracking_error stop."""
+    joint_lag = cfg.trajectory.max_velocity * lookahead
+    tcp_lag = cfg.tcp_speed * lookahead
+    if joint_lag < limits.max_joint_tracking_error and tcp_lag < limits.max_tcp_tracking_error:
+        return None
+    return (
+        f"servoJ lookahead {lookahead:g} s: at the planner's {cfg.trajectory.max_velocity:g} "
+        f"rad/s and {cfg.tcp_speed:g} m/s the arm trails its commands by about {joint_lag:.2f} "
+        f"rad and {1000 * tcp_lag:.0f} mm, at or over the safety layer's tracking limits "
+        f"({limits.max_joint_tracking_error:g} rad, {1000 * limits.max_tcp_tracking_error:g} mm):"
+        " expect tracking_error stops; a lookahead of 0.1 s or less keeps inside them"
+    )
+
+
 class ControlStack:
     """Turns TCP position goals into a safe, smooth joint stream on any RobotDriver."""
 
@@ -118,6 +137,9 @@ class ControlStack:
         if self.safety.on_event is not None:  # whoever built the layer keeps listening
             self._event_listeners.append(self.safety.on_event)
         self.safety.on_event = self._safety_event
+        lag = lookahead_lag_warning(driver.settings.lookahead_time, cfg, self.safety.cfg)
+        if lag is not None:
+            warnings.warn(lag, RuntimeWarning, stacklevel=2)  # once per place, not per episode
         self.timing = LoopTiming()
         self.q_sent: np.ndarray | None = None
         self.state: RobotState | None = None
