@@ -23,6 +23,7 @@ import numpy as np
 from ecd_robot.drivers.base import ServoSettings
 from ecd_robot.perception.aruco import MarkerDetector
 from ecd_robot.perception.camera import CameraModel
+from ecd_robot.sim.scenes import place
 from ecd_robot.world.perturbations import spec_text
 from ecd_robot.world.tasks import TaskScene, TaskState
 
@@ -156,6 +157,24 @@ class EpisodePerturbation:
             self._delayed.extend([value] * steps)
         self._delayed.append(value)
         return self._delayed.popleft()
+
+
+def place_episode(
+    model: mujoco.MjModel,
+    data: mujoco.MjData,
+    scene: TaskScene,
+    state: TaskState,
+    draw: EpisodePerturbation | None,
+) -> TaskState:
+    """`sim.scenes.place` for an episode: on a randomised table the configuration is lifted
+    with it (`on_table`) and the goal marker lies on the moved surface. Returns the
+    configuration as placed, which the success test and the reward then use."""
+    if draw is None:
+        place(model, data, scene, state)
+        return state
+    lifted = draw.on_table(state)
+    place(model, data, scene, lifted, draw.table_offset)
+    return lifted
 
 
 def driver_options(draw: EpisodePerturbation | None) -> dict[str, object]:

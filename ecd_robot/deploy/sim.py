@@ -18,12 +18,17 @@ from ecd_robot.control.control import ControlConfig, ControlStack
 from ecd_robot.control.safety import SafetyEvent, SafetyLayer
 from ecd_robot.deploy.loop import run_deployment_episode
 from ecd_robot.deploy.policies import ActionFn
-from ecd_robot.deploy.randomize import EpisodePerturbation, NominalModel, driver_options
+from ecd_robot.deploy.randomize import (
+    EpisodePerturbation,
+    NominalModel,
+    driver_options,
+    place_episode,
+)
 from ecd_robot.drivers.mujoco_driver import MujocoUR5eDriver
 from ecd_robot.perception.calibration import load_calibration
 from ecd_robot.perception.camera import CameraModel
 from ecd_robot.sim.camera import SimCamera, sim_camera_truth
-from ecd_robot.sim.scenes import build_scene, place, task_success
+from ecd_robot.sim.scenes import build_scene, task_success
 from ecd_robot.world.tasks import IMAGE_HEIGHT, IMAGE_WIDTH, sample_task_state, task_scene
 
 
@@ -97,9 +102,7 @@ class SimDeployment:
         self.driver = self._new_driver(draw)
         self.driver.connect()
         state = sample_task_state(self.scene, rng)
-        if draw is not None:
-            state = draw.on_table(state)
-        place(self.model, self.driver.data, self.scene, state, draw.table_offset if draw else 0.0)
+        state = place_episode(self.model, self.driver.data, self.scene, state, draw)
         camera = self.calibration if self.calibration is not None else self.camera_model()
         if draw is not None:
             camera = draw.calibration(camera)

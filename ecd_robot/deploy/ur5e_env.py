@@ -27,7 +27,12 @@ from ecd_robot.control.action_adapter import ActionAdapter
 from ecd_robot.control.control import ControlConfig, ControlStack
 from ecd_robot.control.safety import SafetyLayer
 from ecd_robot.deploy.loop import act_through_stack, hold_one_step, move_to_start
-from ecd_robot.deploy.randomize import EpisodePerturbation, NominalModel, driver_options
+from ecd_robot.deploy.randomize import (
+    EpisodePerturbation,
+    NominalModel,
+    driver_options,
+    place_episode,
+)
 from ecd_robot.drivers.mujoco_driver import DriverSnapshot, MujocoUR5eDriver
 from ecd_robot.envs.metaworld_env import (
     ACTION_DIM,
@@ -50,7 +55,13 @@ from ecd_robot.world.perturbations import (
     parse_randomization,
     refuse_camera_perturbations,
 )
-from ecd_robot.world.tasks import IMAGE_HEIGHT, IMAGE_WIDTH, sample_task_state, task_scene
+from ecd_robot.world.tasks import (
+    IMAGE_HEIGHT,
+    IMAGE_WIDTH,
+    TaskState,
+    sample_task_state,
+    task_scene,
+)
 
 # Meta-World's observation [3]: the fingers' distance over 10 cm, clipped to [0, 1].
 GRIPPER_SPAN_M = 0.1
@@ -116,13 +127,13 @@ class UR5eTaskEnv:
             **driver_options(draw),
         )
 
-    def _drive_to_start(self) -> DriverSnapshot:
+    def _drive_to_start(self, state: TaskState) -> DriverSnapshot:
         """The arm at the task's start, driven there once through the stack by a nominal
         driver: an episode's late or lagging servo (which may trip the stack on the way) does
         not decide where every episode starts."""
         driver = self.driver = self._new_driver()
         driver.connect()
-        place(self.model, driver.data, self.scene, self.state)
+        place(self.model, driver.data, self.scene, state)
         move_to_start(self._new_stack(), self.scene)
         return driver.snapshot()
 
@@ -137,17 +148,15 @@ class UR5eTaskEnv:
 
     def reset(self) -> np.ndarray:
         """A fresh seeded placement; the arm at the task's start, gripper open, stack started."""
-        self.state = sample_task_state(self.scene, self._rng)
+        sampled = sample_task_state(self.scene, self._rng)
         if self.randomize:
             self._draw = EpisodePerturbation.draw(self.randomize, int(self._rng.integers(2**31)))
             self._draw.apply_to_model(self.model, self._nominal)
-            self.state = self._draw.on_table(self.state)
         if self._start is None:
-            self._start = self._drive_to_start()
+            self._start = self._drive_to_start(sampled)
         driver = self.driver = self._new_driver(self._draw)
         driver.restore(self._start)
-        lift = self._draw.table_offset if self._draw is not None else 0.0
-        place(self.model, driver.data, self.scene, self.state, lift)
+        self.state = place_episode(self.model, driver.data, self.scene, sampled, self._draw)
         self.stack = self._new_stack()
         self.adapter = ActionAdapter(scale_m=METAWORLD_ACTION_SCALE_M)
         self._cycles = self.stack.cycles_per_step(self.policy_hz)

@@ -131,12 +131,10 @@ class MujocoUR5eDriver:
         self._tcp = m.site("tcp").id
         # Velocity feed-forward through the position servos: ctrl = q + (kv / kp) qd_target.
         self._ff = np.array(desc.SERVO_KV) / np.array(desc.SERVO_KP)
-        self._arm_bodies = {m.body(n).id for n in ARM_BODIES}
-        self._robot_bodies = self._arm_bodies | {m.body(n).id for n in GRIPPER_BODIES}
         # Per body: is it the arm's, the robot's (arm or gripper)? For the contact scan.
         self._is_arm, self._is_robot = np.zeros(m.nbody, bool), np.zeros(m.nbody, bool)
-        self._is_arm[list(self._arm_bodies)] = True
-        self._is_robot[list(self._robot_bodies)] = True
+        self._is_arm[[m.body(n).id for n in ARM_BODIES]] = True
+        self._is_robot[[m.body(n).id for n in (*ARM_BODIES, *GRIPPER_BODIES)]] = True
         self._pair_names: dict[tuple[int, int], str] = {}
         self._joint_speed_limit = np.array(desc.JOINT_VELOCITY_LIMIT)
         self.connected = False
