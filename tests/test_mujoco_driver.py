@@ -7,6 +7,7 @@ from ecd_robot.control.control import ControlConfig, ControlStack, SafetyStop
 from ecd_robot.control.safety import SafetyConfig, SafetyLayer, tcp_position
 from ecd_robot.drivers.base import DriverError, ProtectiveStopError, ServoSettings
 from ecd_robot.drivers.mujoco_driver import FaultInjection, MujocoUR5eDriver
+from ecd_robot.robot import ur5e_description as desc
 from ecd_robot.robot.kinematics import HOME_Q
 from ecd_robot.robot.trajectory import JointTrajectory
 
@@ -63,7 +64,8 @@ def test_a_target_the_arm_cannot_follow_protective_stops():
 
 def test_a_blocked_arm_protective_stops_on_position_deviation():
     with MujocoUR5eDriver() as driver:
-        driver.data.qfrc_applied[driver._dadr[1]] = -400.0  # an external push beyond the servo
+        shoulder_lift = driver.model.joint(desc.JOINT_NAMES[1]).dofadr[0]
+        driver.data.qfrc_applied[shoulder_lift] = -400.0  # an external push beyond the servo
         with pytest.raises(ProtectiveStopError):
             for _ in range(200):
                 driver.servo_joint(HOME_Q)
@@ -220,7 +222,6 @@ def finger_forces(driver) -> dict[str, float]:
 
 
 def test_the_gripper_closes_at_its_speed_squeezes_with_its_force_and_holds_a_moving_puck():
-    from ecd_robot.robot import ur5e_description as desc
     from ecd_robot.sim.scenes import build_scene, object_position_mw, place
     from ecd_robot.world.frames import base_to_mw
     from ecd_robot.world.tasks import TaskState, task_scene

@@ -1,5 +1,8 @@
 """Differential IK for the TCP with mink on the daqp QP solver.
 
+mink defines the problem and integrates the configuration; each step's QP is assembled by
+`ik_qp.TcpIkQp` (mink's objective and limits, built in one pass) and solved by daqp directly.
+
 A position target with a fixed tool-down orientation, a posture task toward home against
 singularities and null-space drift, and the limits the QP enforces every step: joint ranges (with a
 margin), joint speeds, and a minimum distance between the gripper/wrist and the table. The solver
@@ -15,9 +18,12 @@ import mink
 import mujoco
 import numpy as np
 
+from ecd_robot.control.ik_qp import TcpIkQp
 from ecd_robot.errors import ConfigError, EcdError
 from ecd_robot.robot import ur5e_description as desc
 from ecd_robot.robot.kinematics import HOME_Q, load_arm_model, tool_down
+
+DAMPING = 1e-3  # Levenberg-Marquardt damping on every joint (mink.solve_ik's `damping`)
 
 # Geoms kept clear of the table: the gripper, the fingers and the last two wrist links.
 TABLE_CLEARANCE_BODIES = ("wrist_2_link", "wrist_3_link", "gripper", "finger_left", "finger_right")
@@ -82,6 +88,7 @@ class TcpIk:
         self.posture_task.set_target(posture)
         self._orientation = mink.SO3.from_matrix(tool_down(cfg.tool_yaw))
         self._clearance, self._table = self._clearance_geoms(), self.model.geom("table").id
+        self._tcp_site = self.model.site("tcp").id
         self.limits = [
             mink.ConfigurationLimit(self.model, min_distance_from_limits=cfg.limit_margin),
             mink.VelocityLimit(self.model, dict.fromkeys(desc.JOINT_NAMES, cfg.max_joint_velocity)),
@@ -92,6 +99,7 @@ class TcpIk:
                 collision_detection_distance=cfg.table_clearance + 0.05,
             ),
         ]
+        self.qp = TcpIkQp(self.model, self.tcp_task, self.posture_task, *self.limits, DAMPING)
         self.reset(HOME_Q)
 
     def _clearance_geoms(self) -> list[int]:
@@ -111,8 +119,7 @@ class TcpIk:
         self.configuration.update(np.asarray(q, dtype=float).copy())
 
     def tcp_position(self) -> np.ndarray:
-        pose = self.configuration.get_transform_frame_to_world("tcp", "site")
-        return pose.translation().copy()
+        return self.configuration.data.site_xpos[self._tcp_site].copy()
 
     def step(self, p_target: np.ndarray, q_meas: np.ndarray | None = None) -> IkStep:
         """One QP step of length dt toward TCP position p_target (base frame), tool down."""
@@ -126,22 +133,17 @@ class TcpIk:
         self.tcp_task.set_target(
             mink.SE3.from_rotation_and_translation(self._orientation, p_target)
         )
-        try:
-            velocity = mink.solve_ik(
-                self.configuration,
-                [self.tcp_task, self.posture_task],
-                self.cfg.dt,
-                "daqp",
-                damping=1e-3,
-                limits=self.limits,
-            )
-        except mink.NoSolutionFound as exc:
+        qp = self.qp.build(
+            self.configuration.data, self.tcp_task.transform_target_to_world, self.cfg.dt
+        )
+        step = self.qp.solve(qp)
+        if step is None:
             raise IkError(
                 f"the IK QP has no solution at q = {np.round(self.q_cmd, 3).tolist()} (inside a "
                 "joint-limit margin or the table clearance?)"
-            ) from exc
+            )
         q_before, clearance_before = self.q_cmd, self.table_clearance()
-        self.configuration.integrate_inplace(velocity, self.cfg.dt)
+        self.configuration.integrate_inplace(step / self.cfg.dt, self.cfg.dt)
         # The QP's collision constraint is first order: against an unreachable target below the
         # table a rotating fingertip creeps through it. A step that ends below the clearance and
         # closer than before is refused, so the IK stops at the boundary instead.

@@ -13,6 +13,7 @@ own); a controller protective stop must also be cleared on the robot itself.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -64,6 +65,18 @@ class SafetyEvent:
 
 def tcp_position(q: np.ndarray) -> np.ndarray:
     return dh_tcp_position(q)
+
+
+def _norm(v: np.ndarray) -> float:
+    """np.linalg.norm of a vector (the same sqrt of the dot product), without its dispatch:
+    the 500 Hz path takes several."""
+    return math.sqrt(v @ v)
+
+
+def _mm(p: np.ndarray) -> str:
+    """A position for an event's text, in m to 0.1 mm (np.round's str is ~10x slower, and the
+    workspace clip fires every policy step while a policy pushes at a wall)."""
+    return "[" + ", ".join(f"{x:.4f}" for x in p.tolist()) + "]"
 
 
 @dataclass
@@ -140,16 +153,11 @@ class SafetyLayer:
             return None
         since_last = None if self._last_target_time is None else now - self._last_target_time
         self._last_target_time = now
-        clipped = np.clip(p, self._low, self._high)
-        if np.any(clipped != p):
-            self._event(
-                now,
-                "workspace",
-                "clip",
-                f"target {np.round(p, 4)} clipped to {np.round(clipped, 4)}",
-            )
+        clipped = np.minimum(np.maximum(p, self._low), self._high)  # np.clip, for finite p
+        if (clipped != p).any():
+            self._event(now, "workspace", "clip", f"target {_mm(p)} clipped to {_mm(clipped)}")
         step = clipped - np.asarray(p_previous, dtype=float)
-        distance = float(np.linalg.norm(step))
+        distance = _norm(step)
         # Per target, and per unit time: goals sent faster than the policy rate gain nothing.
         cap = self.cfg.max_target_step
         if since_last is not None:
@@ -194,8 +202,9 @@ class SafetyLayer:
                 now, "invalid_command", f"joint command {q!r} is not 6 finite numbers"
             )
             return None
-        safe = np.clip(q, self._q_lower, self._q_upper)
-        if np.any(safe != q):
+        # minimum/maximum: np.clip's result for finite q, at a fraction of its dispatch cost
+        safe = np.minimum(np.maximum(q, self._q_lower), self._q_upper)
+        if (safe != q).any():
             joints = np.flatnonzero(safe != q).tolist()
             self._event(now, "joint_limit", "clip", f"joints {joints} clipped to the limit margin")
         safe, tcp = self._cap_motion(safe, now)
@@ -208,28 +217,30 @@ class SafetyLayer:
         dt = min(max(now - self._last_command_time, 1e-4), 1.5 * self.cfg.servo_period)
         step = q - self._last_q
         # Joint speed, then acceleration (the velocity change), then TCP speed: each only shrinks.
-        scale = min(1.0, self.cfg.max_joint_velocity * dt / max(np.abs(step).max(), 1e-12))
+        largest_step = float(np.abs(step).max())
+        scale = min(1.0, self.cfg.max_joint_velocity * dt / max(largest_step, 1e-12))
         if scale < 1.0:
             self._event(
                 now,
                 "joint_velocity",
                 "clip",
-                f"joint speed {np.abs(step).max() / dt:.3f} rad/s capped",
+                f"joint speed {largest_step / dt:.3f} rad/s capped",
             )
         qd = step * scale / dt
         dv = qd - self._last_qd
         max_dv = self.cfg.max_joint_acceleration * dt
-        if np.abs(dv).max() > max_dv:
-            qd = self._last_qd + dv * (max_dv / np.abs(dv).max())
+        largest_dv = float(np.abs(dv).max())
+        if largest_dv > max_dv:
+            qd = self._last_qd + dv * (max_dv / largest_dv)
             self._event(
                 now,
                 "joint_acceleration",
                 "clip",
-                f"joint acceleration {np.abs(dv).max() / dt:.2f} rad/s^2 capped",
+                f"joint acceleration {largest_dv / dt:.2f} rad/s^2 capped",
             )
         capped = self._last_q + qd * dt
         tcp = tcp_position(capped)
-        speed = float(np.linalg.norm(tcp - self._last_tcp)) / dt
+        speed = _norm(tcp - self._last_tcp) / dt
         if speed > self.cfg.max_tcp_speed:
             capped = self._last_q + (capped - self._last_q) * (self.cfg.max_tcp_speed / speed)
             tcp = tcp_position(capped)
@@ -285,7 +296,7 @@ class SafetyLayer:
             self.trigger_stop(
                 now,
                 "workspace",
-                f"measured TCP {np.round(state.tcp_position, 4)} is {outside:.3f} m outside",
+                f"measured TCP {_mm(state.tcp_position)} is {outside:.3f} m outside",
             )
         if q_commanded is not None:
             self._check_tracking(state, q_commanded, now)
@@ -294,7 +305,7 @@ class SafetyLayer:
         joint_error = float(np.abs(q_commanded - state.q).max())
         # The command is usually the last one this layer guarded, whose TCP it already knows.
         commanded_tcp = self._last_tcp if q_commanded is self._last_q else tcp_position(q_commanded)
-        tcp_error = float(np.linalg.norm(commanded_tcp - state.tcp_position))
+        tcp_error = _norm(commanded_tcp - state.tcp_position)
         if (
             joint_error <= self.cfg.max_joint_tracking_error
             and tcp_error <= self.cfg.max_tcp_tracking_error

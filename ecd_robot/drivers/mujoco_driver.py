@@ -18,6 +18,7 @@ from __future__ import annotations
 import math
 import time
 from collections import deque
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -65,6 +66,14 @@ class DriverSnapshot:
     finger_target: float
     finger_goal: float
     gripper_closed: bool
+
+
+def _index(addresses: Iterable[int]) -> slice | np.ndarray:
+    """Model addresses as a slice where they are contiguous and ascending, else an array."""
+    values = [int(a) for a in addresses]
+    if values == list(range(values[0], values[0] + len(values))):
+        return slice(values[0], values[0] + len(values))
+    return np.array(values)
 
 
 class MujocoUR5eDriver:
@@ -115,9 +124,11 @@ class MujocoUR5eDriver:
         self._latency_periods = round(command_latency / settings.period)
         self._in_flight: deque[np.ndarray] = deque()
         m = self.model
-        self._qadr = np.array([m.joint(n).qposadr[0] for n in desc.JOINT_NAMES])
-        self._dadr = np.array([m.joint(n).dofadr[0] for n in desc.JOINT_NAMES])
-        self._act = np.array([m.actuator(n).id for n in desc.ACTUATOR_NAMES])
+        # The arm's addresses, read and written every servo period: slices where they are
+        # contiguous (they are in every generated scene; a slice is a view, no gather).
+        self._qadr = _index(m.joint(n).qposadr[0] for n in desc.JOINT_NAMES)
+        self._dadr = _index(m.joint(n).dofadr[0] for n in desc.JOINT_NAMES)
+        self._act = _index(m.actuator(n).id for n in desc.ACTUATOR_NAMES)
         self._gripper_act = m.actuator("gripper").id
         # The driven finger's addresses: the stall check reads them every servo period.
         self._finger_qadr = m.joint(desc.FINGER_JOINTS[0]).qposadr[0]
@@ -135,6 +146,9 @@ class MujocoUR5eDriver:
         self._is_arm, self._is_robot = np.zeros(m.nbody, bool), np.zeros(m.nbody, bool)
         self._is_arm[[m.body(n).id for n in ARM_BODIES]] = True
         self._is_robot[[m.body(n).id for n in (*ARM_BODIES, *GRIPPER_BODIES)]] = True
+        # The same per geom, so the scan indexes once per contact instead of twice.
+        self._geom_is_arm = self._is_arm[m.geom_bodyid]
+        self._geom_is_robot = self._is_robot[m.geom_bodyid]
         self._pair_names: dict[tuple[int, int], str] = {}
         self._joint_speed_limit = np.array(desc.JOINT_VELOCITY_LIMIT)
         self.connected = False
@@ -309,10 +323,11 @@ class MujocoUR5eDriver:
     def _check_collision(self) -> None:
         """An arm link touching anything, or a net external force on the gripper above the
         limit: the controller's protective stop."""
-        net, where, arm_contact = self.contact_load()
-        if arm_contact is not None:
-            self._trip(f"arm collision (contact {arm_contact})")
-        elif np.linalg.norm(net) > self.max_contact_force:
+        net, pressing, arm = self._contact_scan()
+        if arm is not None:
+            self._trip(f"arm collision (contact {self._contact_names(arm)})")
+        elif pressing is not None and np.linalg.norm(net) > self.max_contact_force:
+            where = self._contact_names(pressing)
             self._trip(f"contact force {np.linalg.norm(net):.0f} N at {where}")
 
     def contact_load(self) -> tuple[np.ndarray, str, str | None]:
@@ -320,26 +335,33 @@ class MujocoUR5eDriver:
         contact or None) at this physics step. Net, like the controller's estimate of the
         external wrench: a grasp's squeeze is internal and cancels; pressing on the table does
         not (and spreads over several contacts, none of which alone need exceed the limit)."""
+        net, pressing, arm = self._contact_scan()
+        where = "" if pressing is None else self._contact_names(pressing)
+        return net, where, None if arm is None else self._contact_names(arm)
+
+    def _contact_scan(self) -> tuple[np.ndarray, int | None, int | None]:
+        """`contact_load` by contact index (the first pressing, the first arm contact), named
+        only when a stop needs the names: the scan runs every servo period."""
         net = np.zeros(3)
         n = self.data.ncon
         if n == 0:
-            return net, "", None
+            return net, None, None
         contacts = self.data.contact  # per-contact arrays, scanned at once (every servo period)
-        body1 = self.model.geom_bodyid[contacts.geom1]
-        body2 = self.model.geom_bodyid[contacts.geom2]
-        touching = (self._is_robot[body1] | self._is_robot[body2]) & (contacts.dist <= 0)
+        geom1, geom2 = contacts.geom1, contacts.geom2
+        robot2 = self._geom_is_robot[geom2]
+        touching = (self._geom_is_robot[geom1] | robot2) & (contacts.dist <= 0)
         if not touching.any():
-            return net, "", None
-        arm = np.flatnonzero(touching & (self._is_arm[body1] | self._is_arm[body2]))
+            return net, None, None
+        arm = np.flatnonzero(touching & (self._geom_is_arm[geom1] | self._geom_is_arm[geom2]))
         pressing = np.flatnonzero(touching[: arm[0] if arm.size else n])
-        force = np.zeros(6)
-        for i in pressing:
-            mujoco.mj_contactForce(self.model, self.data, int(i), force)
+        force, frames = np.zeros(6), contacts.frame
+        for i in pressing.tolist():
+            mujoco.mj_contactForce(self.model, self.data, i, force)
             # mj_contactForce is in the contact frame (rows of `frame`), acting on geom2.
-            on_geom2 = contacts.frame[i].reshape(3, 3).T @ force[:3]
-            net += on_geom2 if self._is_robot[body2[i]] else -on_geom2
-        where = self._contact_names(int(pressing[0])) if pressing.size else ""
-        return net, where, self._contact_names(int(arm[0])) if arm.size else None
+            on_geom2 = frames[i].reshape(3, 3).T @ force[:3]
+            net += on_geom2 if robot2[i] else -on_geom2
+        first = int(pressing[0]) if pressing.size else None
+        return net, first, int(arm[0]) if arm.size else None
 
     def _check_deviation(self) -> None:
         """The arm far from where its servo wants it (blocked, overloaded): protective stop."""

@@ -74,8 +74,9 @@ class JointTrajectory:
 
     def clamp(self, q_target: np.ndarray) -> tuple[np.ndarray, bool]:
         """q_target clipped into the joint limits minus the margin, and whether it was clipped."""
-        clipped = np.clip(q_target, self.limits.lower, self.limits.upper)
-        return clipped, bool(np.any(clipped != q_target))
+        # minimum/maximum: np.clip's result for finite targets, without its dispatch cost
+        clipped = np.minimum(np.maximum(q_target, self.limits.lower), self.limits.upper)
+        return clipped, bool((clipped != q_target).any())
 
     def set_target(self, q_target: np.ndarray, now: float) -> bool:
         """Re-plan from the state at `now` to q_target (clamped first); True if it was clamped."""
@@ -89,11 +90,11 @@ class JointTrajectory:
 
     def _plan(self, q, qd, qdd, target, now: float) -> None:
         inp = self._input
-        inp.current_position, inp.current_velocity = list(q), list(qd)
+        inp.current_position, inp.current_velocity = q.tolist(), qd.tolist()
         # A sample can carry float noise just past the limits; ruckig would reject it.
         bound = self.limits.max_acceleration
-        inp.current_acceleration = list(np.clip(qdd, -bound, bound))
-        inp.target_position = list(target)
+        inp.current_acceleration = np.minimum(np.maximum(qdd, -bound), bound).tolist()
+        inp.target_position = target.tolist()
         inp.target_velocity, inp.target_acceleration = [0.0] * 6, [0.0] * 6
         trajectory = ruckig.Trajectory(6)
         if not self._calculate(trajectory):
