@@ -22,22 +22,26 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 import numpy as np
 
+from ecd_robot.deploy import loop
 from ecd_robot.deploy.policies import open_policy
+from ecd_robot.deploy.randomize import driver_options
 from ecd_robot.deploy.sim import SimDeployment, calibrated_camera
 from ecd_robot.drivers.mujoco_driver import MujocoUR5eDriver
+from ecd_robot.perception.aruco import MarkerDetector
 from ecd_robot.world.frames import base_to_mw
 
 
 class ForceProbe(MujocoUR5eDriver):
     """The simulated driver, also keeping the largest net contact force on the gripper (what
-    its 150 N protective stop tests) since `peak` was last reset."""
+    its 150 N protective stop tests) since `peak` was last reset: it taps the contact scan
+    its collision check runs every physics step."""
 
     peak = 0.0
 
-    def contact_load(self) -> tuple[np.ndarray, str, str | None]:
-        load = super().contact_load()
-        self.peak = max(self.peak, float(np.linalg.norm(load[0])))
-        return load
+    def _contact_scan(self) -> tuple[np.ndarray, int | None, int | None]:
+        scan = super()._contact_scan()
+        self.peak = max(self.peak, float(np.linalg.norm(scan[0])))
+        return scan
 
 
 def rounded(values, digits: int = 4) -> list[float]:
@@ -48,30 +52,33 @@ def trace(task: str, seeds: list[int], policy: str, ground_truth: bool) -> None:
     act = open_policy(policy).head(task)
     camera = None if ground_truth else calibrated_camera(task)
     deployment = SimDeployment(task, act, calibration=camera)
-    deployment._new_driver = lambda: ForceProbe(
+    deployment._new_driver = lambda draw=None: ForceProbe(
         model=deployment.model, gripper_speed=deployment.gripper_speed,
-        grip_force=deployment.scene.grip_force,
+        grip_force=deployment.scene.grip_force, **driver_options(draw),
     )  # fmt: skip
     thing = deployment.scene.objects[0].name
-    detect, steps = deployment.detector.detect, []
+    steps = []
 
-    def traced_detect(image, cam):
-        found = detect(image, cam)
-        data, driver = deployment.driver.data, deployment.driver
-        truth = base_to_mw(data.body(thing).xpos)
-        steps.append({"seen": sorted(found), "truth": rounded(truth),
-                      "truth_quat": rounded(data.body(thing).xquat),
-                      "opening_mm": round(1000 * driver.finger_opening(), 1),
-                      "peak_force_n": round(driver.peak, 1)})  # fmt: skip
-        driver.peak = 0.0
-        return found
+    class TracedDetector(MarkerDetector):
+        """The loop's detector, noting the truth beside each frame's detections."""
+
+        def detect(self, image, cam):
+            found = super().detect(image, cam)
+            data, driver = deployment.driver.data, deployment.driver
+            truth = base_to_mw(data.body(thing).xpos)
+            steps.append({"seen": sorted(found), "truth": rounded(truth),
+                          "truth_quat": rounded(data.body(thing).xquat),
+                          "opening_mm": round(1000 * driver.finger_opening(), 1),
+                          "peak_force_n": round(driver.peak, 1)})  # fmt: skip
+            driver.peak = 0.0
+            return found
 
     def traced_policy(obs):
         action = act(obs)
         steps[-1].update(hand=rounded(obs[0:3]), obj=rounded(obs[3:6]), action=rounded(action, 3))
         return action
 
-    deployment.detector.detect = traced_detect
+    loop.MarkerDetector = TracedDetector  # what run_deployment_episode builds per episode
     deployment.policy = traced_policy
     try:
         for seed in seeds:
@@ -85,6 +92,7 @@ def trace(task: str, seeds: list[int], policy: str, ground_truth: bool) -> None:
                 "ended_by": result.ended_by,
                 "steps": result.steps,
                 "stop_reason": deployment.driver.protective_stop_reason,
+                "events": [f"{e.rule} {e.action}: {e.detail}" for e in result.events[-5:]],
             }
             print(json.dumps(end))
     finally:
