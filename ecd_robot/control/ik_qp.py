@@ -4,9 +4,10 @@ mink defines the problem (`ik.TcpIk` builds a FrameTask, a PostureTask and the c
 velocity and collision-avoidance limits); this module reads those objects' parameters and
 builds the same objective and feasible set that `mink.build_ik` would, without its general
 machinery: per step mink makes dozens of small SE(3) objects and matrices and goes through
-qpsolvers, which cost ~4x the arithmetic (bench/ur5e_env.py: the IK was 40% of a policy step
-of the UR5e environment, ~450 us a solve). `tests/test_ik.py` holds the two to the same H, c
-and solution.
+qpsolvers, and that overhead, not the arithmetic, was the cost (the IK was 40% of a policy
+step of the UR5e environment: ~330 us a solve on its own, ~140 us with this module; measured
+on the 2-core CPU box, 2026-12-18). `tests/test_ik.py` holds the two to the same H, c, bounds
+and step.
 
 Two differences of form, not of content:
 - The configuration and velocity limits are both bounds on each joint's step, so they are given

@@ -142,13 +142,10 @@ class MujocoUR5eDriver:
         self._tcp = m.site("tcp").id
         # Velocity feed-forward through the position servos: ctrl = q + (kv / kp) qd_target.
         self._ff = np.array(desc.SERVO_KV) / np.array(desc.SERVO_KP)
-        # Per body: is it the arm's, the robot's (arm or gripper)? For the contact scan.
-        self._is_arm, self._is_robot = np.zeros(m.nbody, bool), np.zeros(m.nbody, bool)
-        self._is_arm[[m.body(n).id for n in ARM_BODIES]] = True
-        self._is_robot[[m.body(n).id for n in (*ARM_BODIES, *GRIPPER_BODIES)]] = True
-        # The same per geom, so the scan indexes once per contact instead of twice.
-        self._geom_is_arm = self._is_arm[m.geom_bodyid]
-        self._geom_is_robot = self._is_robot[m.geom_bodyid]
+        # Per geom: is it on the arm, on the robot (arm or gripper)? For the contact scan.
+        arm = [m.body(n).id for n in ARM_BODIES]
+        self._geom_is_arm = np.isin(m.geom_bodyid, arm)
+        self._geom_is_robot = np.isin(m.geom_bodyid, arm + [m.body(n).id for n in GRIPPER_BODIES])
         self._pair_names: dict[tuple[int, int], str] = {}
         self._joint_speed_limit = np.array(desc.JOINT_VELOCITY_LIMIT)
         self.connected = False
