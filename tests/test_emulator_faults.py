@@ -109,6 +109,10 @@ def first_line(child, timeout: float) -> str:
     return line[0].strip()
 
 
+class LibraryCrashed(Exception):
+    """The scenario's child was killed by a signal inside ur_rtde, before it could report."""
+
+
 def run_scenario(scenario: str, emulator: EmulatorProcess, cue: str, inject) -> dict:
     """Run `scenario` (a script taking the emulator's host) in a child process: when it prints
     `cue`, `inject()` the fault and let it go on; its last output line is its JSON result."""
@@ -118,29 +122,51 @@ def run_scenario(scenario: str, emulator: EmulatorProcess, cue: str, inject) -> 
 
     child = subprocess.Popen(
         [sys.executable, "-c", scenario, emulator.host],
-        stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
+        stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
     try:
         assert first_line(child, timeout=60) == cue
         inject()
         child.stdin.write("\n")
         child.stdin.flush()
-        out, _ = child.communicate(timeout=60)
+        out, err = child.communicate(timeout=60)
     finally:
         child.kill()
-    return json.loads(out.strip().splitlines()[-1])
+    lines = out.strip().splitlines()
+    if not lines and child.returncode < 0:
+        raise LibraryCrashed(f"signal {-child.returncode}: {err.strip()[-300:]}")
+    assert lines, f"the scenario reported nothing (exit {child.returncode}): {err[-1000:]}"
+    return json.loads(lines[-1])
+
+
+# ur_rtde itself sometimes dies on a dropped link: 3 of 55 scenario children against the
+# emulator (2026-12-18) were killed by SIGSEGV or SIGABRT while its control interface
+# reconnected, one of them after it had reported (the driver's docstring: no Python code can
+# catch that); one full test run failed on it. Such a run says nothing about our driver: the
+# scenario is run again on a fresh emulator, up to three times.
+DROP_ATTEMPTS = 3
 
 
 def test_a_connection_dropped_mid_servo_ends_in_a_lost_link_and_the_watchdog_stops_the_arm():
-    with EmulatorProcess() as emulator:
-        result = run_scenario(DROP_SCENARIO, emulator, "drop", lambda: emulator.command("drop"))
-        error = result["error"]
-        assert error is not None
-        assert "lost the RTDE connection" in error or "no longer running" in error
-        # The controller's side: with no more kicks, its watchdog stops the program.
-        wait_for(lambda: emulator.command("state")["program"] is None)
-        log = emulator.command("state")["log"]
-        assert any("watchdog" in line or "stop" in line for line in log)
+    crashes = []
+    for _ in range(DROP_ATTEMPTS):
+        with EmulatorProcess() as emulator:
+            try:
+                result = run_scenario(
+                    DROP_SCENARIO, emulator, "drop", lambda: emulator.command("drop")
+                )
+            except LibraryCrashed as crash:
+                crashes.append(str(crash))
+                continue
+            error = result["error"]
+            assert error is not None
+            assert "lost the RTDE connection" in error or "no longer running" in error
+            # The controller's side: with no more kicks, its watchdog stops the program.
+            wait_for(lambda: emulator.command("state")["program"] is None)
+            log = emulator.command("state")["log"]
+            assert any("watchdog" in line or "stop" in line for line in log)
+            return
+    pytest.fail(f"ur_rtde crashed in all {DROP_ATTEMPTS} attempts: {crashes}")
 
 
 @pytest.mark.parametrize("fault", ["emergency_stop", "safeguard_stop"])
