@@ -218,3 +218,53 @@ def test_a_cuda_run_saves_the_cuda_rng_it_restores(tmp_path, monkeypatch):
     sac.device = torch.device("cpu")
     save_training_state(tmp_path, sac, buffer, method, {"global_step": 0})
     assert "cuda_rng" not in torch.load(tmp_path / "state.pt", weights_only=True)
+
+
+def test_evaluations_run_beside_the_training_and_a_resumed_run_gives_the_same_result(
+    tmp_path, tiny
+):
+    """With workers, an evaluation is submitted and training goes on; its row is written when
+    the next evaluation or a checkpoint collects it, and a run interrupted with evaluations in
+    flight and resumed ends with the rows and weights of the run that was not."""
+    import dataclasses
+
+    beside = dataclasses.replace(tiny, eval_workers=1)
+    run_a, trainer_a = start(tmp_path, "a", beside)
+    trainer_a.run()
+
+    run_b, trainer_b = start(tmp_path, "b", beside)
+    submitted = trainer_b._evaluate
+    after_submit = []
+
+    def evaluate_and_look():
+        submitted()
+        after_submit.append((trainer_b._pending is not None, len(run_b.read_metrics())))
+
+    trainer_b._evaluate = evaluate_and_look
+    with pytest.raises(TrainingInterrupted):
+        trainer_b.run(stop_after_step=700)
+    # Right after each submit its row is not written yet: the training went on without it
+    # (evaluations at steps 400 and 800; the stop comes at the episode's end, step 800).
+    assert after_submit == [(True, 0), (True, 1)]
+    assert [r["step"] for r in run_b.read_metrics()] == [400, 800]  # the checkpoint collected
+    resumed = Trainer.resume(run_b)
+    resumed.run()
+    assert [r["step"] for r in run_b.read_metrics()] == [400, 800, 1000, 1200, 1600, 2000]
+    assert successes(run_a) == successes(run_b)
+    wa, wb = final_weights(run_a), final_weights(run_b)
+    for k in wa:
+        torch.testing.assert_close(wa[k], wb[k], rtol=0, atol=0)
+
+
+def test_a_run_trains_the_same_with_and_without_evaluation_workers(tmp_path, tiny):
+    """Evaluating in the training process leaves the training's random draws alone."""
+    import dataclasses
+
+    run_a, trainer_a = start(tmp_path, "here", tiny)
+    trainer_a.run()
+    run_b, trainer_b = start(tmp_path, "workers", dataclasses.replace(tiny, eval_workers=1))
+    trainer_b.run()
+    assert successes(run_a) == successes(run_b)
+    wa, wb = final_weights(run_a), final_weights(run_b)
+    for k in wa:
+        torch.testing.assert_close(wa[k], wb[k], rtol=0, atol=0)

@@ -3,15 +3,19 @@
 Per task: `n_stochastic` episodes of the stochastic policy plus `n_deterministic` of the
 deterministic one, each from a fresh random initialisation; success if `info["success"]` at any
 step. All episodes of one task run in lockstep so the actor is evaluated in batches. Tasks are
-spread over worker processes so evaluation does not dominate wall time. Seeds depend only on
-(run seed, evaluation index, task, episode), so results do not depend on scheduling or resume.
+spread over worker processes so evaluation does not dominate wall time, and a training run
+submits an evaluation and goes on training while the workers run it (`Evaluator.submit`; the
+workers run at a lower priority, so they take the cores training leaves idle). Seeds depend
+only on (run seed, evaluation index, task, episode), so results do not depend on scheduling or
+resume.
 """
 
 from __future__ import annotations
 
 import multiprocessing
+import os
 import signal
-from concurrent.futures import Executor, ProcessPoolExecutor
+from concurrent.futures import Executor, Future, ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -68,7 +72,11 @@ def _envs_for(name: str, layout: str, count: int, options: EnvOptions = ()) -> l
 @torch.no_grad()
 def run_job(spec: NetworkSpec, actor_state: dict[str, np.ndarray], job: EvalJob) -> TaskResult:
     """Run one task's evaluation episodes with the given actor weights."""
-    actor = MultiHeadActor(spec)
+    # Building the network draws its (overwritten) initial weights from torch's global RNG:
+    # done in the training process (no workers), that would shift the training's own draws,
+    # so the same run would train differently with and without workers.
+    with torch.random.fork_rng(devices=[]):
+        actor = MultiHeadActor(spec)
     actor.load_state_dict({k: torch.from_numpy(v) for k, v in actor_state.items()})
     if job.obs_mean is None:
         mean, std = identity_normalisation(spec.obs_dim)
@@ -109,11 +117,32 @@ def run_job(spec: NetworkSpec, actor_state: dict[str, np.ndarray], job: EvalJob)
     )
 
 
+# Added to the workers' niceness: an evaluation running beside the training takes only the CPU
+# the training leaves (with a core free, none of the training's); alone, it takes every core.
+WORKER_NICENESS = 10
+
+
 def _init_worker() -> None:
     # Workers are single-threaded (two of them share the 2 cores) and leave Ctrl-C to the
     # trainer, which finishes its episode and checkpoints before exiting.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     torch.set_num_threads(1)
+    os.nice(WORKER_NICENESS)
+
+
+class PendingEvaluation:
+    """An evaluation submitted to the workers (or already run, without workers)."""
+
+    def __init__(
+        self, futures: list[Future] | None = None, done: list[TaskResult] | None = None
+    ) -> None:
+        self._futures, self._done = futures, done
+
+    def results(self) -> list[TaskResult]:
+        """Every task's result, waiting for the workers where they are not done."""
+        if self._done is None:
+            self._done = [f.result() for f in self._futures or []]
+        return self._done
 
 
 class Evaluator:
@@ -157,6 +186,18 @@ class Evaluator:
         `meta` supplies a loaded policy's observation normalisation (training uses none);
         `record_dir` records every episode to MCAP (rendered frames included: slow).
         """
+        return self.submit(actor, seed, task_indices, meta, record_dir).results()
+
+    def submit(
+        self,
+        actor: MultiHeadActor,
+        seed: int,
+        task_indices: list[int] | None = None,
+        meta: PolicyMeta | None = None,
+        record_dir: Path | None = None,
+    ) -> PendingEvaluation:
+        """`evaluate`, returning at once: the workers evaluate a copy of the actor's weights as
+        they are now, while the caller goes on (without workers it runs here, to the end)."""
         indices = list(range(len(self.tasks))) if task_indices is None else task_indices
         state = {k: v.detach().cpu().numpy().copy() for k, v in actor.state_dict().items()}
         norm = (meta.obs_mean, meta.obs_std) if meta is not None else (None, None)
@@ -176,10 +217,9 @@ class Evaluator:
             for i in indices
         ]
         if self.workers == 0:
-            return [run_job(actor.spec, state, job) for job in jobs]
+            return PendingEvaluation(done=[run_job(actor.spec, state, job) for job in jobs])
         pool = self._executor()
-        futures = [pool.submit(run_job, actor.spec, state, job) for job in jobs]
-        return [f.result() for f in futures]
+        return PendingEvaluation([pool.submit(run_job, actor.spec, state, job) for job in jobs])
 
     def close(self) -> None:
         if self._pool is not None:

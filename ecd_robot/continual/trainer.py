@@ -33,7 +33,7 @@ import torch
 
 from ecd_robot.config import CLONING_LEARNERS, TrainConfig
 from ecd_robot.continual.checkpoint import load_training_state, save_training_state
-from ecd_robot.continual.evaluation import Evaluator
+from ecd_robot.continual.evaluation import Evaluator, PendingEvaluation
 from ecd_robot.continual.methods import ContinualMethod, TaskContext
 from ecd_robot.continual.metrics import ROW_BUFFER_SIZE_PER_TASK, smoothing_window, summarize
 from ecd_robot.continual.registry import check_train_config, make_method, method_class
@@ -196,6 +196,9 @@ class Trainer:
         self.env: ContinualWorldEnv | None = None
         self._stop_signal: str | None = None
         self._acc = _Accumulator()
+        # The evaluation the workers are running while training goes on: its row, all but the
+        # results; written when collected (before the next one, and before every checkpoint).
+        self._pending: tuple[dict[str, Any], PendingEvaluation] | None = None
         # Metrics rows after this step are from the part a resumed run lost; `run` drops them
         # once it holds the run's lock (never while another process may still be writing).
         self._drop_metrics_after: int | None = None
@@ -276,6 +279,7 @@ class Trainer:
         )
 
     def _checkpoint(self) -> None:
+        self._collect_evaluation()  # a checkpoint's metrics hold every evaluation before it
         s = self.state
         s.rng = self.rng.bit_generator.state
         s.env_rng = self.env.rng_state() if self.env is not None else None
@@ -288,13 +292,16 @@ class Trainer:
         save_policy(self.run_dir.policy_path, self.sac.actor, self._policy_meta())
 
     def _evaluate(self) -> None:
+        """Submit an evaluation of every task and go on training while the workers run it
+        (issue 18: evaluation must not stall training); its row is written when collected."""
+        self._collect_evaluation()
         s = self.state
         # Evaluation seeds depend on (run seed, evaluation index) only: resumption-proof.
         seed = episode_seed(self.config.seed, 7919, s.eval_index, 0)
         record = None
         if self.config.record_eval:
             record = self.run_dir.path / "recordings" / f"eval-{s.eval_index:03d}"
-        results = self.evaluator.evaluate(self.sac.actor, seed, record_dir=record)
+        pending = self.evaluator.submit(self.sac.actor, seed, record_dir=record)
         buffer_size_per_task = self.method.buffer_size_per_task()
         row: dict[str, Any] = {
             "step": s.global_step,
@@ -303,18 +310,33 @@ class Trainer:
             "task_step": s.task_step,
             "eval_index": s.eval_index,
             "wall_time_s": round(s.wall_time_s + time.perf_counter() - self._t0, 3),
-            "success": [r.success for r in results],
-            "success_deterministic": [r.success_deterministic for r in results],
-            "return": [r.episode_return for r in results],
+            # filled in when the evaluation is collected (`_collect_evaluation`)
+            "success": None,
+            "success_deterministic": None,
+            "return": None,
             "alpha": self.sac.log_alpha.detach().exp().cpu().tolist(),
             ROW_BUFFER_SIZE_PER_TASK: [buffer_size_per_task.get(i) for i in range(len(self.tasks))],
             "memory_build_s": list(s.memory_build_s),
             "memory_stats": {str(k): v for k, v in self.method.memory_stats().items()},
             "train": self._acc.row(),
         }
-        self.run_dir.append_metrics(row)
         s.eval_index += 1
         self._acc = _Accumulator()
+        self._pending = (row, pending)
+        if self.config.eval_workers == 0:
+            self._collect_evaluation()  # it ran here: nothing to overlap
+
+    def _collect_evaluation(self) -> None:
+        """Wait for the submitted evaluation (if any) and write its metrics row."""
+        if self._pending is None:
+            return
+        row, pending = self._pending
+        self._pending = None
+        results = pending.results()
+        row["success"] = [r.success for r in results]
+        row["success_deterministic"] = [r.success_deterministic for r in results]
+        row["return"] = [r.episode_return for r in results]
+        self.run_dir.append_metrics(row)
         self._last_success = row["success"]
         self._emit("evaluation", success=row["success"])
 
@@ -589,6 +611,7 @@ class Trainer:
 
     def _save_nonfinite(self, exc: NonFiniteLossError) -> None:
         """Keep the weights that produced a non-finite loss and raise, naming them."""
+        self._collect_evaluation()  # the evaluation before it, of finite weights, is kept
         where = self.run_dir.checkpoints / f"nonfinite-step-{self.state.global_step}"
         where.mkdir(parents=True, exist_ok=True)
         torch.save({"sac": self.sac.state_dict()}, where / "state.pt")
