@@ -18,13 +18,13 @@ import argparse
 import json
 import os
 import platform
-import subprocess
 import time
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 import numpy as np
 
+from ecd_robot.config import code_commit
 from ecd_robot.control.check import tracking_run
 from ecd_robot.control.control import ControlStack
 from ecd_robot.control.safety import SafetyLayer
@@ -62,12 +62,12 @@ def main() -> None:
     parser.add_argument("--realtime-s", type=float, default=5.0)
     args = parser.parse_args()
     run = tracking_run(speed=args.speed, distance=args.distance)
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True)
+    commit = code_commit()
     print(
         json.dumps(
             {
                 "bench": "control_loop",
-                "commit": commit.stdout.strip(),
+                "commit": commit,
                 "machine": f"{platform.machine()} {os.cpu_count()} cpus",
                 **run,
                 "realtime": realtime_lateness(args.realtime_s),

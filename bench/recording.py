@@ -17,7 +17,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import subprocess
 import tempfile
 import time
 from pathlib import Path
@@ -27,6 +26,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import mujoco
 import numpy as np
 
+from ecd_robot.config import code_commit
 from ecd_robot.control.control import ControlStack
 from ecd_robot.control.safety import SafetyLayer
 from ecd_robot.drivers.mujoco_driver import MujocoUR5eDriver
@@ -87,8 +87,7 @@ def main() -> None:
             stats = recorder.close()
             dropped += stats.dropped
             sizes.append(path.stat().st_size)
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
-                            text=True, check=False).stdout.strip()  # fmt: skip
+    commit = code_commit()
 
     def median(runs: list[dict], key: str) -> float:
         return round(float(np.median([r[key] for r in runs])), 4)

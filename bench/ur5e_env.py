@@ -19,7 +19,6 @@ import json
 import os
 import platform
 import pstats
-import subprocess
 import time
 import warnings
 
@@ -27,6 +26,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 import numpy as np
 
+from ecd_robot.config import code_commit
 from ecd_robot.deploy.policies import scripted_policy
 from ecd_robot.deploy.ur5e_env import UR5eTaskEnv
 from ecd_robot.envs.metaworld_env import ContinualWorldEnv
@@ -96,8 +96,7 @@ def main() -> None:
             row["ur5e_camera_steps_s"] = round(steps_per_s(camera, expert, args.steps // 3), 1)
             camera.close()
         rows[task] = row
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
-                            text=True, check=False).stdout.strip()  # fmt: skip
+    commit = code_commit()
     truth = [r["ur5e_truth_steps_s"] for r in rows.values()]
     print(json.dumps({
         "bench": "ur5e_env", "clock": "process_time", "commit": commit,

@@ -14,7 +14,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import subprocess
 import tempfile
 import time
 from pathlib import Path
@@ -24,6 +23,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import mujoco
 import numpy as np
 
+from ecd_robot.config import code_commit
 from ecd_robot.recording.writer import EpisodeRecorder
 from ecd_robot.robot.kinematics import HOME_Q
 from ecd_robot.sim.scenes import build_scene
@@ -81,8 +81,7 @@ def main() -> None:
             messages = sum(len(d.messages) for d in viewer.current.episode.topics.values())
             viewer.close()
         size = path.stat().st_size
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
-                            text=True, check=False).stdout.strip()  # fmt: skip
+    commit = code_commit()
     print(json.dumps({"bench": "viewer_open", "commit": commit, "episode_s": args.seconds,
                       "file_mb": round(size / 1e6, 1), "messages": messages,
                       "open_s_median": round(float(np.median(times)), 2),

@@ -439,5 +439,12 @@ def provenance() -> dict[str, Any]:
     return {"git_commit": commit, "git_dirty": dirty, "versions": versions}
 
 
+def code_commit() -> str:
+    """The short commit of the code that runs (the package's checkout, not the working
+    directory's: a worktree run from elsewhere names its own), "-dirty" if it has changes."""
+    record = provenance()
+    return record["git_commit"][:7] + ("-dirty" if record["git_dirty"] else "")
+
+
 def dumps(data: dict[str, Any]) -> str:
     return json.dumps(data, indent=2, sort_keys=True) + "\n"
