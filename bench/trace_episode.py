@@ -38,8 +38,8 @@ class ForceProbe(MujocoUR5eDriver):
 
     peak = 0.0
 
-    def _contact_scan(self) -> tuple[np.ndarray, int | None, int | None]:
-        scan = super()._contact_scan()
+    def contact_scan(self) -> tuple[np.ndarray, int | None, int | None]:
+        scan = super().contact_scan()
         self.peak = max(self.peak, float(np.linalg.norm(scan[0])))
         return scan
 

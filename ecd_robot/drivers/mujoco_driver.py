@@ -320,25 +320,20 @@ class MujocoUR5eDriver:
     def _check_collision(self) -> None:
         """An arm link touching anything, or a net external force on the gripper above the
         limit: the controller's protective stop."""
-        net, pressing, arm = self._contact_scan()
+        net, pressing, arm = self.contact_scan()
         if arm is not None:
             self._trip(f"arm collision (contact {self._contact_names(arm)})")
         elif pressing is not None and np.linalg.norm(net) > self.max_contact_force:
             where = self._contact_names(pressing)
             self._trip(f"contact force {np.linalg.norm(net):.0f} N at {where}")
 
-    def contact_load(self) -> tuple[np.ndarray, str, str | None]:
-        """(net external force on the gripper in N, where it first touches, an arm link's
-        contact or None) at this physics step. Net, like the controller's estimate of the
-        external wrench: a grasp's squeeze is internal and cancels; pressing on the table does
-        not (and spreads over several contacts, none of which alone need exceed the limit)."""
-        net, pressing, arm = self._contact_scan()
-        where = "" if pressing is None else self._contact_names(pressing)
-        return net, where, None if arm is None else self._contact_names(arm)
-
-    def _contact_scan(self) -> tuple[np.ndarray, int | None, int | None]:
-        """`contact_load` by contact index (the first pressing, the first arm contact), named
-        only when a stop needs the names: the scan runs every servo period."""
+    def contact_scan(self) -> tuple[np.ndarray, int | None, int | None]:
+        """(net external force on the gripper in N, the index of its first contact, the index
+        of an arm link's first contact) at this physics step, or None for either. Net, like the
+        controller's estimate of the external wrench: a grasp's squeeze is internal and
+        cancels; pressing on the table does not (and spreads over several contacts, none of
+        which alone need exceed the limit). Indices, named (`_contact_names`) only when a stop
+        needs the names: the scan runs every servo period."""
         net = np.zeros(3)
         n = self.data.ncon
         if n == 0:
