@@ -606,6 +606,14 @@ def sweep(
     num_cpus: Annotated[
         Optional[int], typer.Option(help="local Ray only: CPUs it may use (default: all)")  # noqa: UP045
     ] = None,
+    records: Annotated[
+        Optional[Path],  # noqa: UP045
+        typer.Option(
+            help="directory (to commit) that receives each finished run's config, metrics and "
+            "summary; runs recorded there as finished are not run again (default: the file's "
+            "`records`)"
+        ),
+    ] = None,
     dry_run: Annotated[bool, typer.Option(help="print the plan, start nothing")] = False,
 ) -> None:
     """Run a grid of training runs on Ray; running it again resumes it."""
@@ -651,17 +659,24 @@ def sweep(
         check_address(address)  # before anything is written or started
     out = (out or Path(spec.out or Path("runs") / "sweeps" / spec.name)).resolve()
     output_dir(out, "sweep directory")
+    records_dir = records if records is not None else spec.records
+    records_dir = None if records_dir is None else Path(records_dir).resolve()
+    if records_dir is not None:
+        output_dir(records_dir, "records directory")
     runs = expand(spec)
     check_devices(spec, runs)
-    plans = plan_sweep(spec, runs, out)
+    plans = plan_sweep(spec, runs, out, records_dir)
     counts = {s: sum(p.status == s for p in plans) for s in ("finished", "resume", "new")}
+    in_records = sum(p.in_records for p in plans)
     console.print(
         f"sweep {spec.name}: {len(plans)} runs in {out} — {counts['new']} new, "
         f"{counts['resume']} to resume, {counts['finished']} finished"
+        + (f" ({in_records} by the records in {records_dir})" if records_dir else "")
     )
     if dry_run:
         for plan in plans:
-            console.print(f"  {plan.status:>8}  {plan.run.name}", highlight=False)
+            status = "recorded" if plan.in_records else plan.status
+            console.print(f"  {status:>8}  {plan.run.name}", highlight=False)
         return
     init = {} if address is not None or num_cpus is None else {"num_cpus": num_cpus}
     if console.is_terminal:
@@ -674,9 +689,12 @@ def sweep(
                 address,
                 on_progress=lambda rows, states: live.update(_sweep_table(plans, rows, states)),
                 ray_init_kwargs=init,
+                records=records_dir,
             )
     else:  # a log file: one line per state change, the whole table every minute
-        outcome = run_sweep(spec, plans, address, _SweepLog(plans), ray_init_kwargs=init)
+        outcome = run_sweep(
+            spec, plans, address, _SweepLog(plans), ray_init_kwargs=init, records=records_dir
+        )
     console.print()
     console.print(
         f"finished {len(outcome.finished)}, already done {len(outcome.skipped)}, "
@@ -689,7 +707,10 @@ def sweep(
         raise typer.Exit(130)
     if outcome.failed:
         raise typer.Exit(1)
-    console.print(f"report it with: ecd report {out} --out {out / 'report'}")
+    if records_dir is not None:
+        console.print(f"finished runs' records are in {records_dir}: commit them")
+    reported = records_dir if records_dir is not None else out
+    console.print(f"report it with: ecd report {reported} --out {reported / 'report'}")
 
 
 # --------------------------------------------------------------------------- report

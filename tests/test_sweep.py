@@ -18,10 +18,12 @@ from ecd_robot.errors import ConfigError, RunDirectoryError, TrainingInterrupted
 from ecd_robot.experiments.sweep import (
     FINISHED,
     NEW,
+    RECORD_FILES,
     RESUME,
     check_address,
     plan_sweep,
     run_sweep,
+    sync_records,
     write_sweep_record,
 )
 from ecd_robot.experiments.sweep_spec import expand, load_spec, parse_spec, spec_from_flags
@@ -152,6 +154,58 @@ def test_plan_classifies_new_resume_finished_and_refuses_changed_configs(tmp_pat
         plan_sweep(s, runs, tmp_path / "junk")
 
 
+def test_records_count_as_finished_only_when_they_say_so_with_the_same_config(tmp_path):
+    s = tiny_spec(seeds=(0, 1, 2))
+    runs = expand(s)
+    out, records = tmp_path / "sweep", tmp_path / "records"
+    write_sweep_record(s, plan_sweep(s, runs, out), out)
+    # seed=0: finished records; seed=1: records of a run that had not finished (a copy taken
+    # mid-run); seed=2: nothing recorded, finished in the sweep directory before `records`.
+    RunDir.create(records / "seed=0", runs[0].config, ("window-close-v3",)).write_summary(
+        {"finished": True}
+    )
+    RunDir.create(records / "seed=1", runs[1].config, ("window-close-v3",)).write_summary(
+        {"finished": False}
+    )
+    done = RunDir.create(out / "runs" / "seed=2", runs[2].config, ("window-close-v3",))
+    done.write_summary({"finished": True})
+    (done.path / "metrics.jsonl").write_text('{"step": 300}\n')
+    plans = plan_sweep(s, runs, out, records)
+    assert [(p.status, p.in_records) for p in plans] == [
+        (FINISHED, True), (NEW, False), (FINISHED, False),
+    ]  # fmt: skip
+    # The sweep copies what the records lack (seed=2) and nothing else.
+    assert sync_records(plans, records) == ["seed=2"]
+    assert (records / "seed=2" / "metrics.jsonl").read_text() == '{"step": 300}\n'
+    assert [p.in_records for p in plan_sweep(s, runs, out, records)] == [True, False, True]
+    # Records of another config under the same name: refused, naming the field.
+    changed = tiny_spec(seeds=(0, 1, 2), steps_per_task=400)
+    with pytest.raises(ConfigError, match=r"steps_per_task 300 \(saved\) vs 400 \(sweep\)"):
+        plan_sweep(changed, expand(changed), tmp_path / "other-sweep", records)
+    # A torn summary in the records is an error by name, not an unfinished run to redo.
+    (records / "seed=0" / "summary.json").write_text('{"finish')
+    with pytest.raises(RunDirectoryError, match=r"records in .*seed=0 are incomplete or corrupt"):
+        plan_sweep(s, runs, out, records)
+
+
+def test_records_field_is_checked_and_an_unwritable_records_directory_is_refused(tmp_path):
+    with pytest.raises(ConfigError, match="records must be a directory path"):
+        spec(records=3)
+    assert spec(records="results/x").records == "results/x"
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    sweep_file = tmp_path / "s.yaml"
+    sweep_file.write_text(f"name: s\nbase: {json.dumps(BASE)}\ngrid: {{seed: [0]}}\n")
+    result = CliRunner().invoke(
+        app,
+        ["sweep", str(sweep_file), "--out", str(tmp_path / "sw"), "--records",
+         str(blocker / "records"), "--dry-run"],
+    )  # fmt: skip
+    assert result.exit_code != 0
+    assert "records directory" in result.output and "which is a file" in result.output
+    assert not (tmp_path / "sw").exists()
+
+
 def _free_port() -> int:
     with socket.socket() as sock:
         sock.bind(("127.0.0.1", 0))
@@ -229,12 +283,13 @@ def test_tiny_sweep_on_local_ray_trains_resumes_and_skips(tmp_path):
     first_rows = interrupted.read_metrics()
     assert [r["step"] for r in first_rows] == [150]
 
-    plans = plan_sweep(s, runs, out)
+    records = tmp_path / "results" / "tiny"  # the committed folder of a checkout
+    plans = plan_sweep(s, runs, out, records)
     assert [p.status for p in plans] == [NEW, RESUME]
     seen: list[dict] = []  # run_sweep itself records the sweep (sweep.json), under its lock
     outcome = run_sweep(
         s, plans, None, on_progress=lambda rows, states: seen.append(states),
-        ray_init_kwargs={"num_cpus": 2},
+        ray_init_kwargs={"num_cpus": 2}, records=records,
     )  # fmt: skip
     assert sorted(outcome.finished) == ["seed=0", "seed=1"] and not outcome.failed
     assert any("running" in states.values() for states in seen)
@@ -252,6 +307,22 @@ def test_tiny_sweep_on_local_ray_trains_resumes_and_skips(tmp_path):
     assert [p.status for p in again] == [FINISHED, FINISHED]
     outcome = run_sweep(s, again, None)
     assert sorted(outcome.skipped) == ["seed=0", "seed=1"] and not outcome.finished
+
+    # Each finished run's records were copied as it finished, byte for byte, no checkpoints.
+    for run in runs:
+        assert sorted(p.name for p in (records / run.name).iterdir()) == sorted(RECORD_FILES)
+        for name in RECORD_FILES:
+            assert (records / run.name / name).read_bytes() == (
+                out / "runs" / run.name / name
+            ).read_bytes()
+    # A fresh machine: the checkout has the records, not the sweep directory. Both runs count
+    # as finished by the records; nothing is trained again (Ray is not started).
+    fresh = tmp_path / "fresh-sweep"
+    plans = plan_sweep(s, runs, fresh, records)
+    assert [(p.status, p.in_records) for p in plans] == [(FINISHED, True)] * 2
+    outcome = run_sweep(s, plans, None, records=records)
+    assert sorted(outcome.skipped) == ["seed=0", "seed=1"] and not outcome.finished
+    assert not (fresh / "runs").exists()
 
 
 def test_failed_run_is_reported_not_fatal(tmp_path):

@@ -7,12 +7,20 @@ own resume, so the result equals an uninterrupted run), new grid points are adde
 saved config differs from the spec's is refused, never overwritten.
 
 On a cluster (`--address`), the sweep directory must be on storage every node sees.
+
+A sweep can outlast the machine it runs on, and checkpoints are not committed. With a records
+directory (the spec's `records`, `--records`), every finished run's records (config.json,
+metrics.jsonl, summary.json) are copied there as it finishes, for committing; and a run whose
+records there say it finished, with the sweep's config, counts as finished and is not run again,
+on any machine that has the checkout.
 """
 
 from __future__ import annotations
 
 import contextlib
 import json
+import os
+import shutil
 import signal
 import socket
 import time
@@ -27,6 +35,8 @@ from ecd_robot.errors import CheckpointError, ConfigError, EcdError, RunDirector
 from ecd_robot.experiments.sweep_spec import PlannedRun, SweepSpec
 
 FINISHED, RESUME, NEW = "finished", "resume", "new"
+# What a finished run leaves to commit: no checkpoints, no recordings.
+RECORD_FILES = ("config.json", "metrics.jsonl", "summary.json")
 
 
 @dataclass
@@ -34,6 +44,7 @@ class RunPlan:
     run: PlannedRun
     path: Path
     status: str  # finished | resume | new
+    in_records: bool = False  # finished, by the records directory's word
 
 
 def _differences(saved: dict[str, Any], wanted: dict[str, Any], prefix: str = "") -> list[str]:
@@ -47,14 +58,7 @@ def _differences(saved: dict[str, Any], wanted: dict[str, Any], prefix: str = ""
     return out
 
 
-def run_status(path: Path, config: TrainConfig) -> str:
-    """finished / resume / new for one run directory; a contradicting config is an error."""
-    run = RunDir(path)
-    if not run.config_path.is_file():
-        if path.exists() and any(path.iterdir()):
-            raise RunDirectoryError(f"{path} exists but is not a run directory; move it away")
-        return NEW
-    saved = run.read_record()["config"]
+def _check_same_config(path: Path, saved: dict[str, Any], config: TrainConfig) -> None:
     wanted = config.to_dict()
     if wanted["sac"]["update_backend"] == "auto":  # whatever it resolved to when it started
         wanted["sac"]["update_backend"] = saved.get("sac", {}).get("update_backend", "auto")
@@ -64,6 +68,16 @@ def run_status(path: Path, config: TrainConfig) -> str:
             f"run {path} was started with another config: {'; '.join(clashes)}; "
             "restore the sweep file or use another --out"
         )
+
+
+def run_status(path: Path, config: TrainConfig) -> str:
+    """finished / resume / new for one run directory; a contradicting config is an error."""
+    run = RunDir(path)
+    if not run.config_path.is_file():
+        if path.exists() and any(path.iterdir()):
+            raise RunDirectoryError(f"{path} exists but is not a run directory; move it away")
+        return NEW
+    _check_same_config(path, run.read_record()["config"], config)
     try:
         if run.read_summary().get("finished"):
             return FINISHED
@@ -72,8 +86,37 @@ def run_status(path: Path, config: TrainConfig) -> str:
     return RESUME
 
 
-def plan_sweep(spec: SweepSpec, runs: list[PlannedRun], out: Path) -> list[RunPlan]:
-    """Check the sweep directory against the spec and classify every run."""
+def recorded_finished(path: Path, config: TrainConfig) -> bool:
+    """Whether `path` holds the committed records of this run, finished: its config (the same
+    as the sweep's, or an error) and a summary that says so."""
+    if not (path / "config.json").is_file():
+        return False
+    run = RunDir(path)
+    _check_same_config(path, run.read_record()["config"], config)
+    try:
+        return bool(run.read_summary().get("finished"))
+    except CheckpointError as exc:
+        raise RunDirectoryError(f"the records in {path} are incomplete or corrupt: {exc}") from exc
+
+
+def save_records(run_path: Path, records: Path) -> None:
+    """Copy a finished run's records into `records` (one file at a time, each whole: a kill
+    leaves the old copy or the new one, and the summary, which marks the run finished, last)."""
+    records.mkdir(parents=True, exist_ok=True)
+    for name in RECORD_FILES:
+        source = run_path / name
+        if not source.is_file():
+            continue  # metrics.jsonl is absent only for a run that never evaluated
+        tmp = records / f".{name}.tmp"
+        shutil.copyfile(source, tmp)
+        os.replace(tmp, records / name)
+
+
+def plan_sweep(
+    spec: SweepSpec, runs: list[PlannedRun], out: Path, records: Path | None = None
+) -> list[RunPlan]:
+    """Check the sweep directory (and the records directory) against the spec and classify
+    every run."""
     record_path = out / "sweep.json"
     if record_path.is_file():
         try:
@@ -86,10 +129,26 @@ def plan_sweep(spec: SweepSpec, runs: list[PlannedRun], out: Path) -> list[RunPl
             )
     elif out.exists() and any(out.iterdir()):
         raise RunDirectoryError(f"{out} exists and is not a sweep directory; use another --out")
-    return [
-        RunPlan(run, out / "runs" / run.name, run_status(out / "runs" / run.name, run.config))
-        for run in runs
-    ]
+    plans = []
+    for run in runs:
+        path = out / "runs" / run.name
+        if records is not None and recorded_finished(records / run.name, run.config):
+            plans.append(RunPlan(run, path, FINISHED, in_records=True))
+        else:
+            plans.append(RunPlan(run, path, run_status(path, run.config)))
+    return plans
+
+
+def sync_records(plans: list[RunPlan], records: Path) -> list[str]:
+    """Copy the records of every run the sweep directory finished that the records directory
+    lacks (finished before it was named, or before a kill); their names."""
+    copied = []
+    for plan in plans:
+        if plan.status == FINISHED and not plan.in_records:
+            save_records(plan.path, records / plan.run.name)
+            plan.in_records = True
+            copied.append(plan.run.name)
+    return copied
 
 
 def write_sweep_record(spec: SweepSpec, plans: list[RunPlan], out: Path) -> None:
@@ -267,9 +326,11 @@ def run_sweep(
     address: str | None,
     on_progress: Callable[[dict[str, dict[str, Any]], dict[str, str]], None] | None = None,
     ray_init_kwargs: dict[str, Any] | None = None,
+    records: Path | None = None,
 ) -> SweepOutcome:
     """Record the sweep (sweep.json) and train every unfinished run as a Ray task, holding the
-    sweep's lock; Ctrl-C checkpoints the runs and stops."""
+    sweep's lock; Ctrl-C checkpoints the runs and stops. With `records`, each finished run's
+    records are copied there (those finished before now first)."""
     import ray
 
     if address is not None:
@@ -282,13 +343,15 @@ def run_sweep(
         kwargs["address"] = address
     with _sweep_lock(plans):
         write_sweep_record(spec, plans, _sweep_dir(plans))  # under the lock: one writer
+        if records is not None:
+            sync_records(plans, records)
         if not todo:
             return outcome
         ray.init(**kwargs)
         previous = _stop_on_signals()
         try:
             _check_cluster_fits(spec, todo)
-            return _drive(ray, spec, todo, outcome, on_progress)
+            return _drive(ray, spec, todo, outcome, on_progress, records)
         finally:
             for sig, handler in previous.items():
                 signal.signal(sig, handler)
@@ -306,6 +369,7 @@ def _drive(
     todo: list[RunPlan],
     outcome: SweepOutcome,
     on_progress: Callable[[dict[str, dict[str, Any]], dict[str, str]], None] | None,
+    records: Path | None = None,
 ) -> SweepOutcome:
     """Submit, watch and collect the runs; Ctrl-C asks each running run to checkpoint."""
     board = ray.remote(num_cpus=0)(_ProgressBoard).remote()
@@ -329,7 +393,10 @@ def _drive(
                 running[ref] = plan
             done, _ = ray.wait(list(running), num_returns=1, timeout=1.0)
             for ref in done:
-                _collect(ray, ref, running.pop(ref), ref in cancelled, states, outcome)
+                plan = running.pop(ref)
+                _collect(ray, ref, plan, ref in cancelled, states, outcome)
+                if records is not None and states[plan.run.name] == FINISHED:
+                    save_records(plan.path, records / plan.run.name)
             rows = ray.get(board.snapshot.remote())
             for plan in running.values():  # "running" once it reports, not while Ray queues it
                 if plan.run.name in rows:

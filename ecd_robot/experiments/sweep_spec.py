@@ -31,7 +31,7 @@ from ecd_robot.config import SECTIONS, TrainConfig, apply_overrides, load_config
 from ecd_robot.envs.sequences import CW10
 from ecd_robot.errors import ConfigError
 
-SPEC_FIELDS = ("name", "out", "base", "grid", "resources", "max_concurrent")
+SPEC_FIELDS = ("name", "out", "base", "grid", "resources", "max_concurrent", "records")
 RESOURCE_FIELDS = ("cpus", "gpus")
 
 
@@ -57,6 +57,9 @@ class SweepSpec:
     resources: Resources = field(default_factory=Resources)
     out: str | None = None
     max_concurrent: int | None = None
+    # A directory (committed) that receives each finished run's config, metrics and summary; a
+    # run recorded there as finished is not run again (on any machine with the checkout).
+    records: str | None = None
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -168,6 +171,9 @@ def parse_spec(data: dict[str, Any], default_name: str) -> SweepSpec:
         gpus = float(resources.get("gpus", 0.0))
     except (TypeError, ValueError):
         raise ConfigError(f"resources cpus and gpus must be numbers, got {resources}") from None
+    records = data.get("records")
+    if records is not None and (not isinstance(records, str) or not records.strip()):
+        raise ConfigError(f"records must be a directory path, got {records!r}")
     spec = SweepSpec(
         name=str(data.get("name") or default_name),
         base=base,
@@ -175,6 +181,7 @@ def parse_spec(data: dict[str, Any], default_name: str) -> SweepSpec:
         resources=Resources(cpus=cpus, gpus=gpus),
         out=data.get("out"),
         max_concurrent=max_concurrent,
+        records=records,
     )
     spec.resources.validate()
     return spec
