@@ -27,7 +27,10 @@ SEED1 = [(0, 0), (1, 0), (1, 0), (1, 0), (1, 0), (1, 0), (1, 0), (1, 0), (1, 0.5
 #   seed 1: average = (1.0 + 0.2) / 2 = 0.6; forgetting = ((0.8 - 1.0) + (0.2 - 0.2)) / 2 = -0.1
 
 
-def write_run(path: Path, method, seed, success, kept=None, sequence=None, pad=45, **fields):
+def write_run(
+    path: Path, method, seed, success, kept=None, sequence=None, pad=45, memory_stats=None,
+    **fields,
+):  # fmt: skip
     """A finished run dir whose task windows hold `pad` zero evaluations, then `success`.
 
     With pad=45 a window holds 50 evaluations, Continual World's density, so K = 5.
@@ -54,7 +57,8 @@ def write_run(path: Path, method, seed, success, kept=None, sequence=None, pad=4
             row = {"step": 100 * (k + 1), "train_task": task, "success": list(values),
                    "kept_per_task": kept, "wall_time_s": 60.0 * (k + 1)}  # fmt: skip
             f.write(json.dumps(row) + "\n")
-    (path / "summary.json").write_text(json.dumps({"finished": True}))
+    summary = {"finished": True, **({"memory_stats": memory_stats} if memory_stats else {})}
+    (path / "summary.json").write_text(json.dumps(summary))
     return path
 
 
@@ -123,9 +127,33 @@ def test_tables_match_hand_computed_metrics(sweep, tmp_path):
     assert list(read_csv(tmp_path / "report" / "table-i.csv")) == ["Finetune", "Ours (ECD)", "Full"]
     text = (tmp_path / "report" / "report.md").read_text()
     assert "Reduced scale" in text and "5,000 steps per task" in text and "K = 5 here" in text
-    assert "| finetune | 0.47 [0.35, 0.60] | 0 | 0.10 [-0.10, 0.30] | 0,1 |" in text
+    assert "| finetune | 0.47 [0.35, 0.60] | 0 | — | 0.10 [-0.10, 0.30] | 0,1 |" in text
     assert "abcdef0" in text and "3.1.1" in text
     assert report.files[0].name == "report.md"
+
+
+def test_what_methods_keep_instead_of_transitions_is_reported_in_its_units(tmp_path):
+    """GPM's basis and EWC's penalty are run totals (the last task's figure); PackNet's owner
+    bytes are each task's share (their sum); a seed mean over the runs."""
+    root = tmp_path / "runs"
+    gpm = [{"0": {"basis_floats": 100.0, "basis_fill": 0.1}, "1": {"basis_floats": 300.0}},
+           {"0": {"basis_floats": 200.0}, "1": {"basis_floats": 500.0}}]  # fmt: skip
+    for seed, stats in enumerate(gpm):
+        write_run(root / f"gpm-{seed}", "gpm", seed, SEED0, kept=[0, 0], memory_stats=stats)
+    packnet = {"0": {"owned_weights": 60.0}, "1": {"owned_weights": 40.0}}
+    write_run(root / "packnet", "packnet", 0, SEED0, kept=[0, 0], memory_stats=packnet)
+    ewc = {"0": {"regularizer_floats": 80.0}, "1": {"regularizer_floats": 80.0}}
+    write_run(root / "ewc", "ewc", 0, SEED0, kept=[0, 0], memory_stats=ewc)
+    write_run(root / "ecd", "ecd", 0, SEED0, kept=[1000, 1000], memory_stats={"0": {"krr": 1.0}})
+    build_report([root], tmp_path / "report")
+    rows = read_csv(tmp_path / "report" / "comparison.csv")
+    assert rows["gpm"]["kept_besides_transitions"] == "400 basis floats"  # (300 + 500) / 2
+    assert rows["packnet"]["kept_besides_transitions"] == "100 owner bytes"
+    assert rows["ewc"]["kept_besides_transitions"] == "80 penalty floats"
+    assert rows["ecd"]["kept_besides_transitions"] == "—"
+    assert float(rows["gpm"]["buffer_size_per_task"]) == 0
+    text = (tmp_path / "report" / "report.md").read_text()
+    assert "| 0 | 400 basis floats |" in text and "also kept (run's end)" in text
 
 
 def test_figures_are_written_and_not_blank(sweep, tmp_path):

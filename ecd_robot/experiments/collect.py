@@ -37,6 +37,8 @@ class RunResult:
     metaworld_version: str
     finished: bool
     buffer_size_per_task: list[int | None]
+    # What the run keeps that is not transitions, at its end, by unit ("basis floats": 5.7e4)
+    kept_besides_transitions: dict[str, float] = field(default_factory=dict)
     average_success: float = math.nan
     forgetting: float = math.nan
     forward_transfer: float = math.nan
@@ -76,6 +78,30 @@ def _run_dirs_under(path: Path) -> list[Path]:
     return [p for p in found if "checkpoints" not in p.relative_to(path).parts]
 
 
+# The methods that keep no transitions say in their summary's `memory_stats` what they keep
+# instead (per finished task): its unit in the report, and whether the task's figure is the
+# run's running total ("total": the last task's figure is the whole) or the task's own share
+# ("share": the run keeps their sum).
+KEPT_STATS = {
+    "basis_floats": ("basis floats", "total"),  # gpm: every layer's stored basis vectors
+    "regularizer_floats": ("penalty floats", "total"),  # ewc, l2: the weights and old parameters
+    "owned_weights": ("owner bytes", "share"),  # packnet: one owner byte per kernel weight
+}
+
+
+def kept_besides_transitions(memory_stats: dict[str, dict[str, float]]) -> dict[str, float]:
+    """What a run keeps that is not transitions, at its end, from its `memory_stats`."""
+    if not memory_stats:
+        return {}
+    tasks = sorted(memory_stats, key=int)
+    out: dict[str, float] = {}
+    for key, (unit, kind) in KEPT_STATS.items():
+        figures = [float(memory_stats[t][key]) for t in tasks if key in memory_stats[t]]
+        if figures:
+            out[unit] = figures[-1] if kind == "total" else sum(figures)
+    return out
+
+
 class NoEvaluations(RunDirectoryError):
     """A run directory that has not evaluated yet."""
 
@@ -105,6 +131,7 @@ def load_run(path: Path) -> RunResult:
         metaworld_version=str(record.get("versions", {}).get("metaworld", "unknown")),
         finished=bool(summary.get("finished")),
         buffer_size_per_task=buffer_size_per_task + unfinished,
+        kept_besides_transitions=kept_besides_transitions(summary.get("memory_stats") or {}),
     )
 
 

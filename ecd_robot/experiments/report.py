@@ -66,6 +66,7 @@ class Row:
     variant: Variant
     average_success: Estimate
     buffer_size_per_task: float  # the variant's runs' mean over finished tasks
+    kept_besides: dict[str, float]  # the runs' mean of what else they keep, by unit
     forgetting: Estimate
     forward_transfer: Estimate
 
@@ -77,9 +78,19 @@ def variant_row(name: str, variant: Variant) -> Row:
         variant=variant,
         average_success=bootstrap_ci([r.average_success for r in runs]),
         buffer_size_per_task=sum(r.mean_buffer_size_per_task for r in runs) / len(runs),
+        kept_besides=_mean_kept(runs),
         forgetting=bootstrap_ci([r.forgetting for r in runs]),
         forward_transfer=bootstrap_ci([r.forward_transfer for r in runs]),
     )
+
+
+def _mean_kept(runs: list[RunResult]) -> dict[str, float]:
+    units = sorted({unit for r in runs for unit in r.kept_besides_transitions})
+    return {u: sum(r.kept_besides_transitions.get(u, 0.0) for r in runs) / len(runs) for u in units}
+
+
+def _kept_text(kept: dict[str, float]) -> str:
+    return ", ".join(f"{n:,.0f} {unit}" for unit, n in kept.items()) or "—"
 
 
 def _order(variant: Variant) -> tuple[int, str]:
@@ -102,7 +113,8 @@ def _buffer_text(size: float) -> str:
 
 
 def markdown_table(rows: list[Row], with_ft: bool) -> str:
-    head = ["method", "average success ↑", "per-task buffer size ↓", "forgetting ↓"]
+    head = ["method", "average success ↑", "per-task buffer size ↓", "also kept (run's end)",
+            "forgetting ↓"]  # fmt: skip
     if with_ft:
         head.append("forward transfer ↑")
     head.append("seeds")
@@ -112,6 +124,7 @@ def markdown_table(rows: list[Row], with_ft: bool) -> str:
             row.name,
             row.average_success.text(),
             _buffer_text(row.buffer_size_per_task),
+            _kept_text(row.kept_besides),
             row.forgetting.text(),
         ]
         if with_ft:
@@ -126,7 +139,8 @@ def write_csv(rows: list[Row], path: Path) -> Path:
         writer = csv.writer(f)
         writer.writerow(
             ["method", "variant", "seeds", "average_success", "average_success_ci_low",
-             "average_success_ci_high", "buffer_size_per_task", "forgetting",
+             "average_success_ci_high", "buffer_size_per_task", "kept_besides_transitions",
+             "forgetting",
              "forgetting_ci_low", "forgetting_ci_high", "forward_transfer",
              "forward_transfer_ci_low", "forward_transfer_ci_high"]
         )  # fmt: skip
@@ -134,7 +148,7 @@ def write_csv(rows: list[Row], path: Path) -> Path:
             writer.writerow(
                 [row.name, row.variant.label, " ".join(str(s) for s in row.variant.seeds)]
                 + [_num(x) for x in _triple(row.average_success)]
-                + [_num(row.buffer_size_per_task)]
+                + [_num(row.buffer_size_per_task), _kept_text(row.kept_besides)]
                 + [_num(x) for x in _triple(row.forgetting)]
                 + [_num(x) for x in _triple(row.forward_transfer)]
             )
@@ -240,7 +254,10 @@ def build_report(
         "evaluations of the run; forgetting = the last K evaluations in the task's window minus "
         "the last K of the run; forward transfer = normalised AUC against the references over "
         "the same window; per-task buffer size = transitions the method keeps per finished "
-        f"task. K = {', '.join(map(str, ks))} here (Continual World: 5 of its 50 evaluations "
+        "task; also kept = what a method keeps instead of transitions, for the whole run at "
+        "its end (GPM's basis vectors, EWC's and L2's penalty weights and old parameters, "
+        f"PackNet's owner byte per kernel weight). K = {', '.join(map(str, ks))} here "
+        "(Continual World: 5 of its 50 evaluations "
         "per task, the last tenth of the window; runs evaluated less often use the same last "
         "tenth, at least one evaluation).",
         "",
