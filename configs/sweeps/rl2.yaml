@@ -1,0 +1,29 @@
+# The pure-RL continual comparison at a scale where SAC learns (issue 18, item 3): the paper's
+# protocol (SAC from scratch, no demonstrations) on two CW10 tasks in their CW10 order, each
+# learned by this SAC within 30k steps (results/single-task-50k: handle-press-side 0.9 at 20k,
+# 1.0 from 30k; results/finetune-3task: window-close 1.0 within 10k steps of its window after
+# another task), at the library's defaults (Continual World's SAC and network, the paper's Eq. 1
+# as a sum) except the distillation's measured better initialisation. Sized for a slow 2-core
+# CPU (about 20 SAC updates/s per core): 50-70 min a run. Seeds outermost, so every method's
+# seed 0 finishes before any seed 1.
+#   ecd sweep configs/sweeps/rl2.yaml              # again, on any machine: resumes; runs whose
+#                                                  # records are committed in results/rl2 are done
+#   ecd sweep configs/sweeps/rl2_references.yaml   # single-task references (forward transfer)
+#   ecd report results/rl2 --out results/rl2/report
+name: rl2
+out: runs/sweeps/rl2
+records: results/rl2
+base:
+  sequence: handle-press-side-v3,window-close-v3
+  steps_per_task: 30000
+  eval_every: 3000           # 10 evaluations per task window
+  eval_episodes: 10          # + 1 deterministic, every task
+  eval_workers: 1            # beside the training
+  checkpoint_every: 6000
+  replay:
+    distill_init: subset     # the measured better initialisation (results/distill-fidelity)
+grid:
+  seed: [0, 1, 2]
+  method: [finetune, ecd, pd, full, pd_krr, perfect_memory, agem]
+resources: {cpus: 1, gpus: 0}
+max_concurrent: 2
