@@ -180,7 +180,7 @@ def test_records_count_as_finished_only_when_they_say_so_with_the_same_config(tm
     assert [p.in_records for p in plan_sweep(s, runs, out, records)] == [True, False, True]
     # Records of another config under the same name: refused, naming the field.
     changed = tiny_spec(seeds=(0, 1, 2), steps_per_task=400)
-    with pytest.raises(ConfigError, match=r"steps_per_task 300 \(saved\) vs 400 \(sweep\)"):
+    with pytest.raises(ConfigError, match=r"300 \(saved\) vs 400 \(sweep\).*another records"):
         plan_sweep(changed, expand(changed), tmp_path / "other-sweep", records)
     # A torn summary in the records is an error by name, not an unfinished run to redo.
     (records / "seed=0" / "summary.json").write_text('{"finish')

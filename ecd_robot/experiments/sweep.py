@@ -58,15 +58,19 @@ def _differences(saved: dict[str, Any], wanted: dict[str, Any], prefix: str = ""
     return out
 
 
-def _check_same_config(path: Path, saved: dict[str, Any], config: TrainConfig) -> None:
+def _check_same_config(
+    path: Path,
+    saved: dict[str, Any],
+    config: TrainConfig,
+    remedy: str = "restore the sweep file or use another --out",
+) -> None:
     wanted = config.to_dict()
     if wanted["sac"]["update_backend"] == "auto":  # whatever it resolved to when it started
         wanted["sac"]["update_backend"] = saved.get("sac", {}).get("update_backend", "auto")
     clashes = _differences(saved, wanted)
     if clashes:
         raise ConfigError(
-            f"run {path} was started with another config: {'; '.join(clashes)}; "
-            "restore the sweep file or use another --out"
+            f"run {path} was started with another config: {'; '.join(clashes)}; {remedy}"
         )
 
 
@@ -92,7 +96,8 @@ def recorded_finished(path: Path, config: TrainConfig) -> bool:
     if not (path / "config.json").is_file():
         return False
     run = RunDir(path)
-    _check_same_config(path, run.read_record()["config"], config)
+    remedy = "restore the sweep file, or give the sweep another records directory"
+    _check_same_config(path, run.read_record()["config"], config, remedy)
     try:
         return bool(run.read_summary().get("finished"))
     except CheckpointError as exc:
