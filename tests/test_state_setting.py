@@ -2,6 +2,7 @@ import numpy as np
 import pytest
 
 from ecd_robot.envs import CW10, ContinualWorldEnv
+from ecd_robot.envs.expert import collect_expert_data
 from ecd_robot.envs.state_setting import StateSetter, complete_tuples
 from ecd_robot.errors import ConfigError
 
@@ -29,6 +30,28 @@ def test_realised_states_round_trip_on_every_cw10_task(task):
         assert realised.error < 0.03  # goals and articulated bases come from the reset pool
         step = setter.step(np.zeros(4))
         assert step.obs.shape == (12,) and np.isfinite(step.reward)
+
+
+def expert_states(task: str, count: int) -> np.ndarray:
+    """States the task's expert visits, its articulated objects moved (a knob turned, a handle
+    pressed): what distilled states near the task's data ask for."""
+    data = collect_expert_data(task, 2, noise=0.1, seed=3)
+    return np.asarray(data.obs)[np.linspace(20, len(data.obs) - 1, count).astype(int)]
+
+
+def test_states_with_articulated_objects_moved_are_realised():
+    # faucet-close: the goal sits on the faucet's base, which only the reset places; choosing
+    # the reset by the knob's position at its reset angle put it a median 66-88 mm off.
+    setter = StateSetter("faucet-close-v3", seed=1, pool_size=150)
+    errors = [setter.realise(t).error for t in expert_states("faucet-close-v3", 16)]
+    assert np.median(errors) < 0.015
+    # handle-press-side: the pressed handle goes past its slide's (soft) limit in the task's
+    # own episodes; clipping the joint to its range left it 7 cm up.
+    setter = StateSetter("handle-press-side-v3", seed=1, pool_size=150)
+    pressed = [t for t in expert_states("handle-press-side-v3", 16) if t[5] < 0.05]
+    assert len(pressed) >= 4
+    for target in pressed:
+        assert abs(setter.realise(target).obs[5] - target[5]) < 0.005
 
 
 @pytest.mark.parametrize("task", ["push-v3", "hammer-v3", "shelf-place-v3"])

@@ -3,8 +3,13 @@ into MDP tuples (paper Algorithm 1, line 9).
 
 Generic over tasks, in three stages:
 1. restore, from a pool of the task's own resets (saved whole by `ContinualWorldEnv.snapshot`),
-   the one whose object/goal positions are nearest the target (this places goals and object
-   bases, including the bodies of articulated objects, exactly as the task's own reset does);
+   the one that leaves the least error the object joints cannot remove: the goal's distance
+   (nothing moves a goal) plus the object positions' gap off the directions the reset's joints
+   move them, to first order (a free object's slot drops out; a hinged knob keeps the gap off
+   its arc). This places goals and object bases, including the bodies of articulated objects,
+   exactly as the task's own reset does. (Nearest on the raw object positions, as before
+   2026-12-21, matched a faucet's knob at its reset angle instead of its base: a median 66 mm
+   off on the task's own states; `bench/state_realisation.py`.)
 2. move the hand there through the mocap, as Meta-World's own hand reset does;
 3. solve for the object joints (free-joint translations, hinges, slides) by damped Gauss-Newton
    on the reported object positions.
@@ -24,6 +29,7 @@ from ecd_robot.errors import ConfigError
 
 ARM_QPOS = 9  # Sawyer arm (7) and gripper fingers (2) come first in every Meta-World model
 HAND, OBJECTS, GOAL = slice(0, 3), slice(3, 9), slice(9, 12)
+CANDIDATES = 8  # resets tried per realisation: half by the first-order error, half by the goal
 
 
 @dataclass(frozen=True)
@@ -54,40 +60,27 @@ class StateSetter:
         self.raw = self.env.raw
         self.model, self.data = self.raw.model, self.raw.data
         self.dofs = _object_dofs(self.model)
-        dof_set = set(self.dofs.tolist())
-        self._ranges = {  # limits of limited object joints, by qpos address
-            int(self.model.jnt_qposadr[j]): tuple(self.model.jnt_range[j])
-            for j in range(self.model.njnt)
-            if self.model.jnt_limited[j] and int(self.model.jnt_qposadr[j]) in dof_set
-        }
-        self._pool_starts, self._pool_obs = self._reset_pool(pool_size)
-        self._search_weights = self._pool_search_weights()
+        self._pool_starts, self._pool_obs, self._pool_fixed = self._reset_pool(pool_size)
 
     def _observe(self) -> np.ndarray:
         mujoco.mj_forward(self.model, self.data)
         current = self.raw._get_curr_obs_combined_no_goal()
         return np.concatenate([current[0:3], current[4:7], current[11:14], self.raw._target_pos])
 
-    def _reset_pool(self, size: int) -> tuple[list[EpisodeStart], np.ndarray]:
-        # Each valid reset is kept whole, so realising a state restores it instead of
-        # re-running the task's reset (half the cost of a realisation before).
-        starts, observations = [], []
+    def _reset_pool(self, size: int) -> tuple[list[EpisodeStart], np.ndarray, np.ndarray]:
+        """The resets (kept whole, so realising a state restores one instead of re-running the
+        task's reset), their 12-D observations, and for each the projector onto the object
+        directions its joints cannot move."""
+        starts, observations, fixed = [], [], []
         for _ in range(size):
             obs = self.env.reset()
             starts.append(self.env.snapshot())
             observations.append(obs[OBS12_INDICES])
-        return starts, np.stack(observations)
+            fixed.append(self._fixed_directions())
+        return starts, np.stack(observations), np.stack(fixed)
 
-    def _pool_search_weights(self) -> np.ndarray:
-        """Weights of the 9 object+goal dims when choosing a pool reset.
-
-        An object slot whose 3 coordinates its joints fully control (a free object) is set
-        exactly afterwards, so it should not sway the choice; everything else must come from
-        the reset (goals, bases of articulated objects, zero padding).
-        """
-        weights = np.ones(9)
-        if len(self.dofs) == 0:
-            return weights
+    def _object_jacobian(self) -> np.ndarray:
+        """d(object positions)/d(object joints) here, by finite differences (6 x joints)."""
         qpos = self.data.qpos
         base = self._observe()[OBJECTS]
         jac = np.zeros((6, len(self.dofs)))
@@ -97,11 +90,14 @@ class StateSetter:
             jac[:, k] = (self._observe()[OBJECTS] - base) / 1e-4
             qpos[adr] = saved
         self._observe()
-        for slot in range(2):
-            rows = jac[3 * slot : 3 * slot + 3]
-            if np.linalg.matrix_rank(rows, tol=1e-3) == 3:
-                weights[3 * slot : 3 * slot + 3] = 0.0
-        return weights
+        return jac
+
+    def _fixed_directions(self) -> np.ndarray:
+        """I - J J+: the part of an object gap the joints cannot remove, to first order."""
+        if len(self.dofs) == 0:
+            return np.eye(6)
+        jac = self._object_jacobian()
+        return np.eye(6) - jac @ np.linalg.pinv(jac, rcond=1e-3)
 
     def _move_hand(self, target: np.ndarray, rounds: int = 2) -> None:
         mocap = self.model.body_mocapid[self.data.body("mocap").id]
@@ -130,9 +126,9 @@ class StateSetter:
                 qpos[adr] = saved
             damping = 1e-6 * np.eye(len(self.dofs))
             step = np.linalg.solve(jac.T @ jac + damping, jac.T @ residual)
+            # Not clipped to the joints' ranges: MuJoCo's limits are soft, and the task's own
+            # episodes pass them (a pressed handle goes 0.17 down a slide limited to 0.1).
             qpos[self.dofs] -= step
-            for adr, (lo, hi) in self._ranges.items():
-                qpos[adr] = np.clip(qpos[adr], lo, hi)
         mujoco.mj_forward(self.model, self.data)
 
     def realise(self, target: np.ndarray) -> Realised:
@@ -140,10 +136,27 @@ class StateSetter:
         target = np.asarray(target, dtype=np.float64).reshape(-1)
         if target.shape != (12,) or not np.all(np.isfinite(target)):
             raise ConfigError(f"state setting needs a finite 12-D observation, got {target.shape}")
-        # nearest valid reset on objects and goal (the hand is placed separately)
-        gap = (self._pool_obs[:, 3:] - target[3:]) * self._search_weights
-        distance = np.linalg.norm(gap, axis=1)
-        self.env.restore(self._pool_starts[int(np.argmin(distance))])
+        # Candidates: the resets leaving the least error the joints cannot remove, to first
+        # order, and the resets with the nearest goals (exact: nothing moves a goal; the first
+        # order misjudges a knob's wide arc). Of those, the one whose objects and goal come
+        # nearest once the joints are solved (cheap: no hand move). The hand is placed after.
+        gap = self._pool_obs[:, OBJECTS] - target[OBJECTS]
+        objects = np.einsum("nij,nj->ni", self._pool_fixed, gap)
+        goal = self._pool_obs[:, GOAL] - target[GOAL]
+        goal_distance = np.sum(goal**2, axis=1)
+        distance = np.sum(objects**2, axis=1) + goal_distance
+        half = CANDIDATES // 2
+        candidates = np.unique(
+            np.concatenate([np.argsort(distance)[:half], np.argsort(goal_distance)[:half]])
+        )
+        best, best_error = int(np.argmin(distance)), np.inf
+        for index in candidates if len(self.dofs) else candidates[:1]:
+            self.env.restore(self._pool_starts[int(index)])
+            self._solve_objects(target)
+            error = float(np.linalg.norm(self._observe()[3:] - target[3:]))
+            if error < best_error:
+                best, best_error = int(index), error
+        self.env.restore(self._pool_starts[best])
         self._move_hand(target[HAND])
         self._solve_objects(target)
         self.raw._prev_obs = self.raw._get_curr_obs_combined_no_goal()  # frame stack = now
