@@ -64,6 +64,12 @@ def test_resume_reaches_the_same_result(tmp_path, tiny, stop_at):
     resumed = Trainer.resume(run_b)
     assert resumed.state.global_step >= stop_at
     resumed.run()
+    # The summary names the resume and the code that continued it; the uninterrupted run's
+    # has none.
+    resumes = run_b.read_summary()["resumes"]
+    assert [r["step"] for r in resumes] == [resumed.state.resumes[0]["step"]]
+    assert resumes[0]["step"] >= stop_at and len(resumes[0]["git_commit"]) >= 7
+    assert run_a.read_summary()["resumes"] == []
 
     assert successes(run_a) == successes(run_b)
     wa, wb = final_weights(run_a), final_weights(run_b)

@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from ecd_robot.config import CLONING_LEARNERS, TrainConfig
+from ecd_robot.config import CLONING_LEARNERS, TrainConfig, provenance
 from ecd_robot.continual.checkpoint import load_training_state, save_training_state
 from ecd_robot.continual.evaluation import Evaluator, PendingEvaluation
 from ecd_robot.continual.methods import ContinualMethod, TaskContext
@@ -79,6 +79,9 @@ class TrainerState:
     memory_build_s: list[float] = field(default_factory=list)  # per finished task
     aggregated: int = 0  # dagger: aggregation rounds done in the current task
     finished: bool = False
+    # Every resume: the step it continued from and the code that continued it (config.json
+    # records the code that started the run), so a run continued by newer code says so.
+    resumes: list[dict[str, Any]] = field(default_factory=list)
 
 
 @dataclass
@@ -227,6 +230,12 @@ class Trainer:
         trainer.rng.bit_generator.state = trainer.state.rng
         trainer._acc = _Accumulator(**trainer.state.accumulator)
         trainer._drop_metrics_after = trainer.state.global_step
+        if not trainer.state.finished:  # a finished run only rewrites its summary
+            code = provenance()
+            trainer.state.resumes.append(
+                {"step": trainer.state.global_step, "git_commit": code["git_commit"],
+                 "git_dirty": code["git_dirty"]}
+            )  # fmt: skip
         return trainer
 
     # ----------------------------------------------------------------------------- helpers
@@ -356,6 +365,7 @@ class Trainer:
         summary["memory_build_s"] = list(self.state.memory_build_s)
         summary["memory_stats"] = {str(k): v for k, v in self.method.memory_stats().items()}
         summary["finished"] = self.state.finished
+        summary["resumes"] = list(self.state.resumes)
         return summary
 
     def _on_signal(self, signum: int, _frame: Any) -> None:
