@@ -54,6 +54,15 @@ def test_states_with_articulated_objects_moved_are_realised():
         assert abs(setter.realise(target).obs[5] - target[5]) < 0.005
 
 
+def test_the_hand_reaches_past_a_wall():
+    # push-wall: the hand moved with contacts on stopped at the wall, a median 16 mm short.
+    setter = StateSetter("push-wall-v3", seed=1, pool_size=100)
+    errors = [
+        np.linalg.norm(setter.realise(t).obs[:3] - t[:3]) for t in expert_states("push-wall-v3", 16)
+    ]
+    assert np.median(errors) < 0.005
+
+
 @pytest.mark.parametrize("task", ["push-v3", "hammer-v3", "shelf-place-v3"])
 def test_free_objects_are_set_within_millimetres(task):
     setter = StateSetter(task, seed=1, pool_size=120)

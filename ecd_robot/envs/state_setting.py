@@ -99,15 +99,28 @@ class StateSetter:
         jac = self._object_jacobian()
         return np.eye(6) - jac @ np.linalg.pinv(jac, rcond=1e-3)
 
-    def _move_hand(self, target: np.ndarray, rounds: int = 2) -> None:
+    def _move_hand(self, target: np.ndarray, rounds: int = 4) -> None:
+        """Drive the hand to `target` through the mocap, as Meta-World's hand reset does, with
+        contacts off and the objects held where they are: a wall or an object between the
+        reset's hand and the target no longer stops it (push-wall's hand ended a median 16 mm
+        off)."""
         mocap = self.model.body_mocapid[self.data.body("mocap").id]
-        aim = target.copy()
-        for _ in range(rounds):  # the hand body sits slightly off the mocap: correct once
-            for _ in range(50):
-                self.data.mocap_pos[mocap][:] = aim
-                self.data.mocap_quat[mocap][:] = np.array([1, 0, 1, 0])
-                self.raw.do_simulation([-1, 1], self.raw.frame_skip)
-            aim = aim + (target - self.raw.get_endeff_pos())
+        objects_qpos = self.data.qpos[ARM_QPOS:].copy()
+        flags = self.model.opt.disableflags
+        self.model.opt.disableflags = flags | mujoco.mjtDisableBit.mjDSBL_CONTACT
+        try:
+            aim = target.copy()
+            for _ in range(rounds):  # the hand body sits slightly off the mocap: correct once
+                for _ in range(50):
+                    self.data.mocap_pos[mocap][:] = aim
+                    self.data.mocap_quat[mocap][:] = np.array([1, 0, 1, 0])
+                    self.raw.do_simulation([-1, 1], self.raw.frame_skip)
+                    self.data.qpos[ARM_QPOS:] = objects_qpos
+                    self.data.qvel[ARM_QPOS:] = 0.0
+                aim = aim + (target - self.raw.get_endeff_pos())
+        finally:
+            self.model.opt.disableflags = flags
+        mujoco.mj_forward(self.model, self.data)
 
     def _solve_objects(self, target: np.ndarray, iterations: int = 8) -> None:
         if len(self.dofs) == 0:
