@@ -60,6 +60,13 @@ class StateSetter:
         self.raw = self.env.raw
         self.model, self.data = self.raw.model, self.raw.data
         self.dofs = _object_dofs(self.model)
+        # Hinges and slides move objects along arcs and lines, which the first-order choice of
+        # a reset can misjudge; free objects it judges exactly (their slots drop out).
+        self._articulated = any(
+            self.model.jnt_type[j] in (mujoco.mjtJoint.mjJNT_HINGE, mujoco.mjtJoint.mjJNT_SLIDE)
+            for j in range(self.model.njnt)
+            if int(self.model.jnt_qposadr[j]) >= ARM_QPOS
+        )
         self._pool_starts, self._pool_obs, self._pool_fixed = self._reset_pool(pool_size)
 
     def _observe(self) -> np.ndarray:
@@ -163,7 +170,7 @@ class StateSetter:
             np.concatenate([np.argsort(distance)[:half], np.argsort(goal_distance)[:half]])
         )
         best, best_error = int(np.argmin(distance)), np.inf
-        for index in candidates if len(self.dofs) else candidates[:1]:
+        for index in candidates if self._articulated else [best]:
             self.env.restore(self._pool_starts[int(index)])
             self._solve_objects(target)
             error = float(np.linalg.norm(self._observe()[3:] - target[3:]))
