@@ -29,7 +29,7 @@ SEED1 = [(0, 0), (1, 0), (1, 0), (1, 0), (1, 0), (1, 0), (1, 0), (1, 0), (1, 0.5
 
 def write_run(
     path: Path, method, seed, success, kept=None, sequence=None, pad=45, memory_stats=None,
-    **fields,
+    resumes=None, **fields,
 ):  # fmt: skip
     """A finished run dir whose task windows hold `pad` zero evaluations, then `success`.
 
@@ -57,7 +57,8 @@ def write_run(
             row = {"step": 100 * (k + 1), "train_task": task, "success": list(values),
                    "kept_per_task": kept, "wall_time_s": 60.0 * (k + 1)}  # fmt: skip
             f.write(json.dumps(row) + "\n")
-    summary = {"finished": True, **({"memory_stats": memory_stats} if memory_stats else {})}
+    summary = {"finished": True, **({"memory_stats": memory_stats} if memory_stats else {}),
+               "resumes": resumes or []}  # fmt: skip
     (path / "summary.json").write_text(json.dumps(summary))
     return path
 
@@ -154,6 +155,15 @@ def test_what_methods_keep_instead_of_transitions_is_reported_in_its_units(tmp_p
     assert float(rows["gpm"]["buffer_size_per_task"]) == 0
     text = (tmp_path / "report" / "report.md").read_text()
     assert "| 0 | 400 basis floats |" in text and "also kept (run's end)" in text
+
+
+def test_a_run_resumed_by_other_code_names_both_commits(tmp_path):
+    resumes = [{"step": 500, "git_commit": "abcdef0123", "git_dirty": False},
+               {"step": 900, "git_commit": "1234567890", "git_dirty": True}]  # fmt: skip
+    write_run(tmp_path / "runs" / "ecd", "ecd", 0, SEED0, kept=[1000, 1000], resumes=resumes)
+    build_report([tmp_path / "runs"], tmp_path / "report")
+    text = (tmp_path / "report" / "report.md").read_text()
+    assert "abcdef0→1234567+dirty" in text  # the first resume ran the starting code
 
 
 def test_figures_are_written_and_not_blank(sweep, tmp_path):

@@ -102,6 +102,21 @@ def kept_besides_transitions(memory_stats: dict[str, dict[str, float]]) -> dict[
     return out
 
 
+def _commits(record: dict[str, Any], summary: dict[str, Any]) -> str:
+    """The code that started the run, then each other code that resumed it: `a1b2c3d→e4f5a6b`."""
+
+    def short(entry: dict[str, Any]) -> str:
+        return str(entry.get("git_commit", "unknown"))[:7] + (
+            "+dirty" if entry.get("git_dirty") else ""
+        )
+
+    names = [short(record)]
+    for resume in summary.get("resumes") or []:
+        if short(resume) != names[-1]:
+            names.append(short(resume))
+    return "→".join(names)
+
+
 class NoEvaluations(RunDirectoryError):
     """A run directory that has not evaluated yet."""
 
@@ -126,8 +141,7 @@ def load_run(path: Path) -> RunResult:
         config=flatten(record["config"]),
         tasks=tasks,
         rows=rows,
-        commit=str(record.get("git_commit", "unknown"))[:7]
-        + ("+dirty" if record.get("git_dirty") else ""),
+        commit=_commits(record, summary),
         metaworld_version=str(record.get("versions", {}).get("metaworld", "unknown")),
         finished=bool(summary.get("finished")),
         buffer_size_per_task=buffer_size_per_task + unfinished,
