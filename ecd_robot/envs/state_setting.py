@@ -132,23 +132,17 @@ class StateSetter:
     def _solve_objects(self, target: np.ndarray, iterations: int = 8) -> None:
         if len(self.dofs) == 0:
             return
-        qpos, qvel = self.data.qpos, self.data.qvel
-        qvel[ARM_QPOS:] = 0.0
+        self.data.qvel[ARM_QPOS:] = 0.0
         for _ in range(iterations):
             residual = self._observe()[OBJECTS] - target[OBJECTS]
             if np.linalg.norm(residual) < 1e-5:
                 break
-            jac = np.zeros((6, len(self.dofs)))
-            for k, adr in enumerate(self.dofs):
-                saved = qpos[adr]
-                qpos[adr] = saved + 1e-4
-                jac[:, k] = (self._observe()[OBJECTS] - target[OBJECTS] - residual) / 1e-4
-                qpos[adr] = saved
+            jac = self._object_jacobian()
             damping = 1e-6 * np.eye(len(self.dofs))
             step = np.linalg.solve(jac.T @ jac + damping, jac.T @ residual)
             # Not clipped to the joints' ranges: MuJoCo's limits are soft, and the task's own
             # episodes pass them (a pressed handle goes 0.17 down a slide limited to 0.1).
-            qpos[self.dofs] -= step
+            self.data.qpos[self.dofs] -= step
         mujoco.mj_forward(self.model, self.data)
 
     def realise(self, target: np.ndarray) -> Realised:
