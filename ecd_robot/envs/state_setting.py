@@ -117,7 +117,7 @@ class StateSetter:
         self.model.opt.disableflags = flags | mujoco.mjtDisableBit.mjDSBL_CONTACT
         try:
             aim = target.copy()
-            for _ in range(rounds):  # the hand body sits slightly off the mocap: correct once
+            for _ in range(rounds):  # the hand body sits slightly off the mocap: re-aim each round
                 for _ in range(50):
                     self.data.mocap_pos[mocap][:] = aim
                     self.data.mocap_quat[mocap][:] = np.array([1, 0, 1, 0])
