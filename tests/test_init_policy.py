@@ -34,6 +34,23 @@ def _trained_actor(seed: int = 0) -> MultiHeadActor:
     return actor
 
 
+def _head_parameters(actor: MultiHeadActor, head: int) -> list[torch.Tensor]:
+    """The trunk and one task's rows of the output layers: what the new run must copy exactly."""
+    rows = slice(head * actor.spec.action_dim, (head + 1) * actor.spec.action_dim)
+    layers = (actor.mu, actor.log_std)
+    return [*actor.trunk.parameters()] + [t[rows] for layer in layers for t in layer.parameters()]
+
+
+def _same_head(new: MultiHeadActor, new_head: int, old: MultiHeadActor, old_head: int) -> bool:
+    """Bit-equal weights and equal outputs. The outputs are compared to float rounding only: a
+    GEMM over 2 heads' columns may round differently from one over 3 heads' (BLAS picks kernels
+    by width), so bit-equal outputs depend on the machine."""
+    weights = zip(_head_parameters(new, new_head), _head_parameters(old, old_head), strict=True)
+    exact = all(torch.equal(a, b) for a, b in weights)
+    return exact and torch.allclose(_outputs(new, new_head), _outputs(old, old_head),
+                                    rtol=0, atol=1e-5)  # fmt: skip
+
+
 def _outputs(actor: MultiHeadActor, head: int) -> torch.Tensor:
     obs = torch.linspace(-1, 1, 5 * 12).reshape(5, 12)
     mu, log_std = actor(obs, torch.full((5,), head))
@@ -54,8 +71,9 @@ def test_the_new_run_computes_exactly_what_the_policy_computed_for_its_tasks():
     state = initial_actor_state(actor, SOURCE_TASKS, "cw12", tasks, "cw12", spec)
     new = MultiHeadActor(spec)
     new.load_state_dict(state)
-    assert torch.equal(_outputs(new, 0), _outputs(actor, 2))
-    assert torch.equal(_outputs(new, 1), _outputs(actor, 1))
+    assert _same_head(new, 0, actor, 2)
+    assert _same_head(new, 1, actor, 1)
+    assert not _same_head(new, 0, actor, 1)  # the check tells heads apart
 
 
 def test_another_layout_network_or_a_packnet_policy_is_refused_with_what_differs():
@@ -91,12 +109,12 @@ def test_a_run_starts_from_the_policy_and_its_resume_keeps_its_own_weights(tmp_p
                          steps_per_task=500)  # fmt: skip
     run = RunDir.create(tmp_path / "run", config, resolve_sequence(config.sequence))
     trainer = Trainer(config, run)
-    assert torch.equal(_outputs(trainer.sac.actor, 0), _outputs(actor, 2))
-    assert torch.equal(_outputs(trainer.sac.actor, 1), _outputs(actor, 0))
+    assert _same_head(trainer.sac.actor, 0, actor, 2)
+    assert _same_head(trainer.sac.actor, 1, actor, 0)
     with pytest.raises(TrainingInterrupted):
         trainer.run(stop_after_step=600)
     trained = _outputs(Trainer.resume(run).sac.actor, 0)
-    assert not torch.equal(trained, _outputs(actor, 2))  # it trained on from there
+    assert not torch.allclose(trained, _outputs(actor, 2), atol=1e-3)  # it trained on from there
     source.unlink()  # a resumed run never needs the policy it started from again
     resumed = Trainer.resume(run)
     assert torch.equal(_outputs(resumed.sac.actor, 0), trained)
