@@ -1,9 +1,10 @@
+import mujoco
 import numpy as np
 import pytest
 
 from ecd_robot.envs import CW10, ContinualWorldEnv
 from ecd_robot.envs.expert import collect_expert_data
-from ecd_robot.envs.state_setting import StateSetter, complete_tuples
+from ecd_robot.envs.state_setting import HAND_TOLERANCE_M, StateSetter, complete_tuples
 from ecd_robot.errors import ConfigError
 
 
@@ -30,6 +31,36 @@ def test_realised_states_round_trip_on_every_cw10_task(task):
         assert realised.error < 0.03  # goals and articulated bases come from the reset pool
         step = setter.step(np.zeros(4))
         assert step.obs.shape == (12,) and np.isfinite(step.reward)
+
+
+@pytest.mark.parametrize("task", CW10)
+def test_the_setters_observation_is_the_tasks_own(task):
+    # The setter reads positions directly (and kinematics alone in its finite differences),
+    # skipping the quaternions of Meta-World's observation: it must read the same numbers.
+    setter = StateSetter(task, seed=1, pool_size=2)
+    rng = np.random.default_rng(0)
+    setter.env.reset()
+    for _ in range(40):
+        setter.env.step(rng.uniform(-1, 1, 4))
+        mujoco.mj_forward(setter.model, setter.data)
+        full = setter.raw._get_curr_obs_combined_no_goal()
+        own = np.concatenate([full[0:3], full[4:7], full[11:14], setter.raw._target_pos])
+        assert np.array_equal(setter._observe(), own)
+        assert np.array_equal(setter._observe(kinematics_only=True), own)
+
+
+def test_the_hand_settles_on_target_whatever_was_realised_before():
+    # The hand move ends early once the hand has settled on its target; how it is aimed is
+    # measured once per setter, so a state realises the same after any other state.
+    targets = visited_states("push-v3", 3)
+    alone = StateSetter("push-v3", seed=1, pool_size=60).realise(targets[2])
+    setter = StateSetter("push-v3", seed=1, pool_size=60)
+    for target in targets:
+        realised = setter.realise(target)
+        assert np.abs(realised.obs[:3] - target[:3]).max() < 2 * HAND_TOLERANCE_M
+        hand_speed = np.linalg.norm(setter.data.body("hand").cvel[3:])
+        assert hand_speed < 0.01  # at rest, as the fixed-length move left it
+    assert np.array_equal(realised.obs, alone.obs)
 
 
 def expert_states(task: str, count: int) -> np.ndarray:

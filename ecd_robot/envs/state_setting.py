@@ -30,6 +30,9 @@ from ecd_robot.errors import ConfigError
 ARM_QPOS = 9  # Sawyer arm (7) and gripper fingers (2) come first in every Meta-World model
 HAND, OBJECTS, GOAL = slice(0, 3), slice(3, 9), slice(9, 12)
 CANDIDATES = 8  # resets tried per realisation: half by the first-order error, half by the goal
+ROUNDS, ROUND_STEPS = 4, 50  # at most, per hand move: aim, let the hand settle, re-aim
+HAND_SETTLED_M_S = 2e-3  # a hand slower than this has settled under its mocap
+HAND_TOLERANCE_M = 1e-4  # per coordinate: the hand is where it was sent
 
 
 @dataclass(frozen=True)
@@ -68,11 +71,32 @@ class StateSetter:
             if int(self.model.jnt_qposadr[j]) >= ARM_QPOS
         )
         self._pool_starts, self._pool_obs, self._pool_fixed = self._reset_pool(pool_size)
+        self._hand_offset = self._measure_hand_offset()
 
-    def _observe(self) -> np.ndarray:
-        mujoco.mj_forward(self.model, self.data)
-        current = self.raw._get_curr_obs_combined_no_goal()
-        return np.concatenate([current[0:3], current[4:7], current[11:14], self.raw._target_pos])
+    def _measure_hand_offset(self) -> np.ndarray:
+        """The mocap's offset from a settled hand, measured once (the first reset's hand sent to
+        where it is), so every later move starts with its aim corrected and the realisation of
+        a state does not depend on the ones before it."""
+        self._hand_offset = np.zeros(3)
+        self.env.restore(self._pool_starts[0])
+        offset = self._move_hand(self._pool_obs[0, HAND].astype(np.float64))
+        self.env.restore(self._pool_starts[0])
+        return offset
+
+    def _observe(self, kinematics_only: bool = False) -> np.ndarray:
+        """The 12-D observation of the current qpos: hand, the two object slots, goal.
+
+        Read from the task's own position getters, as its observation does (which also turns
+        each object's rotation matrix into a quaternion, the 12-D layout drops, at 4x the
+        cost). `kinematics_only` recomputes positions alone (a finite-difference probe)."""
+        if kinematics_only:
+            mujoco.mj_kinematics(self.model, self.data)
+        else:
+            mujoco.mj_forward(self.model, self.data)
+        positions = self.raw._get_pos_objects()  # one object's 3 or two objects' 6
+        objects = np.zeros(6)
+        objects[: len(positions)] = positions
+        return np.concatenate([self.raw.get_endeff_pos(), objects, self.raw._target_pos])
 
     def _reset_pool(self, size: int) -> tuple[list[EpisodeStart], np.ndarray, np.ndarray]:
         """The resets (kept whole, so realising a state restores one instead of re-running the
@@ -89,12 +113,12 @@ class StateSetter:
     def _object_jacobian(self) -> np.ndarray:
         """d(object positions)/d(object joints) here, by finite differences (6 x joints)."""
         qpos = self.data.qpos
-        base = self._observe()[OBJECTS]
+        base = self._observe(kinematics_only=True)[OBJECTS]
         jac = np.zeros((6, len(self.dofs)))
         for k, adr in enumerate(self.dofs):
             saved = qpos[adr]
             qpos[adr] = saved + 1e-4
-            jac[:, k] = (self._observe()[OBJECTS] - base) / 1e-4
+            jac[:, k] = (self._observe(kinematics_only=True)[OBJECTS] - base) / 1e-4
             qpos[adr] = saved
         self._observe()
         return jac
@@ -106,28 +130,44 @@ class StateSetter:
         jac = self._object_jacobian()
         return np.eye(6) - jac @ np.linalg.pinv(jac, rcond=1e-3)
 
-    def _move_hand(self, target: np.ndarray, rounds: int = 4) -> None:
+    def _move_hand(self, target: np.ndarray) -> np.ndarray:
         """Drive the hand to `target` through the mocap, as Meta-World's hand reset does, with
         contacts off and the objects held where they are: a wall or an object between the
         reset's hand and the target no longer stops it (push-wall's hand ended a median 16 mm
-        off)."""
+        off). Returns the mocap's final offset from the hand's target.
+
+        The hand body settles a few mm off the mocap (the weld is soft and carries the arm), so
+        the mocap is aimed at the target plus the setter's measured offset and re-aimed by the
+        error left. A round ends once the hand has settled (or after `ROUND_STEPS`); the move
+        ends when a settled hand is within `HAND_TOLERANCE_M`, a median ~100 physics steps
+        where a fixed four rounds of 50 took 200 (`bench/state_realisation.py`)."""
         mocap = self.model.body_mocapid[self.data.body("mocap").id]
         objects_qpos = self.data.qpos[ARM_QPOS:].copy()
         flags = self.model.opt.disableflags
         self.model.opt.disableflags = flags | mujoco.mjtDisableBit.mjDSBL_CONTACT
+        settled_step = HAND_SETTLED_M_S * self.model.opt.timestep * self.raw.frame_skip
         try:
-            aim = target.copy()
-            for _ in range(rounds):  # the hand body sits slightly off the mocap: re-aim each round
-                for _ in range(50):
-                    self.data.mocap_pos[mocap][:] = aim
-                    self.data.mocap_quat[mocap][:] = np.array([1, 0, 1, 0])
-                    self.raw.do_simulation([-1, 1], self.raw.frame_skip)
-                    self.data.qpos[ARM_QPOS:] = objects_qpos
-                    self.data.qvel[ARM_QPOS:] = 0.0
-                aim = aim + (target - self.raw.get_endeff_pos())
+            aim = target + self._hand_offset
+            hand = self.raw.get_endeff_pos().copy()
+            steps_in_round = 0
+            for _ in range(ROUNDS * ROUND_STEPS):
+                self.data.mocap_pos[mocap][:] = aim
+                self.data.mocap_quat[mocap][:] = np.array([1, 0, 1, 0])
+                self.raw.do_simulation([-1, 1], self.raw.frame_skip)
+                self.data.qpos[ARM_QPOS:] = objects_qpos
+                self.data.qvel[ARM_QPOS:] = 0.0
+                previous, hand = hand, self.raw.get_endeff_pos().copy()
+                settled = float(np.linalg.norm(hand - previous)) < settled_step
+                steps_in_round += 1
+                if settled or steps_in_round == ROUND_STEPS:
+                    error = target - hand
+                    if settled and np.abs(error).max() < HAND_TOLERANCE_M:
+                        break
+                    aim, steps_in_round = aim + error, 0
         finally:
             self.model.opt.disableflags = flags
         mujoco.mj_forward(self.model, self.data)
+        return aim - target
 
     def _solve_objects(self, target: np.ndarray, iterations: int = 8) -> None:
         if len(self.dofs) == 0:
