@@ -6,14 +6,21 @@ a directory, lay under a file or could not be written. The checks write nothing 
 refused later, for another reason, leaves no empty directory behind); the writers create the
 directories they need when they write.
 
+`replace_atomically` writes a file whole or not at all, through a temporary file of its own
+(two processes writing one cache file, as a sweep's runs of one seed do, each replace it whole).
+
 `write_text_safely` covers what a check cannot foresee (the disk fills, the directory is removed
 meanwhile): the text goes to a rescue file in the temporary directory, and the error names it.
 """
 
 from __future__ import annotations
 
+import contextlib
+import os
 import tempfile
 import time
+import uuid
+from collections.abc import Callable
 from pathlib import Path
 
 from ecd_robot.errors import ConfigError
@@ -77,3 +84,20 @@ def write_text_safely(path: Path, text: str, what: str = "results") -> Path:
         raise OutputPathError(
             f"could not write {what} to {path} ({exc.strerror or exc}); they are saved in {rescue}"
         ) from exc
+
+
+def replace_atomically(path: Path, write: Callable[[Path], None]) -> None:
+    """Have `write` fill a temporary file beside `path`, then move it onto `path` in one step:
+    a reader sees the old file or the new one, never half of one. The temporary name is unique
+    to this call (a fixed `path.partial` let a second writer's file be moved away mid-write and
+    its own move then fail) and ends in `path`'s suffix (numpy's savez appends `.npz` to a name
+    without it); the writer creates it, so the file gets the usual permissions."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}-{uuid.uuid4().hex[:8]}.partial{path.suffix}")
+    try:
+        write(tmp)
+        tmp.replace(path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise

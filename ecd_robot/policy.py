@@ -18,6 +18,7 @@ import numpy as np
 import torch
 
 from ecd_robot.errors import CheckpointError, ConfigError, UnknownNameError, one_line
+from ecd_robot.outputs import replace_atomically
 from ecd_robot.rl.network_constants import LEGACY_NETWORK
 from ecd_robot.rl.networks import MultiHeadActor, NetworkSpec
 from ecd_robot.world.frames import METAWORLD_ACTION_SCALE_M
@@ -61,13 +62,9 @@ def identity_normalisation(obs_dim: int) -> tuple[tuple[float, ...], tuple[float
 
 def save_policy(path: Path, actor: MultiHeadActor, meta: PolicyMeta) -> None:
     """Write a policy checkpoint atomically (a crash never leaves half a file)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(path.suffix + ".tmp")
     state = {k: v.detach().cpu() for k, v in actor.state_dict().items()}
-    torch.save(
-        {"format": FORMAT, "version": FORMAT_VERSION, "meta": meta.to_json(), "actor": state}, tmp
-    )
-    tmp.replace(path)
+    payload = {"format": FORMAT, "version": FORMAT_VERSION, "meta": meta.to_json(), "actor": state}
+    replace_atomically(path, lambda tmp: torch.save(payload, tmp))
 
 
 class Policy:

@@ -12,6 +12,7 @@ import numpy as np
 import torch
 
 from ecd_robot.errors import NPZ_DAMAGE, CheckpointError
+from ecd_robot.outputs import replace_atomically
 from ecd_robot.rl.replay import Batch
 
 ARRAYS = ("obs", "action", "next_obs", "reward", "done", "mu_old", "log_std_old")
@@ -55,10 +56,8 @@ class TaskMemory:
         )
 
     def save(self, path: Path) -> None:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(path.name + ".partial.npz")
-        np.savez(tmp, **self.to_arrays())
-        tmp.replace(path)
+        arrays = self.to_arrays()
+        replace_atomically(path, lambda tmp: np.savez(tmp, **arrays))
 
     @staticmethod
     def load(path: Path, tasks: tuple[str, ...] | None = None) -> TaskMemory:

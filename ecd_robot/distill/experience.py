@@ -31,6 +31,7 @@ from ecd_robot.distill.kernels import (
     stack_features,
 )
 from ecd_robot.errors import NPZ_DAMAGE, CheckpointError, ConfigError, UnknownNameError
+from ecd_robot.outputs import replace_atomically
 from ecd_robot.rl.network_constants import CONTINUAL_WORLD_NETWORK
 
 INITS = ("random", "subset")
@@ -94,10 +95,10 @@ class DistilledSet:
 
     def save(self, path: Path) -> None:
         """An npz of `obs`, `action` and a JSON `log` (loaded without pickle)."""
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(path.name + ".partial.npz")
-        np.savez(tmp, obs=self.obs, action=self.action, log=np.str_(json.dumps(self.log)))
-        tmp.replace(path)
+        log = np.str_(json.dumps(self.log))
+        replace_atomically(
+            path, lambda tmp: np.savez(tmp, obs=self.obs, action=self.action, log=log)
+        )
 
     @staticmethod
     def load(path: Path) -> DistilledSet:

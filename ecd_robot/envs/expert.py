@@ -25,6 +25,7 @@ from ecd_robot.envs.sequences import validate_task_name
 from ecd_robot.envs.task_envs import EnvOptions, make_task_env
 from ecd_robot.envs.task_names import metaworld_twin
 from ecd_robot.errors import NPZ_DAMAGE, CheckpointError, ConfigError
+from ecd_robot.outputs import replace_atomically
 
 TRANSITION_ARRAYS = ("obs", "action", "reward", "next_obs", "done", "episode")
 
@@ -54,18 +55,14 @@ class ExpertDataset:
         return float(self.episode_success.mean()) if len(self.episode_success) else float("nan")
 
     def save(self, path: Path) -> None:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(path.name + ".partial.npz")
         arrays = {name: getattr(self, name) for name in TRANSITION_ARRAYS}
         if self.expert_action is not None:
             arrays["expert_action"] = self.expert_action
-        np.savez(
-            tmp,
-            episode_success=self.episode_success,
-            meta=np.str_(json.dumps(self.meta)),
-            **arrays,
+        meta = np.str_(json.dumps(self.meta))
+        replace_atomically(
+            path,
+            lambda tmp: np.savez(tmp, episode_success=self.episode_success, meta=meta, **arrays),
         )
-        tmp.replace(path)
 
     @staticmethod
     def load(path: Path) -> ExpertDataset:
