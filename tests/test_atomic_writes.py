@@ -40,7 +40,7 @@ def test_writers_racing_for_one_cache_file_all_succeed_and_leave_one_whole_file(
         try:
             for _ in range(6):
                 data.save(path)
-        except BaseException as exc:  # noqa: BLE001 - the test reports every writer's failure
+        except BaseException as exc:  # the test reports every writer's failure
             errors.append(exc)
 
     writers = [threading.Thread(target=write_many) for _ in range(4)]

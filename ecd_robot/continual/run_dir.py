@@ -23,7 +23,7 @@ from typing import Any
 from ecd_robot.config import TrainConfig, dumps, provenance
 from ecd_robot.envs.task_names import file_stem
 from ecd_robot.errors import CheckpointError, RunDirectoryError
-from ecd_robot.outputs import output_dir
+from ecd_robot.outputs import output_dir, replace_atomically
 
 # What a resumable training state consists of (checkpoint.save_training_state writes all four).
 CHECKPOINT_FILES = ("state.pt", "buffer.npz", "method.npz", "trainer.json")
@@ -192,9 +192,8 @@ class RunDir:
         self.metrics_path.write_text("".join(k + "\n" for k in kept))
 
     def write_summary(self, summary: dict[str, Any]) -> None:
-        tmp = self.summary_path.with_suffix(".tmp")
-        tmp.write_text(dumps(summary))
-        tmp.replace(self.summary_path)
+        text = dumps(summary)
+        replace_atomically(self.summary_path, lambda tmp: tmp.write_text(text))
 
     def replace_dir(self, staging: Path, final: Path) -> None:
         """Swap a fully written staging directory into place, never leaving none behind."""

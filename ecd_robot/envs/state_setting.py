@@ -77,9 +77,8 @@ class StateSetter:
         """The mocap's offset from a settled hand, measured once (the first reset's hand sent to
         where it is), so every later move starts with its aim corrected and the realisation of
         a state does not depend on the ones before it."""
-        self._hand_offset = np.zeros(3)
         self.env.restore(self._pool_starts[0])
-        offset = self._move_hand(self._pool_obs[0, HAND].astype(np.float64))
+        offset = self._move_hand(self._pool_obs[0, HAND].astype(np.float64), np.zeros(3))
         self.env.restore(self._pool_starts[0])
         return offset
 
@@ -130,24 +129,25 @@ class StateSetter:
         jac = self._object_jacobian()
         return np.eye(6) - jac @ np.linalg.pinv(jac, rcond=1e-3)
 
-    def _move_hand(self, target: np.ndarray) -> np.ndarray:
+    def _move_hand(self, target: np.ndarray, offset: np.ndarray) -> np.ndarray:
         """Drive the hand to `target` through the mocap, as Meta-World's hand reset does, with
         contacts off and the objects held where they are: a wall or an object between the
         reset's hand and the target no longer stops it (push-wall's hand ended a median 16 mm
         off). Returns the mocap's final offset from the hand's target.
 
         The hand body settles a few mm off the mocap (the weld is soft and carries the arm), so
-        the mocap is aimed at the target plus the setter's measured offset and re-aimed by the
-        error left. A round ends once the hand has settled (or after `ROUND_STEPS`); the move
-        ends when a settled hand is within `HAND_TOLERANCE_M`, a median ~100 physics steps
-        where a fixed four rounds of 50 took 200 (`bench/state_realisation.py`)."""
+        the mocap is aimed at the target plus `offset` (the setter's measured one) and
+        re-aimed by the error left. A round ends once the hand has settled (or after
+        `ROUND_STEPS`); the move ends when a settled hand is within `HAND_TOLERANCE_M`, a
+        median ~100 physics steps where a fixed four rounds of 50 took 200
+        (`bench/state_realisation.py`)."""
         mocap = self.model.body_mocapid[self.data.body("mocap").id]
         objects_qpos = self.data.qpos[ARM_QPOS:].copy()
         flags = self.model.opt.disableflags
         self.model.opt.disableflags = flags | mujoco.mjtDisableBit.mjDSBL_CONTACT
         settled_step = HAND_SETTLED_M_S * self.model.opt.timestep * self.raw.frame_skip
         try:
-            aim = target + self._hand_offset
+            aim = target + offset
             hand = self.raw.get_endeff_pos().copy()
             steps_in_round = 0
             for _ in range(ROUNDS * ROUND_STEPS):
@@ -211,7 +211,7 @@ class StateSetter:
             if error < best_error:
                 best, best_error = int(index), error
         self.env.restore(self._pool_starts[best])
-        self._move_hand(target[HAND])
+        self._move_hand(target[HAND], self._hand_offset)
         self._solve_objects(target)
         self.raw._prev_obs = self.raw._get_curr_obs_combined_no_goal()  # frame stack = now
         reached = self._observe()

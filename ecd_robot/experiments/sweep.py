@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import contextlib
 import json
-import os
 import shutil
 import signal
 import socket
@@ -33,6 +32,7 @@ from ecd_robot.config import TrainConfig, dumps, provenance
 from ecd_robot.continual.run_dir import RunDir, exclusive_lock
 from ecd_robot.errors import CheckpointError, ConfigError, EcdError, RunDirectoryError
 from ecd_robot.experiments.sweep_spec import PlannedRun, SweepSpec
+from ecd_robot.outputs import replace_atomically
 
 FINISHED, RESUME, NEW = "finished", "resume", "new"
 # What a finished run leaves to commit: no checkpoints, no recordings.
@@ -112,9 +112,7 @@ def save_records(run_path: Path, records: Path) -> None:
         source = run_path / name
         if not source.is_file():
             continue  # metrics.jsonl is absent only for a run that never evaluated
-        tmp = records / f".{name}.tmp"
-        shutil.copyfile(source, tmp)
-        os.replace(tmp, records / name)
+        replace_atomically(records / name, lambda tmp, source=source: shutil.copyfile(source, tmp))
 
 
 def plan_sweep(
@@ -170,9 +168,8 @@ def write_sweep_record(spec: SweepSpec, plans: list[RunPlan], out: Path) -> None
             "config": plan.run.config.to_dict(),
         }
     record = {"name": spec.name, "spec": spec.to_dict(), "runs": runs, **provenance()}
-    tmp = record_path.with_suffix(".tmp")
-    tmp.write_text(dumps(record))
-    tmp.replace(record_path)
+    text = dumps(record)
+    replace_atomically(record_path, lambda tmp: tmp.write_text(text))
 
 
 # HTTP/2's client preface and an empty SETTINGS frame: every gRPC server (Ray's GCS and its
