@@ -52,6 +52,8 @@ class FakeController:
         self.safety_mode = SAFETY_MODE_NORMAL
         self.q = np.array(q, dtype=float)
         self.qd = np.zeros(6)
+        # The wrench RTDE reports at the TCP (actual_TCP_force): a test sets what it presses with.
+        self.tcp_wrench = np.zeros(6)
         self.program_running = False  # until a control interface uploads its script
         self.accept_script = True  # False: the uploaded script does not start (pendant busy)
         self.time = 0.0  # s, the fake clock shared by host and controller
@@ -217,6 +219,7 @@ class FakeController:
             "actual_q": self.q.tolist(),
             "actual_qd": self.qd.tolist(),
             "actual_TCP_pose": [*t_tcp[:3, 3].tolist(), *rotvec.tolist()],
+            "actual_TCP_force": list(self.tcp_wrench),
             "timestamp": self.boot_time + self.time,
             "safety_mode": self.safety_mode,
             "robot_mode": self.robot_mode,
@@ -438,6 +441,9 @@ class FakeRTDEReceive(_Interface):
 
     def getActualTCPPose(self) -> list[float]:
         return self._get("getActualTCPPose", "actual_TCP_pose")
+
+    def getActualTCPForce(self) -> list[float]:
+        return self._get("getActualTCPForce", "actual_TCP_force")
 
     def getTimestamp(self) -> float:
         return self._get("getTimestamp", "timestamp")

@@ -108,6 +108,9 @@ def test_state_after_connect_is_consistent(rig):
         expected = tcp_from_tool0(dh_forward(state.q))
         np.testing.assert_allclose(state.tcp_position, expected[:3, 3], atol=1e-4)
         assert not state.stopped
+        # The tool's force (actual_TCP_force over RTDE): read, and nothing at home in free space.
+        assert state.tcp_force is not None and state.tcp_force.shape == (3,)
+        assert np.linalg.norm(state.tcp_force) < 1.0
 
 
 def test_streaming_advances_the_clock_and_the_arm_follows(rig):

@@ -298,21 +298,29 @@ def test_the_emulator_serves_only_a_loopback_address():
     assert result.exit_code != 0 and "loopback address only" in result.output
 
 
-def test_a_scripted_push_episode_through_rtde_with_true_observations_succeeds():
+def test_a_scripted_push_back_episode_through_rtde_with_true_observations_succeeds():
     """The deployment loop end to end through the wire: the scripted expert acts on the
-    emulator's ground truth, the stack streams servoJ through the real ur_rtde, and the puck in
-    the emulator's push scene reaches its goal."""
+    emulator's ground truth, the stack streams servoJ through the real ur_rtde, the puck in the
+    emulator's push-back scene reaches its goal, and the tool's force comes back over RTDE.
+
+    Push-back, not push: push's expert slips the gripped puck down its pads into the table (an
+    80 N press; 107-117 N in the simulated deployment, 150 N in its grasp here), and the
+    emulator's controller clock runs 10-20% slow on this 2-core machine while the stack paces
+    its stream by the host's clock, so its moves run faster in controller time: push crossed
+    the 150 N stop in 1 of 3 runs on a quiet machine, 2 of 4 beside two busy loops (CI's
+    failure). Push-back's expert presses 35-43 N at most."""
     from ecd_robot.control.control import ControlConfig
     from ecd_robot.deploy.loop import move_to_start, truth_loop
     from ecd_robot.deploy.policies import scripted_policy
     from ecd_robot.perception.observation import observation_12d
     from ecd_robot.world.tasks import task_scene
 
-    scene = task_scene("push-v3")
+    scene = task_scene("push-back-v3")
     # Made before the arm is started: building Meta-World's expert takes ~0.15 s, longer than
     # the stack's loop watchdog (and the controller's) allows between two cycles.
-    policy = scripted_policy("push-v3")
-    with EmulatorProcess(task="push-v3") as emulator:
+    policy = scripted_policy("push-back-v3")
+    forces: list[float] = []
+    with EmulatorProcess(task="push-back-v3") as emulator:
         assert emulator.command("place 1")["placed"]
         driver = RtdeUR5eDriver(emulator.host, watchdog_hz=PATIENT_WATCHDOG_HZ)
         driver.connect()
@@ -320,11 +328,12 @@ def test_a_scripted_push_episode_through_rtde_with_true_observations_succeeds():
             stack = ControlStack(driver, SafetyLayer(PATIENT_SAFETY), ControlConfig(policy_hz=10.0))
             stack.start()
             move_to_start(stack, scene)
-
+            host_start, controller_start = time.monotonic(), emulator.command("state")["time"]
             latest: dict = {}
 
             def observe(tcp_base: np.ndarray) -> np.ndarray:
                 latest.update(emulator.command("task"))  # one look per step: the cycles wait
+                forces.append(float(np.linalg.norm(stack.state.tcp_force)))
                 return observation_12d(scene, tcp_base, latest["objects_mw"], latest["goal_mw"])
 
             def succeeded() -> bool:  # after the step's cycles: the truth as they left it
@@ -335,9 +344,14 @@ def test_a_scripted_push_episode_through_rtde_with_true_observations_succeeds():
             )  # fmt: skip
         finally:
             driver.disconnect()
+        state = emulator.command("state")
+    pace = (state["time"] - controller_start) / (time.monotonic() - host_start)
     stops = [(e.rule, e.detail) for e in outcome.events if e.action == "stop"]
-    assert outcome.ended_by == "success", (outcome.ended_by, outcome.steps, stops)
+    why = (outcome.ended_by, outcome.steps, stops, state["log"][-3:], f"clock pace {pace:.2f}")
+    assert outcome.ended_by == "success", why
     assert outcome.succeeded and outcome.steps < 200
+    # The emulated arm's contact force, as actual_TCP_force through ur_rtde: the puck pushes.
+    assert max(forces) > 1.0, max(forces)
 
 
 def test_move_home_is_an_asynchronous_movej_kept_alive_by_the_driver(robot):

@@ -84,11 +84,24 @@ class ControlConfig:
     # for at most `max_grasp_hold` s per close, in case a gripper never reports that it is done.
     hold_lift_while_closing: bool = True
     max_grasp_hold: float = 3.0
+    # N the tool may press down (the measured upward force on it, from the driver's tcp_force,
+    # less the start's reading) before the stack yields (`ControlStack._press_floor`), well
+    # below the controller's 150 N protective stop; None: never yield (a driver without a
+    # force reading never does).
+    press_limit: float | None = None
+    # m the yielding floor rises per N above the limit, and sinks per N below it, each IK step:
+    # slow enough for the ~0.1 s between a command and the force it makes (the contact's
+    # stiffness is about 27 N/mm: 1e-6 m/N moves the force ~3% of its error per 8 ms step).
+    press_yield: float = 1e-6
 
     def __post_init__(self) -> None:
-        for name in ("tcp_speed", "policy_hz", "max_tcp_disagreement", "max_grasp_hold"):
+        for name in (
+            "tcp_speed", "policy_hz", "max_tcp_disagreement", "max_grasp_hold", "press_yield"
+        ):  # fmt: skip
             if not getattr(self, name) > 0:
                 raise ConfigError(f"control {name} must be positive, got {getattr(self, name)}")
+        if self.press_limit is not None and not self.press_limit > 0:
+            raise ConfigError(f"control press_limit must be positive or None: {self.press_limit}")
 
 
 # Called every servo cycle with the state read and the joint command computed for it.
@@ -144,6 +157,8 @@ class ControlStack:
         self.q_sent: np.ndarray | None = None
         self.state: RobotState | None = None
         self.gripper_command: bool | None = None  # the last one sent through set_gripper
+        self.press_floor: float | None = None  # m, while yielding to a press (_press_floor)
+        self._force_zero: np.ndarray | None = None  # the tool force at start (sensor bias)
         self._end_grasp_hold()
 
     def start(self) -> RobotState:
@@ -177,6 +192,10 @@ class ControlStack:
         self._next_ik = now
         self._last_cycle = None
         self._end_grasp_hold()
+        # The force sensor is zeroed in software: at start the tool touches nothing (the start
+        # pose is in free space), so what it reads then is its bias (an e-Series's drifts).
+        self.press_floor = None
+        self._force_zero = None if state.tcp_force is None else state.tcp_force.copy()
         self.q_sent, self.state = state.q.copy(), state
         self.resyncs = 0
         return state
@@ -366,7 +385,10 @@ class ControlStack:
         if np.abs(self.q_sent - state.q).max() > self.cfg.ik.resync_threshold:
             self.ik.reset(state.q)
             self.resyncs += 1
-        result = self.ik.step(self.ik_target)
+        target, floor = self.ik_target, self._press_floor(state, now)
+        if floor is not None and floor > target[2]:
+            target = self.safety.clip_to_workspace(np.array([*target[:2], floor]))
+        result = self.ik.step(target)
         if result.blocked:
             self.safety.note(
                 now, "table_clearance", "clip", "IK step refused: gripper at the table"
@@ -375,6 +397,36 @@ class ControlStack:
             self.safety.note(now, "joint_limit", "clip", "IK target clamped to the joint margin")
         self._next_ik = max(self._next_ik + dt, now)  # a late IK step is not repeated to catch up
         self.timing.ik.append(time.perf_counter() - started)
+
+    def _press_floor(self, state: RobotState, now: float) -> float | None:
+        """The lowest height (m) the IK target may take while the stack yields to the tool
+        pressing down; None while it does not.
+
+        A policy that pushes a held object into the table (Meta-World's experts aim the hand at
+        the object's centre, below where a grasp holds it) drives the servo into it until the
+        controller's 150 N protective stop, or close enough that a lateral drag or a late cycle
+        crosses it (results/deploy-sim: hammer and push stops; 112-117 N on every push episode).
+        Above `press_limit` the stack yields: the target goes no lower than the TCP's height at
+        the press's onset, a floor that then rises or sinks by `press_yield` per N over or under
+        the limit, so the press settles at the limit however low the policy aims. Once the press
+        is off and the policy's goal is at or above the TCP, the floor goes."""
+        limit = self.cfg.press_limit
+        if limit is None or state.tcp_force is None or self._force_zero is None:
+            return None
+        press = float(state.tcp_force[2] - self._force_zero[2])
+        tcp_z = float(state.tcp_position[2])
+        if self.press_floor is None:
+            if press > limit:
+                self.press_floor = tcp_z
+                self.safety.note(
+                    now, "press_limit", "clip",
+                    f"the tool presses down with {press:.0f} N (limit {limit:g} N): yielding",
+                )  # fmt: skip
+        elif press < 0.25 * limit and self.goal[2] >= tcp_z:
+            self.press_floor = None  # lifted away: nothing pressed, nothing to yield to
+        else:
+            self.press_floor += self.cfg.press_yield * (press - limit)
+        return self.press_floor
 
     def move_to(
         self, p_target: np.ndarray, tolerance: float = 0.001, timeout: float = 10.0

@@ -60,6 +60,9 @@ class RobotState:
     emergency_stop: bool = False
     program_running: bool = True  # the controller is executing our servo commands
     fault: str | None = None  # any other controller state that forbids motion, in words
+    # The external force on the tool (N, base frame: what the environment pushes it with; a
+    # tool pressing down on the table reads +z), as RTDE's actual_TCP_force; None if unknown.
+    tcp_force: np.ndarray | None = None
     extra: dict = field(default_factory=dict)
 
     @property

@@ -155,6 +155,7 @@ class MujocoUR5eDriver:
         self._gripper_closed = False
         self._finger_goal = self._finger_target = desc.FINGER_TRAVEL
         self._frozen: RobotState | None = None
+        self._tool_force = np.zeros(3)  # the net contact force on the gripper, last period
         self._reset_servo(HOME_Q)
 
     # -- lifecycle -------------------------------------------------------------------------------
@@ -205,6 +206,7 @@ class MujocoUR5eDriver:
         self._gripper_closed = snap.gripper_closed
         self.protective_stop, self.protective_stop_reason = False, ""
         self.connected, self.cycle, self._frozen = True, 0, None
+        self._tool_force = np.zeros(3)
         self._wall_start = time.monotonic() - self.data.time
 
     def disconnect(self) -> None:
@@ -242,6 +244,7 @@ class MujocoUR5eDriver:
             gripper_closed=self._gripper_closed,
             gripper_closing=self._gripper_closed and not self._grip_settled(),
             protective_stop=self.protective_stop,
+            tcp_force=self._tool_force.copy(),
             extra={"protective_stop_reason": self.protective_stop_reason},
         )
 
@@ -308,8 +311,7 @@ class MujocoUR5eDriver:
             self.data.ctrl[self._gripper_act] = self._finger_target
             for _ in range(self._substeps):
                 mujoco.mj_step(self.model, self.data)
-            if not self.protective_stop:
-                self._check_collision()
+            self._check_collision()  # the force reading goes on while stopped, as a sensor's
             if not self.protective_stop:
                 self._check_deviation()
         if self.realtime:
@@ -319,8 +321,11 @@ class MujocoUR5eDriver:
 
     def _check_collision(self) -> None:
         """An arm link touching anything, or a net external force on the gripper above the
-        limit: the controller's protective stop."""
+        limit: the controller's protective stop. Keeps the force for the state's tcp_force."""
         net, pressing, arm = self.contact_scan()
+        self._tool_force = net  # what the controller's force estimate reports (actual_TCP_force)
+        if self.protective_stop:
+            return
         if arm is not None:
             self._trip(f"arm collision (contact {self._contact_names(arm)})")
         elif pressing is not None and np.linalg.norm(net) > self.max_contact_force:

@@ -427,6 +427,7 @@ class RtdeUR5eDriver:
         try:
             q, qd = receive.getActualQ(), receive.getActualQd()
             pose, controller_time = receive.getActualTCPPose(), receive.getTimestamp()
+            wrench = receive.getActualTCPForce()
             p_stop, e_stop = receive.isProtectiveStopped(), receive.isEmergencyStopped()
             safety_mode, robot_mode = receive.getSafetyMode(), receive.getRobotMode()
         except LIBRARY_ERRORS as exc:
@@ -445,6 +446,7 @@ class RtdeUR5eDriver:
             q=self._six(q, "joint positions"),
             qd=self._six(qd, "joint velocities"),
             tcp_pose=pose_to_matrix(pose),
+            tcp_force=self._six(wrench, "the TCP wrench")[:3],
             gripper_closed=self._gripper_closed,
             gripper_closing=self._gripper_closed
             and host_time - self._gripper_closed_at < self.gripper_close_time,

@@ -315,6 +315,8 @@ class EmulatedController:
             target_qd=tuple(map(float, arm._servo_qd)),
             actual_TCP_pose=tuple(matrix_to_pose(state.tcp_pose)),
             target_TCP_pose=tuple(matrix_to_pose(state.tcp_pose)),
+            # The force part of the wrench (the arm models no torques at the tool).
+            actual_TCP_force=(*map(float, state.tcp_force), 0.0, 0.0, 0.0),
             joint_temperatures=(30.0,) * 6,
             actual_main_voltage=48.0,
             actual_robot_voltage=48.0 if self.powered else 0.0,
