@@ -964,15 +964,24 @@ def deploy(
         typer.Option(help="where each episode's MCAP goes (default recordings/<time>-<task>/)"),
     ] = None,
     no_record: Annotated[bool, typer.Option("--no-record", help="record nothing")] = False,
+    press_limit: Annotated[
+        Optional[float],  # noqa: UP045
+        typer.Option(
+            help="N the tool may press down (its measured force) before the control stack "
+            "yields, holding the press there; off by default (README: Deployment)"
+        ),
+    ] = None,
 ) -> None:
     """Run a policy on the UR5e through the full pipeline: camera, ArUco perception, 12-D
     observation, policy, action adapter, IK, ruckig, safety, driver. Every episode is recorded
     to MCAP (Foxglove and Rerun open the files; `ecd_robot.recording.load_episode` reads them)."""
+    from ecd_robot.control.control import ControlConfig
     from ecd_robot.deploy.policies import open_policy
     from ecd_robot.deploy.sim import default_record_dir, deployment_camera, ur5e_sim_table
 
     if sim == hardware:
         raise EcdError("choose one of --sim (the simulated UR5e) and --hardware (the real one)")
+    ControlConfig(press_limit=press_limit)  # a bad limit is refused before any work
     record_dir = None if no_record else record_dir or default_record_dir(task)
     if json_out is not None:
         output_file(json_out, "--json")
@@ -980,7 +989,8 @@ def deploy(
         output_dir(record_dir, "--record-dir")
     if hardware:
         _deploy_hardware(task, policy, robot_ip, camera_source, calibration, rig, live, yes,
-                         episodes, max_steps, policy_hz, json_out, record_dir)  # fmt: skip
+                         episodes, max_steps, policy_hz, json_out, record_dir,
+                         press_limit)  # fmt: skip
         return
     chosen = open_policy(policy)
     act = chosen.head(task)
@@ -989,7 +999,7 @@ def deploy(
     record = ur5e_sim_table(
         task, act, seeds, camera=camera, compare=compare, max_steps=max_steps,
         policy_hz=policy_hz, on_episode=_print_episode, record_dir=record_dir,
-        policy_info=chosen.info,
+        policy_info=chosen.info, press_limit=press_limit,
     )  # fmt: skip
     if record_dir is not None:
         console.print(f"recordings: {record_dir}/ (MCAP: Foxglove and Rerun open them)")
@@ -1059,6 +1069,7 @@ def _deploy_hardware(
     policy_hz: float,
     json_out: Path | None,
     record_dir: Path | None,
+    press_limit: float | None,
 ) -> None:
     """`ecd deploy --hardware`: the real UR5e and camera, dry run unless --live."""
     from ecd_robot.deploy.hardware import hardware_camera, hardware_episodes
@@ -1087,7 +1098,7 @@ def _deploy_hardware(
     rows = hardware_episodes(
         task, act, robot_ip=robot_ip, camera_source=camera_source, calibration=camera,
         live=live, episodes=episodes, max_steps=max_steps, policy_hz=policy_hz,
-        record_dir=record_dir,
+        record_dir=record_dir, press_limit=press_limit,
         policy_info={**chosen.info, "robot_ip": robot_ip, "rig": rig},
         between_episodes=between_episodes, on_episode=print_row,
     )  # fmt: skip

@@ -86,6 +86,7 @@ LIMITS: dict[str, Limit] = {
     "z": Limit(-2, 2, "m from the base; the UR5e reaches 0.85 m"),
     # The servo loop runs at 500 Hz: a policy step must hold at least one servo cycle.
     "policy_hz": Limit(0, 500, "Hz; the servo loop runs at 500 Hz", low_open=True),
+    "press_limit": Limit(0, 150, "N; the controller stops the arm at 150 N", low_open=True),
     "noise": Limit(0, 2, "std of the action noise; actions lie in [-1, 1]"),
     "size": Limit(1, 1_000_000, "distilled pairs"),
     "frechet_weight": Limit(0, 1e6),

@@ -171,6 +171,8 @@ def test_every_numeric_option_has_limits():
             ["500 Hz"],
         ),
         (["calibrate", "--sim", "--views", "3"], ["--views", "6 views"]),
+        ([*SIM_DEPLOY, "--press-limit", "0"], ["--press-limit", "> 0"]),
+        ([*SIM_DEPLOY, "--press-limit", "500"], ["--press-limit", "150 N"]),
         (["view", str(FINISHED_RUN), "--port", "70000"], ["--port", "65,535"]),
     ],
 )

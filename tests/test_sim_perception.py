@@ -188,7 +188,7 @@ def test_deploy_cli_refuses_without_calibration_and_runs_a_short_episode(tmp_pat
     assert unknown.exit_code == 1 and "push-wall-v3" in unknown.output
     out = tmp_path / "deploy.json"
     ran = runner.invoke(app, [*base, "--ground-truth-calibration", "--max-steps", "15",
-                              "--json", str(out),
+                              "--json", str(out), "--press-limit", "40",
                               "--record-dir", str(tmp_path / "rec")])  # fmt: skip
     assert ran.exit_code == 0, ran.output
     import json
@@ -200,6 +200,7 @@ def test_deploy_cli_refuses_without_calibration_and_runs_a_short_episode(tmp_pat
     recorded = load_episode(episode["recording"])  # every deployed episode is recorded
     assert recorded.observations()[1].shape == (15, 12) and not recorded.problems
     assert recorded.episode_info["policy"].startswith("scripted")
+    assert recorded.episode_info["press_limit"] == 40.0  # the stack's setting, recorded
 
 
 def test_a_nan_action_stops_the_episode_without_moving_the_arm():

@@ -82,17 +82,17 @@ class HardwareDeployment:
     policy_hz: float = 10.0
     record_path: Path | None = None
     policy_info: dict = field(default_factory=dict)
+    press_limit: float | None = None  # `ControlConfig.press_limit`: None, off
 
     def run_episode(self) -> LoopOutcome:
         info = {
             "task": self.task, "robot": "ur5e", "live": self.live,
-            "policy_hz": self.policy_hz, "max_steps": self.max_steps, **self.policy_info,
+            "policy_hz": self.policy_hz, "max_steps": self.max_steps,
+            "press_limit": self.press_limit, **self.policy_info,
         }  # fmt: skip
+        control = ControlConfig(policy_hz=self.policy_hz, press_limit=self.press_limit)
         with self.driver:
-            stack = ControlStack(
-                self.driver, SafetyLayer(), ControlConfig(policy_hz=self.policy_hz),
-                dry_run=not self.live,
-            )  # fmt: skip
+            stack = ControlStack(self.driver, SafetyLayer(), control, dry_run=not self.live)
             outcome, _ = run_deployment_episode(
                 stack, task_scene(self.task), self.camera.read, self.calibration, self.policy,
                 max_steps=self.max_steps, policy_hz=self.policy_hz,
@@ -115,6 +115,7 @@ def hardware_episodes(
     policy_hz: float,
     record_dir: Path | None = None,
     policy_info: dict | None = None,
+    press_limit: float | None = None,
     between_episodes: Callable[[int], None] = lambda episode: None,
     on_episode: Callable[[dict], None] = lambda row: None,
 ) -> list[dict]:
@@ -131,7 +132,7 @@ def hardware_episodes(
             outcome = HardwareDeployment(
                 task, policy, open_driver(robot_ip), source, calibration, live=live,
                 max_steps=max_steps, policy_hz=policy_hz, record_path=recording,
-                policy_info=policy_info or {},
+                policy_info=policy_info or {}, press_limit=press_limit,
             ).run_episode()  # fmt: skip
         finally:
             source.close()

@@ -60,6 +60,8 @@ class SimDeployment:
     last_recording_dropped: int = 0  # messages the last episode's recording could not keep
     # Perturbations {name: magnitude} (`deploy.randomize`), drawn per episode from its seed.
     randomize: dict[str, float] = field(default_factory=dict)
+    # N the tool may press down before the stack yields (`ControlConfig.press_limit`); None: off.
+    press_limit: float | None = None
 
     def __post_init__(self) -> None:
         self.scene = task_scene(self.task)
@@ -106,9 +108,11 @@ class SimDeployment:
         camera = self.calibration if self.calibration is not None else self.camera_model()
         if draw is not None:
             camera = draw.calibration(camera)
-        stack = ControlStack(self.driver, SafetyLayer(), ControlConfig(policy_hz=self.policy_hz))
+        control = ControlConfig(policy_hz=self.policy_hz, press_limit=self.press_limit)
+        stack = ControlStack(self.driver, SafetyLayer(), control)
         info = {
             "task": self.task, "seed": seed, "robot": "ur5e-sim", "policy_hz": self.policy_hz,
+            "press_limit": self.press_limit,
             "max_steps": self.max_steps, "camera_rig": self.scene.camera.describe(),
             "calibration": "ground truth" if self.calibration is None else "calibrated",
             "object_mw": state.obj, "goal_mw": state.goal, **self.policy_info,
@@ -205,12 +209,14 @@ def ur5e_sim_table(
     record_dir: Path | None = None,
     policy_info: dict | None = None,
     randomize: dict[str, float] | None = None,
+    press_limit: float | None = None,
 ) -> dict:
     """Table IV's two cells for one task: the policy's success on the simulated UR5e (full
     pipeline, one episode per seed) and, with `compare`, in Meta-World on the same seeds."""
     deployment = SimDeployment(
         task, policy, max_steps=max_steps, policy_hz=policy_hz, calibration=camera,
         record_dir=record_dir, policy_info=policy_info or {}, randomize=randomize or {},
+        press_limit=press_limit,
     )  # fmt: skip
     rows = []
     try:
