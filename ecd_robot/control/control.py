@@ -403,13 +403,13 @@ class ControlStack:
         pressing down; None while it does not.
 
         A policy that pushes a held object into the table (Meta-World's experts aim the hand at
-        the object's centre, below where a grasp holds it) drives the servo into it until the
-        controller's 150 N protective stop, or close enough that a lateral drag or a late cycle
-        crosses it (results/deploy-sim: hammer and push stops; 112-117 N on every push episode).
-        Above `press_limit` the stack yields: the target goes no lower than the TCP's height at
-        the press's onset, a floor that then rises or sinks by `press_yield` per N over or under
-        the limit, so the press settles at the limit however low the policy aims. Once the press
-        is off and the policy's goal is at or above the TCP, the floor goes."""
+        the object's centre, below where a grasp holds it) drives the servo into it, towards the
+        controller's 150 N protective stop (80 N of press on every push episode). Above
+        `press_limit` the stack yields: the target goes no lower than the TCP's height at the
+        press's onset, a floor that then rises or sinks by `press_yield` per N over or under the
+        limit, so the press settles at the limit however low the policy aims. Once the press is
+        off and the policy's goal is at or above the TCP, the floor goes. It bounds the steady
+        press, not the peaks of a grasp's onset or a drag (results/deploy-sim/press-limit)."""
         limit = self.cfg.press_limit
         if limit is None or state.tcp_force is None or self._force_zero is None:
             return None
