@@ -16,23 +16,13 @@ import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
+from trace_episode import ForceProbe  # the episode tracer's driver, in bench/ beside this
+
 from ecd_robot.deploy.policies import open_policy
 from ecd_robot.deploy.randomize import driver_options
 from ecd_robot.deploy.sim import SimDeployment, calibrated_camera
-from ecd_robot.drivers.mujoco_driver import MujocoUR5eDriver
 
 DEPLOYED_TASKS = ("push-v3", "push-back-v3", "push-wall-v3", "shelf-place-v3", "hammer-v3")
-
-
-class PeakForce(MujocoUR5eDriver):
-    """The simulated driver, keeping the largest net contact force on the gripper it scanned."""
-
-    peak = 0.0
-
-    def contact_scan(self):
-        scan = super().contact_scan()
-        self.peak = max(self.peak, float((scan[0] @ scan[0]) ** 0.5))
-        return scan
 
 
 def seed_range(text: str) -> list[int]:
@@ -44,7 +34,8 @@ def run(task: str, policy: str, seeds: list[int], limit: float | None, truth: bo
     camera = None if truth else calibrated_camera(task)
     deployment = SimDeployment(task, open_policy(policy).head(task), calibration=camera,
                                press_limit=limit)  # fmt: skip
-    deployment._new_driver = lambda draw=None: PeakForce(
+    # A fresh probe each episode: its peak is the episode's largest net force on the gripper.
+    deployment._new_driver = lambda draw=None: ForceProbe(
         model=deployment.model, gripper_speed=deployment.gripper_speed,
         grip_force=deployment.scene.grip_force, **driver_options(draw),
     )  # fmt: skip

@@ -975,13 +975,11 @@ def deploy(
     """Run a policy on the UR5e through the full pipeline: camera, ArUco perception, 12-D
     observation, policy, action adapter, IK, ruckig, safety, driver. Every episode is recorded
     to MCAP (Foxglove and Rerun open the files; `ecd_robot.recording.load_episode` reads them)."""
-    from ecd_robot.control.control import ControlConfig
     from ecd_robot.deploy.policies import open_policy
     from ecd_robot.deploy.sim import default_record_dir, deployment_camera, ur5e_sim_table
 
     if sim == hardware:
         raise EcdError("choose one of --sim (the simulated UR5e) and --hardware (the real one)")
-    ControlConfig(press_limit=press_limit)  # a bad limit is refused before any work
     record_dir = None if no_record else record_dir or default_record_dir(task)
     if json_out is not None:
         output_file(json_out, "--json")

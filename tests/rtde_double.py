@@ -43,6 +43,16 @@ JOINT_VELOCITY_MAX = 3.14
 JOINT_ACCELERATION_MAX = 40.0
 
 
+def rtde_driver_for(robot: FakeController, **kwargs: Any) -> Any:
+    """The real RtdeUR5eDriver, talking to `robot` through the double's interfaces and clock."""
+    from ecd_robot.drivers.rtde_driver import RtdeUR5eDriver
+
+    return RtdeUR5eDriver(
+        robot.host, control_factory=robot.control_factory, receive_factory=robot.receive_factory,
+        io_factory=robot.io_factory, clock=robot.clock, **kwargs,
+    )  # fmt: skip
+
+
 class FakeController:
     """The robot behind the interfaces; tests set its fields and read `calls`."""
 

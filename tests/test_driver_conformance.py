@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import pytest
-from rtde_double import FakeController
+from rtde_double import FakeController, rtde_driver_for
 
 from ecd_robot.control.control import ControlStack, SafetyStop
 from ecd_robot.control.safety import tcp_position
@@ -43,13 +43,6 @@ def sim_rig() -> Rig:
         driver.faults.freeze_state = (driver.cycle, 10**9)
 
     return Rig(driver, lambda: driver._trip("injected by the test"), freeze)
-
-
-def rtde_driver_for(robot: FakeController) -> RtdeUR5eDriver:
-    return RtdeUR5eDriver(
-        robot.host, control_factory=robot.control_factory, receive_factory=robot.receive_factory,
-        io_factory=robot.io_factory, clock=robot.clock,
-    )  # fmt: skip
 
 
 def rtde_rig() -> Rig:

@@ -307,8 +307,8 @@ def test_a_scripted_push_back_episode_through_rtde_with_true_observations_succee
     80 N press; 107-117 N in the simulated deployment, 150 N in its grasp here), and the
     emulator's controller clock runs 10-20% slow on this 2-core machine while the stack paces
     its stream by the host's clock, so its moves run faster in controller time: push crossed
-    the 150 N stop in 1 of 3 runs on a quiet machine, 2 of 4 beside two busy loops (CI's
-    failure). Push-back's expert presses 35-43 N at most."""
+    the 150 N stop in 1 of 3 runs just after a training stopped, 2 of 4 beside two busy loops
+    (CI's failure). Push-back's expert presses 35-43 N at most."""
     from ecd_robot.control.control import ControlConfig
     from ecd_robot.deploy.loop import move_to_start, truth_loop
     from ecd_robot.deploy.policies import scripted_policy

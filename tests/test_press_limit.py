@@ -6,18 +6,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from rtde_double import FakeController
+from rtde_double import FakeController, rtde_driver_for
 
 from ecd_robot.control.control import ControlConfig, ControlStack
-from ecd_robot.drivers.rtde_driver import RtdeUR5eDriver
 from ecd_robot.errors import ConfigError
-
-
-def rtde_driver_for(robot: FakeController) -> RtdeUR5eDriver:
-    return RtdeUR5eDriver(
-        robot.host, control_factory=robot.control_factory, receive_factory=robot.receive_factory,
-        io_factory=robot.io_factory, clock=robot.clock,
-    )  # fmt: skip
 
 
 def drive(stack: ControlStack, goal: np.ndarray, cycles: int) -> list[float]:

@@ -19,6 +19,7 @@ from rtde_double import (
     FakeController,
     RtdeHandshakePeer,
 )
+from rtde_double import rtde_driver_for as make_driver
 
 from ecd_robot.drivers.base import DriverError, ProtectiveStopError, RobotDriver, ServoSettings
 from ecd_robot.drivers.rtde_driver import RtdeUR5eDriver, answering_ports, probe_rtde
@@ -35,17 +36,6 @@ MODE_CHECKS = {
 @pytest.fixture
 def robot() -> FakeController:
     return FakeController()
-
-
-def make_driver(robot: FakeController, **kwargs) -> RtdeUR5eDriver:
-    return RtdeUR5eDriver(
-        robot.host,
-        control_factory=robot.control_factory,
-        receive_factory=robot.receive_factory,
-        io_factory=robot.io_factory,
-        clock=robot.clock,
-        **kwargs,
-    )
 
 
 @pytest.fixture
