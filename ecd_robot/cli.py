@@ -159,8 +159,11 @@ def _with_config_flags(fn: Callable[..., Any]) -> Callable[..., Any]:
 
 
 # --------------------------------------------------------------------------- train
-def _resolve_config(config_file: Path | None, flags: dict[str, Any]) -> TrainConfig:
-    config = TrainConfig()
+def _resolve_config(
+    config_file: Path | None, flags: dict[str, Any], base: TrainConfig | None = None
+) -> TrainConfig:
+    """Defaults (or `base`), then the config file, then the flags; checked."""
+    config = TrainConfig() if base is None else base
     if config_file is not None:
         config = apply_overrides(config, load_config_file(config_file))
     config = apply_overrides(config, _overrides_from_flags(flags))
@@ -271,6 +274,20 @@ def train(
         Optional[list[Path]],  # noqa: UP045
         typer.Option(help="single-task reference run(s) for forward transfer; repeatable"),
     ] = None,
+    keep_first_task: Annotated[
+        bool,
+        typer.Option(
+            help="keep the state at the end of the first task's learning, for other "
+            "methods' runs to branch from (--branch-from)"
+        ),
+    ] = False,
+    branch_from: Annotated[
+        Optional[Path],  # noqa: UP045
+        typer.Option(
+            help="start from this run's kept first task (its config, with --method and "
+            "the other flags on top): learn the first task once for many methods"
+        ),
+    ] = None,
     flags: dict[str, Any] | None = None,
 ) -> None:
     """Train a continual SAC agent on a task sequence (or resume an interrupted run)."""
@@ -286,25 +303,40 @@ def train(
             raise ConfigError(
                 "--resume continues a run in place; do not combine it with --out/--config"
             )
+        if branch_from is not None:
+            raise ConfigError("--resume continues a run in place; --branch-from starts a new one")
         run = RunDir.open(resume)
         saved = run.read_config()
         _check_resume_flags(saved, flags)
         refs = reference_aucs(reference, resolve_sequence(saved.sequence), saved.steps_per_task)
-        trainer = Trainer.resume(run, progress=view, reference_aucs=refs)
+        trainer = Trainer.resume(
+            run, progress=view, reference_aucs=refs, keep_first_task=keep_first_task
+        )
         if trainer.state.finished:
             console.print(f"{resume} has already finished; its summary:")
             _print_summary(run.read_summary())
             return
         console.print(f"resuming {resume} at step {trainer.state.global_step:,}")
     else:
-        config = _resolve_config(config_file, flags)
+        trunk = None if branch_from is None else RunDir.open(branch_from)
+        base = None if trunk is None else trunk.read_config()
+        config = _resolve_config(config_file, flags, base)
         tasks = resolve_sequence(config.sequence)
         if out is None:
             out = Path("runs") / f"{config.method}-s{config.seed}-{time.strftime('%Y%m%d-%H%M%S')}"
         refs = reference_aucs(reference, tasks, config.steps_per_task)
+        if trunk is not None:  # refused before the run directory exists when it cannot branch
+            from ecd_robot.continual.branching import check_branch
+
+            check_branch(trunk, config)
         run = RunDir.create(out, config, tasks)
         try:
-            trainer = Trainer(config, run, progress=view, reference_aucs=refs)
+            if trunk is not None:
+                trainer = Trainer.branch(trunk, config, run, progress=view, reference_aucs=refs)
+                console.print(f"branching from {trunk.path} at step {trainer.state.global_step:,}")
+            else:
+                trainer = Trainer(config, run, progress=view, reference_aucs=refs,
+                                  keep_first_task=keep_first_task)  # fmt: skip
         except BaseException:
             run.discard_unstarted()
             raise
@@ -676,7 +708,8 @@ def sweep(
     if dry_run:
         for plan in plans:
             status = "recorded" if plan.in_records else plan.status
-            console.print(f"  {status:>8}  {plan.run.name}", highlight=False)
+            branch = f"  (branches from {plan.trunk.run.name})" if plan.trunk else ""
+            console.print(f"  {status:>8}  {plan.run.name}{branch}", highlight=False)
         return
     init = {} if address is not None or num_cpus is None else {"num_cpus": num_cpus}
     if console.is_terminal:

@@ -66,6 +66,10 @@ class ContinualMethod:
     resets_buffer_on_task_change: ClassVar[bool] = True
     # The networks carry a per-weight owner task (PackNet): NetworkSpec.weight_owners.
     weight_owners: ClassVar[bool] = False
+    # Until its first task ends the method trains exactly as finetune does (same batches,
+    # updates and RNG draws), so its run may branch from another's first task
+    # (continual/branching.py; tests/test_branching.py holds every method that says so to it).
+    learns_first_task_as_finetune: ClassVar[bool] = True
 
     @classmethod
     def check_config(cls, config: TrainConfig) -> None:
@@ -173,6 +177,7 @@ class PerfectMemory(ContinualMethod):
 
     name = "perfect_memory"
     resets_buffer_on_task_change = False
+    learns_first_task_as_finetune = False  # its batches are larger from the first update on
 
     def __init__(self, config: TrainConfig, num_tasks: int) -> None:
         super().__init__(config, num_tasks)

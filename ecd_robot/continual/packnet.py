@@ -47,6 +47,7 @@ class PackNet(ContinualMethod):
 
     name = "packnet"
     weight_owners = True
+    learns_first_task_as_finetune = False  # its networks carry owner masks from the start
 
     @classmethod
     def check_config(cls, config: TrainConfig) -> None:

@@ -6,6 +6,9 @@ summary.json      the Continual World metrics of the run so far
 policy.pt         the latest policy checkpoint (the deployment contract)
 checkpoints/
   latest/         full training state: resumable (weights, Adam, alpha, buffer, RNGs)
+  first-task-learned/  the same at the end of the first task's learning, before the
+                  method's end-of-task step: what other methods' runs branch from
+                  (`--keep-first-task`; continual/branching.py)
   task-XX-NAME/policy.pt   the policy at the end of each task
 """
 
@@ -54,6 +57,7 @@ class RunDir:
     policy_path = property(lambda self: self.path / "policy.pt")
     checkpoints = property(lambda self: self.path / "checkpoints")
     latest = property(lambda self: self.path / "checkpoints" / "latest")
+    first_task_learned = property(lambda self: self.path / "checkpoints" / "first-task-learned")
 
     def resumable_checkpoint(self) -> Path | None:
         """The newest complete training state, or None before the first checkpoint.

@@ -26,6 +26,7 @@ import signal
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -61,6 +62,12 @@ from ecd_robot.rl.replay import Batch, ReplayBuffer
 from ecd_robot.rl.sac import SAC
 
 
+def _code() -> dict[str, Any]:
+    """The commit (and whether the tree was dirty) of the code running now."""
+    code = provenance()
+    return {"git_commit": code["git_commit"], "git_dirty": code["git_dirty"]}
+
+
 @dataclass
 class TrainerState:
     """Counters and RNG states; JSON-serialisable, saved with every checkpoint."""
@@ -79,8 +86,12 @@ class TrainerState:
     memory_build_s: list[float] = field(default_factory=list)  # per finished task
     aggregated: int = 0  # dagger: aggregation rounds done in the current task
     finished: bool = False
+    # Keep the state at the end of the first task's learning (checkpoints/first-task-learned),
+    # for other methods' runs to branch from (continual/branching.py).
+    keep_first_task: bool = False
     # Every resume: the step it continued from and the code that continued it (config.json
-    # records the code that started the run), so a run continued by newer code says so.
+    # records the code that started the run), so a run continued by newer code says so. A
+    # branched run's first entry names the trunk run it started from (`branched_from`).
     resumes: list[dict[str, Any]] = field(default_factory=list)
 
 
@@ -139,8 +150,10 @@ class Trainer:
         reference_aucs: list[float | None] | None = None,
         *,
         start_weights: bool = True,
+        keep_first_task: bool = False,
     ) -> None:
-        """`start_weights`: apply `config.init_policy` (a resumed run has its own weights)."""
+        """`start_weights`: apply `config.init_policy` (a resumed run has its own weights);
+        `keep_first_task`: keep the first task's learned state for branches."""
         config = check_train_config(config)
         self.config = config
         self.run_dir = run
@@ -178,16 +191,18 @@ class Trainer:
         self.method: ContinualMethod = make_method(config, len(self.tasks))
         self.demos = demo_source(config)
         demo_rows = self.demos.transitions_bound(self.tasks) if self.demos.enabled else 0
-        per_task = (
+        self.rows_per_task = (
             config.cloning_rows_per_task(demo_rows) if self.cloning else config.steps_per_task
         )
-        self.buffer = ReplayBuffer(self.obs_dim, ACTION_DIM, self.method.buffer_capacity(per_task))
+        self.buffer = self._buffer_for(self.method)
         # The sac learner keeps the current task's demonstrations apart from its own experience.
         self.demo_buffer: ReplayBuffer | None = None
         if config.learner == "sac" and self.demos.enabled:
             self.demo_buffer = ReplayBuffer(self.obs_dim, ACTION_DIM, demo_rows)
         self.rng = np.random.default_rng(config.seed)
-        self.state = TrainerState(next_checkpoint=config.checkpoint_every)
+        self.state = TrainerState(
+            next_checkpoint=config.checkpoint_every, keep_first_task=keep_first_task
+        )
         self.evaluator = Evaluator(
             self.tasks,
             config.obs_layout,
@@ -213,30 +228,73 @@ class Trainer:
         run: RunDir,
         progress: ProgressCallback | None = None,
         reference_aucs: list[float | None] | None = None,
+        *,
+        keep_first_task: bool = False,
     ) -> Trainer:
-        """Rebuild a trainer from a run directory's latest checkpoint."""
+        """Rebuild a trainer from a run directory's latest checkpoint (`keep_first_task`: as
+        the constructor's; a run started with it keeps it)."""
         checkpoint = run.resumable_checkpoint()
-        trainer = cls(run.read_config(), run, progress, reference_aucs,
-                      start_weights=checkpoint is None)  # fmt: skip
+        trainer = cls(
+            run.read_config(), run, progress, reference_aucs,
+            start_weights=checkpoint is None, keep_first_task=keep_first_task,
+        )  # fmt: skip
         if checkpoint is None:
             # Killed before the first checkpoint: start from scratch in the same directory.
             trainer._drop_metrics_after = 0
             return trainer
         saved = load_training_state(checkpoint, trainer.sac, trainer.buffer, trainer.method)
-        try:
-            trainer.state = TrainerState(**saved)
-        except TypeError as exc:
-            raise CheckpointError(f"{checkpoint / 'trainer.json'} is corrupt: {exc}") from exc
-        trainer.rng.bit_generator.state = trainer.state.rng
-        trainer._acc = _Accumulator(**trainer.state.accumulator)
+        trainer._restore_state(saved, checkpoint)
+        trainer.state.keep_first_task |= keep_first_task
         trainer._drop_metrics_after = trainer.state.global_step
         if not trainer.state.finished:  # a finished run only rewrites its summary
-            code = provenance()
-            trainer.state.resumes.append(
-                {"step": trainer.state.global_step, "git_commit": code["git_commit"],
-                 "git_dirty": code["git_dirty"]}
-            )  # fmt: skip
+            trainer.state.resumes.append({"step": trainer.state.global_step, **_code()})
         return trainer
+
+    @classmethod
+    def branch(
+        cls,
+        trunk: RunDir,
+        config: TrainConfig,
+        run: RunDir,
+        progress: ProgressCallback | None = None,
+        reference_aucs: list[float | None] | None = None,
+    ) -> Trainer:
+        """A new run of `config` in `run` (just created) that starts from the trunk run's
+        first-task state: its method builds its memory of the first task and goes on, as it
+        would have from scratch (continual/branching.py)."""
+        from ecd_robot.continual.branching import check_branch
+
+        checkpoint = check_branch(trunk, config)
+        trainer = cls(config, run, progress, reference_aucs, start_weights=False)
+        # The trunk's buffer may be smaller than the branch's (full keeps every task): load it
+        # at its own size, then copy its rows to the same positions (the same batches follow).
+        trunk_method = make_method(trunk.read_config(), len(trainer.tasks))
+        trunk_buffer = trainer._buffer_for(trunk_method)
+        saved = load_training_state(checkpoint, trainer.sac, trunk_buffer, trunk_method)
+        if trunk_method.state_arrays()["finished"].size:
+            raise CheckpointError(f"{checkpoint} is not a first task's state (a task has ended)")
+        trainer.buffer.copy_from(trunk_buffer)
+        trainer._restore_state(saved, checkpoint)
+        trainer.state.keep_first_task = False
+        trainer.state.resumes.insert(0, {"step": trainer.state.global_step,
+                                         "branched_from": str(trunk.path), **_code()})  # fmt: skip
+        # The shared task's evaluations are the branch's own (the same weights were evaluated).
+        for row in trunk.read_metrics():
+            if row["step"] <= trainer.state.global_step:
+                run.append_metrics(row)
+        return trainer
+
+    def _buffer_for(self, method: ContinualMethod) -> ReplayBuffer:
+        return ReplayBuffer(self.obs_dim, ACTION_DIM, method.buffer_capacity(self.rows_per_task))
+
+    def _restore_state(self, saved: dict[str, Any], checkpoint: Any) -> None:
+        """Counters, RNGs and accumulated statistics from a checkpoint's trainer.json."""
+        try:
+            self.state = TrainerState(**saved)
+        except TypeError as exc:
+            raise CheckpointError(f"{checkpoint / 'trainer.json'} is corrupt: {exc}") from exc
+        self.rng.bit_generator.state = self.state.rng
+        self._acc = _Accumulator(**self.state.accumulator)
 
     # ----------------------------------------------------------------------------- helpers
     def _start_from(self, ref: str) -> None:
@@ -287,7 +345,8 @@ class Trainer:
             source=f"{self.run_dir.path} step {self.state.global_step}",
         )
 
-    def _checkpoint(self) -> None:
+    def _checkpoint(self, where: Path | None = None) -> None:
+        """The full training state into `where` (default: checkpoints/latest, with policy.pt)."""
         self._collect_evaluation()  # a checkpoint's metrics hold every evaluation before it
         s = self.state
         s.rng = self.rng.bit_generator.state
@@ -297,6 +356,9 @@ class Trainer:
         self._t0 = time.perf_counter()
         staging = self.run_dir.checkpoints / ".latest.partial"
         save_training_state(staging, self.sac, self.buffer, self.method, asdict(s))
+        if where is not None:
+            self.run_dir.replace_dir(staging, where)
+            return
         self.run_dir.replace_dir(staging, self.run_dir.latest)
         save_policy(self.run_dir.policy_path, self.sac.actor, self._policy_meta())
 
@@ -565,6 +627,9 @@ class Trainer:
     def _finish_task(self, ctx: TaskContext, stop_after_step: int | None) -> None:
         s = self.state
         i, name = ctx.index, ctx.name
+        shared = self.run_dir.first_task_learned
+        if i == 0 and s.keep_first_task and len(self.tasks) > 1 and not shared.is_dir():
+            self._checkpoint(shared)  # before the method's end-of-task step: branches start here
         started = time.perf_counter()
         self.method.on_task_end(ctx)
         s.memory_build_s.append(round(time.perf_counter() - started, 3))

@@ -45,6 +45,40 @@ class RunPlan:
     path: Path
     status: str  # finished | resume | new
     in_records: bool = False  # finished, by the records directory's word
+    trunk: RunPlan | None = None  # the run whose first task this new run branches from
+    keeps_first_task: bool = False  # new runs branch from this one's first task
+
+
+def assign_trunks(spec: SweepSpec, plans: list[RunPlan]) -> None:
+    """With `share_first_task`, each new run that can branch (continual/branching.py) waits
+    for the run of that method with its other grid values, which keeps its first task."""
+    if spec.share_first_task is None:
+        return
+    from ecd_robot.continual.branching import branch_refusal
+    from ecd_robot.experiments.sweep_spec import run_name
+
+    by_name = {plan.run.name: plan for plan in plans}
+    for plan in plans:
+        if plan.status != NEW or plan.run.config.method == spec.share_first_task:
+            continue
+        trunk = by_name[run_name({**plan.run.values, "method": spec.share_first_task})]
+        if _passed_first_task_unkept(trunk):
+            continue  # it will never keep one: learn the first task here
+        if branch_refusal(trunk.run.config, plan.run.config) is None:
+            plan.trunk = trunk
+            trunk.keeps_first_task = trunk.status != FINISHED
+
+
+def _passed_first_task_unkept(plan: RunPlan) -> bool:
+    """A started run whose checkpoint is past its first task, which it did not keep."""
+    run = RunDir(plan.path)
+    if plan.status == NEW or run.first_task_learned.is_dir():
+        return False
+    try:
+        state = json.loads((run.latest / "trainer.json").read_text())
+    except (OSError, json.JSONDecodeError):
+        return plan.status == FINISHED  # a finished run's records only, or no checkpoint yet
+    return state.get("task_index", 0) >= 1
 
 
 def _differences(saved: dict[str, Any], wanted: dict[str, Any], prefix: str = "") -> list[str]:
@@ -139,6 +173,7 @@ def plan_sweep(
             plans.append(RunPlan(run, path, FINISHED, in_records=True))
         else:
             plans.append(RunPlan(run, path, run_status(path, run.config)))
+    assign_trunks(spec, plans)
     return plans
 
 
@@ -239,8 +274,17 @@ def _check_cluster_fits(spec: SweepSpec, todo: list[RunPlan]) -> None:
 
 
 # ----------------------------------------------------------------------------- Ray side
-def train_run(path: str, config: dict[str, Any], report: Callable[[dict], None]) -> dict:
-    """Train (or resume) one run directory to its end; returns {state, summary|error}."""
+def train_run(
+    path: str,
+    config: dict[str, Any],
+    report: Callable[[dict], None],
+    keep_first_task: bool = False,
+    trunk: str | None = None,
+) -> dict:
+    """Train (or resume) one run directory to its end; returns {state, summary|error}.
+
+    `keep_first_task`: keep the first task's state for branches; `trunk`: a new run starts
+    from that run directory's first task (continual/branching.py)."""
     import os
 
     os.environ.setdefault("MUJOCO_GL", "egl")
@@ -271,13 +315,21 @@ def train_run(path: str, config: dict[str, Any], report: Callable[[dict], None])
     try:
         if run.config_path.is_file():
             # A finished state resumes too: run() then only rewrites a summary a kill cut short.
-            trainer = Trainer.resume(run, progress=progress)
+            trainer = Trainer.resume(run, progress=progress, keep_first_task=keep_first_task)
         else:
             from ecd_robot.envs import resolve_sequence
 
             config_obj = check_train_config(config_obj)  # records the backend "auto" gets
             run = RunDir.create(run.path, config_obj, resolve_sequence(config_obj.sequence))
-            trainer = Trainer(config_obj, run, progress=progress)
+            try:
+                if trunk is not None:
+                    trainer = Trainer.branch(RunDir(Path(trunk)), config_obj, run, progress)
+                else:
+                    trainer = Trainer(config_obj, run, progress=progress,
+                                      keep_first_task=keep_first_task)  # fmt: skip
+            except BaseException:
+                run.discard_unstarted()
+                raise
         summary = trainer.run()
         return {"state": FINISHED, "summary": summary}
     except TrainingInterrupted as exc:
@@ -299,13 +351,17 @@ class _ProgressBoard:
         return dict(self.rows)
 
 
-def _remote_train(board: Any, name: str, path: str, config: dict[str, Any], cwd: str) -> dict:
+def _remote_train(
+    board: Any, name: str, path: str, config: dict[str, Any], cwd: str,
+    keep_first_task: bool = False, trunk: str | None = None,
+) -> dict:  # fmt: skip
     import os
 
     # Relative paths in a config (the demo cache, a demos directory) mean what they mean to
     # `ecd train` run where the sweep was started, wherever Ray starts its workers.
     os.chdir(cwd)
-    return train_run(path, config, lambda row: board.update.remote(name, row))
+    report = lambda row: board.update.remote(name, row)  # noqa: E731
+    return train_run(path, config, report, keep_first_task, trunk)
 
 
 def error_line(exc: BaseException) -> str:
@@ -384,15 +440,22 @@ def _drive(
     stopping = False
     while waiting or running:
         try:
-            while waiting and len(running) < limit and not stopping:
-                plan = waiting.pop(0)
+            while len(running) < limit and not stopping:
+                picked = _next_run(waiting, states)
+                if picked is None:
+                    break
+                plan, trunk = picked
+                waiting.remove(plan)
                 options = {"num_cpus": run_cpus(spec, plan.run.config),
                            "num_gpus": spec.resources.gpus, "max_retries": 0}  # fmt: skip
                 ref = task.options(**options).remote(
                     board, plan.run.name, str(plan.path), plan.run.config.to_dict(),
-                    str(Path.cwd()),
+                    str(Path.cwd()), plan.keeps_first_task, trunk,
                 )  # fmt: skip
                 running[ref] = plan
+            for plan in waiting:
+                if plan.trunk is not None and states[plan.run.name] == "queued":
+                    states[plan.run.name] = "waiting for its trunk"
             done, _ = ray.wait(list(running), num_returns=1, timeout=1.0)
             for ref in done:
                 plan = running.pop(ref)
@@ -418,6 +481,28 @@ def _drive(
                 ray.cancel(ref)
                 cancelled.add(ref)
     return outcome
+
+
+def _next_run(waiting: list[RunPlan], states: dict[str, str]) -> tuple[RunPlan, str | None] | None:
+    """The next run to start and the trunk it branches from (None: it learns every task), or
+    None while every waiting run waits for a trunk. Trunks go first, so that branches can."""
+    from ecd_robot.continual.run_dir import CHECKPOINT_FILES
+
+    def trunk_of(plan: RunPlan) -> tuple[bool, str | None]:
+        if plan.trunk is None:
+            return True, None
+        shared = RunDir(plan.trunk.path).first_task_learned
+        if all((shared / name).is_file() for name in CHECKPOINT_FILES):
+            return True, str(plan.trunk.path)
+        # Ready anyway once the trunk will keep no first task (finished before, failed, stopped).
+        return states.get(plan.trunk.run.name) not in ("queued", "to resume", "running"), None
+
+    ordered = sorted(waiting, key=lambda p: not p.keeps_first_task)  # stable: file order else
+    for plan in ordered:
+        ready, trunk = trunk_of(plan)
+        if ready:
+            return plan, trunk
+    return None
 
 
 def _collect(

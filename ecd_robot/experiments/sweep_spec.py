@@ -31,7 +31,16 @@ from ecd_robot.config import SECTIONS, TrainConfig, apply_overrides, load_config
 from ecd_robot.envs.sequences import CW10
 from ecd_robot.errors import ConfigError
 
-SPEC_FIELDS = ("name", "out", "base", "grid", "resources", "max_concurrent", "records")
+SPEC_FIELDS = (
+    "name",
+    "out",
+    "base",
+    "grid",
+    "resources",
+    "max_concurrent",
+    "records",
+    "share_first_task",
+)
 RESOURCE_FIELDS = ("cpus", "gpus")
 
 
@@ -60,6 +69,10 @@ class SweepSpec:
     # A directory (committed) that receives each finished run's config, metrics and summary; a
     # run recorded there as finished is not run again (on any machine with the checkout).
     records: str | None = None
+    # A method of the grid whose runs learn the first task for the others: each other method's
+    # new run that can (continual/branching.py) starts from the run of this method with the
+    # same grid values once it has learned the first task, instead of learning it again.
+    share_first_task: str | None = None
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -174,6 +187,12 @@ def parse_spec(data: dict[str, Any], default_name: str) -> SweepSpec:
     records = data.get("records")
     if records is not None and (not isinstance(records, str) or not records.strip()):
         raise ConfigError(f"records must be a directory path, got {records!r}")
+    share = data.get("share_first_task")
+    if share is not None and share not in grid.get("method", []):
+        raise ConfigError(
+            f"share_first_task names the grid's method whose runs the others branch from; "
+            f"{share!r} is not one of the grid's methods ({grid.get('method', [])})"
+        )
     spec = SweepSpec(
         name=str(data.get("name") or default_name),
         base=base,
@@ -182,6 +201,7 @@ def parse_spec(data: dict[str, Any], default_name: str) -> SweepSpec:
         out=data.get("out"),
         max_concurrent=max_concurrent,
         records=records,
+        share_first_task=share,
     )
     spec.resources.validate()
     return spec

@@ -90,6 +90,20 @@ class ReplayBuffer:
         arrays = (self.obs, self.action, self.reward, self.next_obs, self.done, self.task)
         return Batch(*(torch.from_numpy(a[idx]).to(device) for a in arrays))
 
+    def copy_from(self, other: ReplayBuffer) -> None:
+        """Hold `other`'s transitions at the same positions, so that the same sampled indices
+        give the same rows (a branched run's buffer: continual/branching.py)."""
+        wrapped = other.size == other.capacity and other.ptr != 0
+        if other.size > self.capacity or (wrapped and other.capacity != self.capacity):
+            raise CheckpointError(
+                f"a buffer of {other.size:,} rows (capacity {other.capacity:,}, wrapped: "
+                f"{wrapped}) cannot be held row for row in one of capacity {self.capacity:,}"
+            )
+        for f in FIELDS:
+            getattr(self, f)[: other.size] = getattr(other, f)[: other.size]
+        self.size = other.size
+        self.ptr = other.ptr if wrapped else other.size % self.capacity
+
     def arrays(self) -> dict[str, np.ndarray]:
         """The stored transitions in insertion order (oldest first)."""
         order = np.arange(self.size)

@@ -1,0 +1,186 @@
+"""Branching from a shared first task (continual/branching.py): every method that says it
+learns the first task as finetune does reaches, from a finetune trunk's first-task state, the
+very state (weights, buffer, memory, RNGs, evaluations) its own run from scratch reaches."""
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+import torch
+from conftest import tiny_config
+from typer.testing import CliRunner
+
+from ecd_robot.cli import app
+from ecd_robot.config import TrainConfig
+from ecd_robot.continual.registry import METHODS
+from ecd_robot.continual.run_dir import RunDir
+from ecd_robot.continual.trainer import Trainer
+from ecd_robot.envs import resolve_sequence
+from ecd_robot.errors import CheckpointError, ConfigError, TrainingInterrupted
+from ecd_robot.experiments.sweep import _next_run, plan_sweep, run_sweep
+from ecd_robot.experiments.sweep_spec import expand, parse_spec
+
+STEPS = 500
+SHARING = sorted(n for n, c in METHODS.items() if c.learns_first_task_as_finetune)
+
+
+def branch_config(method: str, **overrides) -> TrainConfig:
+    config = tiny_config(method=method, steps_per_task=STEPS, eval_every=250, **overrides)
+    config.sac = dataclasses.replace(config.sac, start_steps=200, update_after=100)
+    config.replay = dataclasses.replace(
+        config.replay, memory_size=40, agem_memory_size=60, herding_pool=200,
+        distill_iterations=4, state_pool=20, clonex_probe_episodes=1,
+    )  # fmt: skip
+    config.reg = dataclasses.replace(config.reg, fisher_batches=1, fisher_batch_size=32)
+    return config
+
+
+def through_first_task(trainer: Trainer) -> None:
+    """Run until the first task has ended (its memory built, its checkpoint written)."""
+    with pytest.raises(TrainingInterrupted):
+        trainer.run(stop_after_step=STEPS)
+
+
+@pytest.fixture(scope="module")
+def trunk(tmp_path_factory) -> RunDir:
+    config = branch_config("finetune")
+    run = RunDir.create(tmp_path_factory.mktemp("trunk") / "run", config,
+                        resolve_sequence(config.sequence))  # fmt: skip
+    through_first_task(Trainer(config, run, keep_first_task=True))
+    return run
+
+
+def checkpoint_contents(run: RunDir) -> dict:
+    latest = run.latest
+    blob = torch.load(latest / "state.pt", weights_only=True)
+    state = json.loads((latest / "trainer.json").read_text())
+    for volatile in ("wall_time_s", "memory_build_s", "resumes", "keep_first_task"):
+        state.pop(volatile)
+    with np.load(latest / "buffer.npz") as b, np.load(latest / "method.npz") as m:
+        arrays = {f"buffer.{k}": b[k] for k in b.files} | {f"method.{k}": m[k] for k in m.files}
+    if "method.stats" in arrays:  # memory statistics, less how long the memory took to build
+        stats = json.loads(str(arrays.pop("method.stats")))
+        arrays["method.stats"] = {task: {k: v for k, v in values.items() if not k.endswith("_s")}
+                                  for task, values in stats.items()}  # fmt: skip
+    memories = {}
+    for path in sorted((run.path / "memories").glob("*.npz")):
+        with np.load(path) as data:
+            memories |= {f"{path.name}.{k}": data[k] for k in data.files if k != "log"}
+    evaluations = [(r["step"], r["success"], r["return"]) for r in run.read_metrics()]
+    return {"sac": blob["sac"], "rng": blob["torch_rng"], "state": state, "arrays": arrays,
+            "memories": memories, "evaluations": evaluations}  # fmt: skip
+
+
+def assert_same(a, b, where="") -> None:
+    if isinstance(a, dict):
+        assert a.keys() == b.keys(), where
+        for key in a:
+            assert_same(a[key], b[key], f"{where}.{key}")
+    elif isinstance(a, torch.Tensor):
+        assert torch.equal(a, b), where
+    elif isinstance(a, np.ndarray):
+        np.testing.assert_array_equal(a, b, err_msg=where)
+    else:
+        assert a == b, where
+
+
+@pytest.mark.parametrize("method", [m for m in SHARING if m != "finetune"])
+def test_a_branch_reaches_the_state_of_the_methods_own_run(tmp_path, trunk, method):
+    config = branch_config(method)
+    tasks = resolve_sequence(config.sequence)
+    own = RunDir.create(tmp_path / "own", config, tasks)
+    through_first_task(Trainer(config, own))
+    branched = RunDir.create(tmp_path / "branched", config, tasks)
+    trainer = Trainer.branch(trunk, config, branched)
+    assert trainer.state.resumes[0]["branched_from"] == str(trunk.path)
+    through_first_task(trainer)
+    assert_same(checkpoint_contents(own), checkpoint_contents(branched))
+
+
+def test_the_trunk_keeps_its_first_task_before_the_task_ends(trunk):
+    kept = json.loads((trunk.first_task_learned / "trainer.json").read_text())
+    assert (kept["task_index"], kept["task_step"]) == (0, STEPS)
+    assert kept["memory_build_s"] == []  # the method's end-of-task step comes after it
+
+
+def test_a_branch_is_refused_with_the_reason(tmp_path, trunk):
+    tasks = resolve_sequence(branch_config("pd").sequence)
+
+    def refusal(config: TrainConfig, source: RunDir = trunk) -> str:
+        run = RunDir.create(tmp_path / f"run{len(list(tmp_path.iterdir()))}", config, tasks)
+        with pytest.raises((ConfigError, CheckpointError)) as info:
+            Trainer.branch(source, config, run)
+        return str(info.value)
+
+    assert "seed 3 (trunk) vs 4" in refusal(branch_config("pd", seed=4))
+    assert "method perfect_memory learns the first task unlike finetune" in refusal(
+        branch_config("perfect_memory")
+    )
+    # A run that did not keep its first task (or is still in it) has nothing to branch from.
+    plain = RunDir.create(tmp_path / "plain", branch_config("finetune"), tasks)
+    assert "--keep-first-task" in refusal(branch_config("pd"), plain)
+
+
+def sharing_spec(**fields):
+    config = tiny_config(steps_per_task=300, eval_every=150, checkpoint_every=150)
+    config.sac = dataclasses.replace(config.sac, start_steps=100, update_after=100)
+    config.replay = dataclasses.replace(config.replay, memory_size=40)
+    data = config.to_dict()
+    for field in ("method", "seed"):
+        data.pop(field)
+    grid = {"seed": [0], "method": ["finetune", "pd", "perfect_memory"]}
+    return parse_spec({"name": "share", "base": data, "grid": grid, **fields}, "share")
+
+
+def test_a_sweep_learns_each_seeds_first_task_once(tmp_path):
+    s = sharing_spec(share_first_task="finetune", max_concurrent=2)
+    out = tmp_path / "sweep"
+    plans = plan_sweep(s, expand(s), out)
+    trunk, pd, perfect = plans
+    assert (pd.trunk, perfect.trunk, trunk.keeps_first_task) == (trunk, None, True)
+    seen: list[dict] = []
+    outcome = run_sweep(s, plans, None, on_progress=lambda rows, states: seen.append(states),
+                        ray_init_kwargs={"num_cpus": 2})  # fmt: skip
+    assert sorted(outcome.finished) == sorted(p.run.name for p in plans) and not outcome.failed
+    assert any(states.get(pd.run.name) == "waiting for its trunk" for states in seen)
+    branched = RunDir(pd.path)
+    assert json.loads(branched.summary_path.read_text())["resumes"][0]["branched_from"] == str(
+        trunk.path
+    )
+    # The first task's evaluations are the trunk's; perfect_memory learned its own first task.
+    first = lambda run: [(r["step"], r["return"]) for r in run.read_metrics() if r["step"] <= 300]  # noqa: E731
+    assert first(branched) == first(RunDir(trunk.path))
+    assert "resumes" not in json.loads(RunDir(perfect.path).summary_path.read_text()) or not (
+        json.loads(RunDir(perfect.path).summary_path.read_text())["resumes"]
+    )
+
+
+def test_a_branch_waits_for_its_trunk_and_learns_alone_if_the_trunk_keeps_nothing(tmp_path):
+    s = sharing_spec(share_first_task="finetune")
+    trunk, pd, _ = plans = plan_sweep(s, expand(s), tmp_path / "sweep")
+    states = {p.run.name: "queued" for p in plans}
+    assert _next_run([pd], states) is None  # its trunk has not learned the first task yet
+    assert _next_run([pd, trunk], states) == (trunk, None)  # trunks first
+    states[trunk.run.name] = "failed"
+    assert _next_run([pd], states) == (pd, None)  # it learns the first task itself
+
+
+def test_sharing_names_a_method_of_the_grid():
+    with pytest.raises(ConfigError, match="'ecd' is not one of the grid's methods"):
+        sharing_spec(share_first_task="ecd")
+
+
+def test_the_cli_branches_from_a_kept_first_task_and_refuses_before_writing(tmp_path, trunk):
+    out = tmp_path / "pd"
+    args = ["train", "--branch-from", str(trunk.path), "--method", "pd", "--memory-size", "40"]
+    result = CliRunner().invoke(app, [*args, "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    assert f"branching from {trunk.path} at step {STEPS}" in result.output
+    summary = json.loads(RunDir(out).summary_path.read_text())
+    assert summary["finished"] and summary["method"] == "pd"
+    assert summary["resumes"][0]["branched_from"] == str(trunk.path)
+    refused = tmp_path / "refused"
+    result = CliRunner().invoke(app, [*args, "--seed", "9", "--out", str(refused)])
+    assert result.exit_code != 0 and "seed 3 (trunk) vs 9" in result.output
+    assert not refused.exists()
