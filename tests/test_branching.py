@@ -151,8 +151,9 @@ def test_a_sweep_learns_each_seeds_first_task_once(tmp_path):
     # The first task's evaluations are the trunk's; perfect_memory learned its own first task.
     first = lambda run: [(r["step"], r["return"]) for r in run.read_metrics() if r["step"] <= 300]  # noqa: E731
     assert first(branched) == first(RunDir(trunk.path))
-    assert "resumes" not in json.loads(RunDir(perfect.path).summary_path.read_text()) or not (
-        json.loads(RunDir(perfect.path).summary_path.read_text())["resumes"]
+    assert (
+        "resumes" not in json.loads(RunDir(perfect.path).summary_path.read_text())
+        or not (json.loads(RunDir(perfect.path).summary_path.read_text())["resumes"])
     )
 
 
