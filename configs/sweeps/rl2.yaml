@@ -25,5 +25,9 @@ base:
 grid:
   seed: [0, 1, 2]
   method: [finetune, ecd, pd, full, pd_krr, perfect_memory, agem]
+# Each seed's first task is learned once, by its finetune run, which keeps it; every other
+# method's new run that can (not perfect_memory: larger batches from the start) branches from
+# there and equals its from-scratch run bit for bit (ecd_robot/continual/branching.py).
+share_first_task: finetune
 resources: {cpus: 1, gpus: 0}
 max_concurrent: 2

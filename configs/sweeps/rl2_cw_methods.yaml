@@ -1,9 +1,11 @@
 # Issue 19's methods in the pure-RL comparison of rl2.yaml (same base, same records folder, so
 # `ecd report results/rl2` puts them in one table): GPM, OFSS, MTT, PackNet, EWC, L2 and ClonEx,
-# seed 0 first. Run after (or beside) rl2.yaml; one driver per sweep directory.
+# seed 0 first. The same sweep as rl2.yaml (its name and directory) with more methods: its
+# finetune runs are rl2's, whose kept first tasks these runs branch from where they can; run it
+# after rl2.yaml (one driver per sweep directory).
 #   ecd sweep configs/sweeps/rl2_cw_methods.yaml
-name: rl2-cw-methods
-out: runs/sweeps/rl2-cw-methods
+name: rl2
+out: runs/sweeps/rl2
 records: results/rl2
 base:
   sequence: handle-press-side-v3,window-close-v3
@@ -16,6 +18,7 @@ base:
     distill_init: subset
 grid:
   seed: [0, 1, 2]
-  method: [clonex, packnet, ofss, mtt, gpm, ewc, l2]
+  method: [finetune, clonex, packnet, ofss, mtt, gpm, ewc, l2]
+share_first_task: finetune
 resources: {cpus: 1, gpus: 0}
 max_concurrent: 2
