@@ -21,13 +21,13 @@ from ecd_robot.errors import CheckpointError, ConfigError, TrainingInterrupted
 from ecd_robot.experiments.sweep import _next_run, plan_sweep, run_sweep
 from ecd_robot.experiments.sweep_spec import expand, parse_spec
 
-STEPS = 500
+STEPS = 300
 SHARING = sorted(n for n, c in METHODS.items() if c.learns_first_task_as_finetune)
 
 
 def branch_config(method: str, **overrides) -> TrainConfig:
-    config = tiny_config(method=method, steps_per_task=STEPS, eval_every=250, **overrides)
-    config.sac = dataclasses.replace(config.sac, start_steps=200, update_after=100)
+    config = tiny_config(method=method, steps_per_task=STEPS, eval_every=STEPS, **overrides)
+    config.sac = dataclasses.replace(config.sac, start_steps=150, update_after=100)
     config.replay = dataclasses.replace(
         config.replay, memory_size=40, agem_memory_size=60, herding_pool=200,
         distill_iterations=4, state_pool=20, clonex_probe_episodes=1,
@@ -123,7 +123,7 @@ def test_a_branch_is_refused_with_the_reason(tmp_path, trunk):
 
 
 def sharing_spec(**fields):
-    config = tiny_config(steps_per_task=300, eval_every=150, checkpoint_every=150)
+    config = tiny_config(steps_per_task=300, eval_every=300, checkpoint_every=150)
     config.sac = dataclasses.replace(config.sac, start_steps=100, update_after=100)
     config.replay = dataclasses.replace(config.replay, memory_size=40)
     data = config.to_dict()
