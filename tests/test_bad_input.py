@@ -210,6 +210,13 @@ def test_a_huge_marker_resolution_is_refused_before_its_directory_is_made(places
         ([*JOG, "--x", "0.1", "--live"], ["--robot-ip"]),
         (["train", "--sequence", "push-v3", "--log-std-min", "5", "--log-std-max", "-5"],
          ["log_std_min", "below"]),
+        (["train", "--resume", "r", "--branch-from", "t"], ["--resume", "--branch-from"]),
+        (["train", "--branch-from", "nope", "--method", "pd"], ["nope is not a run directory"]),
+        # Committed records have no checkpoints: nothing to branch from, and it says how to get it.
+        (["train", "--branch-from", str(FINISHED_RUN), "--method", "pd"],
+         ["no complete first-task state", "--keep-first-task"]),
+        (["train", "--branch-from", str(FINISHED_RUN), "--method", "perfect_memory"],
+         ["perfect_memory learns the first task unlike finetune"]),
     ],
 )  # fmt: skip
 def test_contradicting_flags_are_refused(places, args, needles):

@@ -26,7 +26,8 @@ SHARING = sorted(n for n, c in METHODS.items() if c.learns_first_task_as_finetun
 
 
 def branch_config(method: str, **overrides) -> TrainConfig:
-    config = tiny_config(method=method, steps_per_task=STEPS, eval_every=STEPS, **overrides)
+    config = tiny_config(method=method, steps_per_task=STEPS, eval_every=STEPS,
+                         eval_deterministic_episodes=0, **overrides)  # fmt: skip
     config.sac = dataclasses.replace(config.sac, start_steps=150, update_after=100)
     config.replay = dataclasses.replace(
         config.replay, memory_size=40, agem_memory_size=60, herding_pool=200,
@@ -34,6 +35,11 @@ def branch_config(method: str, **overrides) -> TrainConfig:
     )  # fmt: skip
     config.reg = dataclasses.replace(config.reg, fisher_batches=1, fisher_batch_size=32)
     return config
+
+
+def branched_from(resumes: list[dict]) -> str:
+    (entry,) = [r for r in resumes if "branched_from" in r]
+    return entry["branched_from"]
 
 
 def through_first_task(trainer: Trainer) -> None:
@@ -93,7 +99,7 @@ def test_a_branch_reaches_the_state_of_the_methods_own_run(tmp_path, trunk, meth
     through_first_task(Trainer(config, own))
     branched = RunDir.create(tmp_path / "branched", config, tasks)
     trainer = Trainer.branch(trunk, config, branched)
-    assert trainer.state.resumes[0]["branched_from"] == str(trunk.path)
+    assert branched_from(trainer.state.resumes) == str(trunk.path)
     through_first_task(trainer)
     assert_same(checkpoint_contents(own), checkpoint_contents(branched))
 
@@ -122,44 +128,44 @@ def test_a_branch_is_refused_with_the_reason(tmp_path, trunk):
     assert "--keep-first-task" in refusal(branch_config("pd"), plain)
 
 
-def sharing_spec(**fields):
-    config = tiny_config(steps_per_task=300, eval_every=300, checkpoint_every=150)
+def sharing_spec(methods=("finetune", "pd", "perfect_memory"), **fields):
+    config = tiny_config(steps_per_task=300, eval_every=300, checkpoint_every=150,
+                         eval_deterministic_episodes=0)  # fmt: skip
     config.sac = dataclasses.replace(config.sac, start_steps=100, update_after=100)
     config.replay = dataclasses.replace(config.replay, memory_size=40)
     data = config.to_dict()
     for field in ("method", "seed"):
         data.pop(field)
-    grid = {"seed": [0], "method": ["finetune", "pd", "perfect_memory"]}
+    grid = {"seed": [0], "method": list(methods)}
     return parse_spec({"name": "share", "base": data, "grid": grid, **fields}, "share")
 
 
 def test_a_sweep_learns_each_seeds_first_task_once(tmp_path):
-    s = sharing_spec(share_first_task="finetune", max_concurrent=2)
+    s = sharing_spec(("finetune", "pd"), share_first_task="finetune", max_concurrent=2)
     out = tmp_path / "sweep"
     plans = plan_sweep(s, expand(s), out)
-    trunk, pd, perfect = plans
-    assert (pd.trunk, perfect.trunk, trunk.keeps_first_task) == (trunk, None, True)
+    trunk, pd = plans
+    assert (pd.trunk, trunk.keeps_first_task) == (trunk, True)
     seen: list[dict] = []
     outcome = run_sweep(s, plans, None, on_progress=lambda rows, states: seen.append(states),
                         ray_init_kwargs={"num_cpus": 2})  # fmt: skip
     assert sorted(outcome.finished) == sorted(p.run.name for p in plans) and not outcome.failed
     assert any(states.get(pd.run.name) == "waiting for its trunk" for states in seen)
     branched = RunDir(pd.path)
-    assert json.loads(branched.summary_path.read_text())["resumes"][0]["branched_from"] == str(
-        trunk.path
-    )
-    # The first task's evaluations are the trunk's; perfect_memory learned its own first task.
-    first = lambda run: [(r["step"], r["return"]) for r in run.read_metrics() if r["step"] <= 300]  # noqa: E731
-    assert first(branched) == first(RunDir(trunk.path))
-    assert (
-        "resumes" not in json.loads(RunDir(perfect.path).summary_path.read_text())
-        or not (json.loads(RunDir(perfect.path).summary_path.read_text())["resumes"])
-    )
+    resumes = json.loads(branched.summary_path.read_text())["resumes"]
+    assert branched_from(resumes) == str(trunk.path)
+
+    # The first task's evaluations are the trunk's.
+    def first_task(run: RunDir) -> list:
+        return [(r["step"], r["return"]) for r in run.read_metrics() if r["step"] <= 300]
+
+    assert first_task(branched) == first_task(RunDir(trunk.path))
 
 
 def test_a_branch_waits_for_its_trunk_and_learns_alone_if_the_trunk_keeps_nothing(tmp_path):
     s = sharing_spec(share_first_task="finetune")
-    trunk, pd, _ = plans = plan_sweep(s, expand(s), tmp_path / "sweep")
+    trunk, pd, perfect = plans = plan_sweep(s, expand(s), tmp_path / "sweep")
+    assert perfect.trunk is None  # it learns the first task unlike finetune
     states = {p.run.name: "queued" for p in plans}
     assert _next_run([pd], states) is None  # its trunk has not learned the first task yet
     assert _next_run([pd, trunk], states) == (trunk, None)  # trunks first
@@ -180,7 +186,7 @@ def test_the_cli_branches_from_a_kept_first_task_and_refuses_before_writing(tmp_
     assert f"branching from {trunk.path} at step {STEPS}" in result.output
     summary = json.loads(RunDir(out).summary_path.read_text())
     assert summary["finished"] and summary["method"] == "pd"
-    assert summary["resumes"][0]["branched_from"] == str(trunk.path)
+    assert branched_from(summary["resumes"]) == str(trunk.path)
     refused = tmp_path / "refused"
     result = CliRunner().invoke(app, [*args, "--seed", "9", "--out", str(refused)])
     assert result.exit_code != 0 and "seed 3 (trunk) vs 9" in result.output

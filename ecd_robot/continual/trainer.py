@@ -91,7 +91,7 @@ class TrainerState:
     keep_first_task: bool = False
     # Every resume: the step it continued from and the code that continued it (config.json
     # records the code that started the run), so a run continued by newer code says so. A
-    # branched run's first entry names the trunk run it started from (`branched_from`).
+    # branched run's entries are its trunk's, then the branch (`branched_from`: the trunk).
     resumes: list[dict[str, Any]] = field(default_factory=list)
 
 
@@ -276,8 +276,10 @@ class Trainer:
         trainer.buffer.copy_from(trunk_buffer)
         trainer._restore_state(saved, checkpoint)
         trainer.state.keep_first_task = False
-        trainer.state.resumes.insert(0, {"step": trainer.state.global_step,
-                                         "branched_from": str(trunk.path), **_code()})  # fmt: skip
+        # After the trunk's own resumes (the shared task's history), the branch and its code.
+        trainer.state.resumes.append(
+            {"step": trainer.state.global_step, "branched_from": str(trunk.path), **_code()}
+        )
         # The shared task's evaluations are the branch's own (the same weights were evaluated).
         for row in trunk.read_metrics():
             if row["step"] <= trainer.state.global_step:
