@@ -325,6 +325,11 @@ def train(
         if out is None:
             out = Path("runs") / f"{config.method}-s{config.seed}-{time.strftime('%Y%m%d-%H%M%S')}"
         refs = reference_aucs(reference, tasks, config.steps_per_task)
+        if keep_first_task and (trunk is not None or len(tasks) < 2):
+            raise ConfigError(
+                "--keep-first-task keeps a first task for later tasks' branches: a branch has "
+                "its trunk's, and a one-task sequence has no later task"
+            )
         if trunk is not None:  # refused before the run directory exists when it cannot branch
             from ecd_robot.continual.branching import check_branch
 

@@ -211,6 +211,8 @@ def test_a_huge_marker_resolution_is_refused_before_its_directory_is_made(places
         (["train", "--sequence", "push-v3", "--log-std-min", "5", "--log-std-max", "-5"],
          ["log_std_min", "below"]),
         (["train", "--resume", "r", "--branch-from", "t"], ["--resume", "--branch-from"]),
+        (["train", "--sequence", "push-v3", "--keep-first-task"],
+         ["--keep-first-task", "one-task"]),
         (["train", "--branch-from", "nope", "--method", "pd"], ["nope is not a run directory"]),
         # Committed records have no checkpoints: nothing to branch from, and it says how to get it.
         (["train", "--branch-from", str(FINISHED_RUN), "--method", "pd"],
