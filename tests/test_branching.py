@@ -4,6 +4,7 @@ very state (weights, buffer, memory, RNGs, evaluations) its own run from scratch
 
 import dataclasses
 import json
+import shutil
 
 import numpy as np
 import pytest
@@ -17,8 +18,8 @@ from ecd_robot.continual.registry import METHODS
 from ecd_robot.continual.run_dir import RunDir
 from ecd_robot.continual.trainer import Trainer
 from ecd_robot.envs import resolve_sequence
-from ecd_robot.errors import CheckpointError, ConfigError, TrainingInterrupted
-from ecd_robot.experiments.sweep import _next_run, plan_sweep, run_sweep
+from ecd_robot.errors import CheckpointError, ConfigError, TrainingInterrupted, UnknownNameError
+from ecd_robot.experiments.sweep import _next_run, plan_sweep, run_sweep, write_sweep_record
 from ecd_robot.experiments.sweep_spec import expand, parse_spec
 
 STEPS = 300
@@ -173,9 +174,24 @@ def test_a_branch_waits_for_its_trunk_and_learns_alone_if_the_trunk_keeps_nothin
     assert _next_run([pd], states) == (pd, None)  # it learns the first task itself
 
 
-def test_sharing_names_a_method_of_the_grid():
-    with pytest.raises(ConfigError, match="'ecd' is not one of the grid's methods"):
-        sharing_spec(share_first_task="ecd")
+def test_sharing_names_a_method():
+    with pytest.raises(UnknownNameError, match="finetun"):
+        expand(sharing_spec(share_first_task="finetun"))
+
+
+def test_a_sweep_file_without_the_trunk_method_branches_from_runs_in_its_directory(tmp_path, trunk):
+    # Another sweep file of the same sweep trained the trunk (rl2_fig6.yaml beside rl2.yaml).
+    out = tmp_path / "sweep"
+    base = branch_config("ecd").to_dict()
+    base.pop("seed"), base["replay"].pop("memory_size")
+    s = parse_spec({"name": "share", "base": base, "share_first_task": "finetune",
+                    "grid": {"seed": [3, 4], "replay.memory_size": [20]}}, "share")  # fmt: skip
+    write_sweep_record(s, [], out)
+    shutil.copytree(trunk.path, out / "runs" / "seed=3,method=finetune")
+    same_seed, other_seed = plan_sweep(s, expand(s), out)
+    assert same_seed.trunk.path == out / "runs" / "seed=3,method=finetune"
+    assert other_seed.trunk is None  # no finetune run of seed 4: it learns its first task
+    assert _next_run([same_seed], {}) == (same_seed, str(same_seed.trunk.path))
 
 
 def test_the_cli_branches_from_a_kept_first_task_and_refuses_before_writing(tmp_path, trunk):

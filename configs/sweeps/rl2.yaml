@@ -23,7 +23,10 @@ base:
   replay:
     distill_init: subset     # the measured better initialisation (results/distill-fidelity)
 grid:
-  seed: [0, 1, 2]
+  # Seed 0 only from 2026-12-21: seeds 1-2's finetune learned handle-press-side to 0.6 and 0.2 by
+  # the end of its 30k window (results/rl2/README.md): the comparison moved to rl2_50k.yaml, and
+  # this sweep is its one-seed pilot. Their finished finetune records stay in results/rl2.
+  seed: [0]
   method: [finetune, ecd, pd, full, pd_krr, perfect_memory, agem]
 # Each seed's first task is learned once, by its finetune run, which keeps it; every other
 # method's new run that can (not perfect_memory: larger batches from the start) branches from

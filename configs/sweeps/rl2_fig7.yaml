@@ -1,11 +1,12 @@
 # The paper's Fig. 7 on the pure-RL sequence of rl2.yaml (issue 18, item 4, "where compute
 # allows"): ecd with Frechet weights 0.1 / 10 / 100 / 1000 (1 is rl2.yaml's ecd),
 # seed 0 first; the same base and records folder as rl2.yaml, so `ecd report results/rl2`
-# draws the figure from them and rl2's ecd runs. rl2_fig6.yaml and rl2_fig7.yaml share one sweep
-# directory (one driver at a time).
+# draws the figure from them and rl2's ecd runs. rl2_fig6.yaml and rl2_fig7.yaml are the same
+# sweep as rl2.yaml (its name and directory, one driver at a time): their runs branch from rl2's
+# finetune runs of the same seed, which keep their first task.
 #   ecd sweep configs/sweeps/rl2_fig7.yaml
-name: rl2-fig67
-out: runs/sweeps/rl2-fig67
+name: rl2
+out: runs/sweeps/rl2
 records: results/rl2
 base:
   sequence: handle-press-side-v3,window-close-v3
@@ -20,5 +21,6 @@ base:
 grid:
   seed: [0, 1, 2]
   replay.frechet_weight: [0.1, 10.0, 100.0, 1000.0]
+share_first_task: finetune  # rl2.yaml's finetune runs of the same seed
 resources: {cpus: 1, gpus: 0}
 max_concurrent: 2

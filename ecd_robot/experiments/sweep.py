@@ -49,24 +49,45 @@ class RunPlan:
     keeps_first_task: bool = False  # new runs branch from this one's first task
 
 
-def assign_trunks(spec: SweepSpec, plans: list[RunPlan]) -> None:
+def assign_trunks(spec: SweepSpec, plans: list[RunPlan], out: Path) -> None:
     """With `share_first_task`, each new run that can branch (continual/branching.py) waits
-    for the run of that method with its other grid values, which keeps its first task."""
+    for a run of that method whose config is the same outside the methods' own fields (its
+    seed included): one of this sweep's, else one already in the sweep directory (trained by
+    another sweep file of the same name and directory). The trunk keeps its first task."""
     if spec.share_first_task is None:
         return
     from ecd_robot.continual.branching import branch_refusal
-    from ecd_robot.experiments.sweep_spec import run_name
 
-    by_name = {plan.run.name: plan for plan in plans}
+    candidates = [p for p in plans if p.run.config.method == spec.share_first_task]
+    candidates += _trunks_in_directory(spec.share_first_task, out, {p.run.name for p in plans})
+    # One that never kept its first task and is past it cannot provide one.
+    candidates = [trunk for trunk in candidates if not _passed_first_task_unkept(trunk)]
     for plan in plans:
         if plan.status != NEW or plan.run.config.method == spec.share_first_task:
             continue
-        trunk = by_name[run_name({**plan.run.values, "method": spec.share_first_task})]
-        if _passed_first_task_unkept(trunk):
-            continue  # it will never keep one: learn the first task here
-        if branch_refusal(trunk.run.config, plan.run.config) is None:
-            plan.trunk = trunk
-            trunk.keeps_first_task = trunk.status != FINISHED
+        for trunk in candidates:
+            if branch_refusal(trunk.run.config, plan.run.config) is None:
+                plan.trunk = trunk
+                trunk.keeps_first_task = trunk.status != FINISHED
+                break
+
+
+def _trunks_in_directory(method: str, out: Path, planned: set[str]) -> list[RunPlan]:
+    """Runs of `method` in the sweep directory that this sweep file does not list."""
+    found = []
+    for config_path in sorted((out / "runs").glob("*/config.json")):
+        run = RunDir(config_path.parent)
+        if run.path.name in planned:
+            continue
+        try:
+            config = run.read_config()
+            finished = config.method == method and run.read_summary().get("finished")
+        except (CheckpointError, ConfigError):
+            continue  # a damaged record is no trunk (its own sweep file names the damage)
+        if config.method == method:
+            status = FINISHED if finished else RESUME
+            found.append(RunPlan(PlannedRun(run.path.name, {}, config), run.path, status))
+    return found
 
 
 def _passed_first_task_unkept(plan: RunPlan) -> bool:
@@ -173,7 +194,7 @@ def plan_sweep(
             plans.append(RunPlan(run, path, FINISHED, in_records=True))
         else:
             plans.append(RunPlan(run, path, run_status(path, run.config)))
-    assign_trunks(spec, plans)
+    assign_trunks(spec, plans, out)
     return plans
 
 

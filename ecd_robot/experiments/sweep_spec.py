@@ -69,9 +69,10 @@ class SweepSpec:
     # A directory (committed) that receives each finished run's config, metrics and summary; a
     # run recorded there as finished is not run again (on any machine with the checkout).
     records: str | None = None
-    # A method of the grid whose runs learn the first task for the others: each other method's
-    # new run that can (continual/branching.py) starts from the run of this method with the
-    # same grid values once it has learned the first task, instead of learning it again.
+    # A method whose runs learn the first task for the others: each other method's new run that
+    # can (continual/branching.py) starts from a run of this method with the same config outside
+    # the methods' own fields (this sweep's, or one already in its directory) once it has
+    # learned the first task, instead of learning it again.
     share_first_task: str | None = None
 
     def to_dict(self) -> dict[str, Any]:
@@ -188,11 +189,8 @@ def parse_spec(data: dict[str, Any], default_name: str) -> SweepSpec:
     if records is not None and (not isinstance(records, str) or not records.strip()):
         raise ConfigError(f"records must be a directory path, got {records!r}")
     share = data.get("share_first_task")
-    if share is not None and share not in grid.get("method", []):
-        raise ConfigError(
-            f"share_first_task names the grid's method whose runs the others branch from; "
-            f"{share!r} is not one of the grid's methods ({grid.get('method', [])})"
-        )
+    if share is not None and not isinstance(share, str):
+        raise ConfigError(f"share_first_task must be a method's name, got {share!r}")
     spec = SweepSpec(
         name=str(data.get("name") or default_name),
         base=base,
@@ -241,6 +239,10 @@ def expand(spec: SweepSpec) -> list[PlannedRun]:
         except ConfigError as exc:
             raise ConfigError(f"sweep run {name}: {exc}") from None
         runs.append(PlannedRun(name, values, config))
+    if spec.share_first_task is not None:
+        from ecd_robot.continual.registry import method_class
+
+        method_class(spec.share_first_task)  # an unknown name lists the known ones
     return runs
 
 
