@@ -75,7 +75,7 @@ def test_the_fisher_is_the_gaussian_one_computed_state_by_state():
 
 @pytest.mark.parametrize("name", ["l2", "ewc"])
 def test_each_regularizer_trains_two_tasks_and_resumes_exactly(tmp_path, name):
-    config = tiny_config(method=name)
+    config = tiny_config(method=name, eval_every=1000)  # one evaluation per task: cheaper
     config.reg.fisher_batches, config.reg.fisher_batch_size = 2, 64
     tasks = resolve_sequence(config.sequence)
     whole = RunDir.create(tmp_path / "whole", config, tasks)

@@ -206,7 +206,9 @@ def test_each_method_checks_what_it_needs_of_the_config():
 
 
 def test_pd_resume_reaches_the_same_result(tmp_path):
-    config = tiny_config(method="pd")
+    # One evaluation per task: the rows after the resume still test the evaluation's indices,
+    # and the evaluations (2 tasks x 2 episodes x 500 steps each) were most of this test's time.
+    config = tiny_config(method="pd", eval_every=1000)
     config.replay.memory_size = 50
     run_a = RunDir.create(tmp_path / "a", config, resolve_sequence(config.sequence))
     Trainer(config, run_a).run()

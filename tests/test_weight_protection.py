@@ -210,7 +210,7 @@ def test_a_projected_adam_step_leaves_every_layers_outputs_on_the_stored_inputs(
 
 def test_gpm_and_clonex_resume_exactly(tmp_path):
     for name in ("gpm", "clonex"):
-        config = tiny_config(method=name)
+        config = tiny_config(method=name, eval_every=1000)  # one evaluation per task: cheaper
         config.replay.memory_size = 50
         config.replay.clonex_probe_episodes = 1
         whole, summary = run_whole_and_cut(tmp_path / name, config, stop_after=1400)
