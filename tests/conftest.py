@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import os
 
 import pytest
@@ -34,6 +35,16 @@ def tiny_config(**overrides) -> TrainConfig:
     )
     base.update(overrides)
     return TrainConfig(**base)
+
+
+def with_small_memories(config: TrainConfig) -> TrainConfig:
+    """Every method's memory and its build sized for seconds (in place; returns the config)."""
+    config.replay = dataclasses.replace(
+        config.replay, memory_size=40, agem_memory_size=60, herding_pool=200,
+        distill_iterations=4, state_pool=20, clonex_probe_episodes=1,
+    )  # fmt: skip
+    config.reg = dataclasses.replace(config.reg, fisher_batches=1, fisher_batch_size=32)
+    return config
 
 
 @pytest.fixture

@@ -9,7 +9,7 @@ import shutil
 import numpy as np
 import pytest
 import torch
-from conftest import tiny_config
+from conftest import tiny_config, with_small_memories
 from typer.testing import CliRunner
 
 from ecd_robot.cli import app
@@ -30,12 +30,7 @@ def branch_config(method: str, **overrides) -> TrainConfig:
     config = tiny_config(method=method, steps_per_task=STEPS, eval_every=STEPS,
                          eval_deterministic_episodes=0, **overrides)  # fmt: skip
     config.sac = dataclasses.replace(config.sac, start_steps=150, update_after=100)
-    config.replay = dataclasses.replace(
-        config.replay, memory_size=40, agem_memory_size=60, herding_pool=200,
-        distill_iterations=4, state_pool=20, clonex_probe_episodes=1,
-    )  # fmt: skip
-    config.reg = dataclasses.replace(config.reg, fisher_batches=1, fisher_batch_size=32)
-    return config
+    return with_small_memories(config)
 
 
 def branched_from(resumes: list[dict]) -> str:

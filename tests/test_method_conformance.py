@@ -5,12 +5,10 @@ survives a checkpoint round trip of its state, and resumes to bit-identical weig
 Mechanism tests live with each family (test_replay_methods, test_regularizers,
 test_weight_protection); this suite holds every method to the plug-in contract."""
 
-import dataclasses
-
 import numpy as np
 import pytest
 import torch
-from conftest import tiny_config
+from conftest import tiny_config, with_small_memories
 
 from ecd_robot.config import DemoConfig, TrainConfig
 from ecd_robot.continual.methods import ContinualMethod
@@ -29,12 +27,7 @@ def conformance_config(tmp_path, method: str) -> TrainConfig:
         method=method, learner="bc", steps_per_task=200, eval_every=100, checkpoint_every=50,
         demo=DemoConfig(demos=2, demo_cache=str(tmp_path / "demos")),
     )  # fmt: skip
-    config.replay = dataclasses.replace(
-        config.replay, memory_size=40, agem_memory_size=60, herding_pool=200,
-        distill_iterations=4, state_pool=20, clonex_probe_episodes=1,
-    )  # fmt: skip
-    config.reg = dataclasses.replace(config.reg, fisher_batches=1, fisher_batch_size=32)
-    return config
+    return with_small_memories(config)
 
 
 @pytest.mark.parametrize("name", sorted(METHODS))

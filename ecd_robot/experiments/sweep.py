@@ -81,12 +81,12 @@ def _trunks_in_directory(method: str, out: Path, planned: set[str]) -> list[RunP
             continue
         try:
             config = run.read_config()
-            finished = config.method == method and run.read_summary().get("finished")
+            if config.method != method:
+                continue
+            status = FINISHED if run.read_summary().get("finished") else RESUME
         except (CheckpointError, ConfigError):
             continue  # a damaged record is no trunk (its own sweep file names the damage)
-        if config.method == method:
-            status = FINISHED if finished else RESUME
-            found.append(RunPlan(PlannedRun(run.path.name, {}, config), run.path, status))
+        found.append(RunPlan(PlannedRun(run.path.name, {}, config), run.path, status))
     return found
 
 
