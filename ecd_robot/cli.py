@@ -571,8 +571,11 @@ def _sweep_table(plans: list, rows: dict, states: dict) -> Table:
         row = rows.get(name, {})
         state = states.get(name, plan.status)
         step = steps if state == "finished" else row.get("global_step", 0)
-        total += steps
-        done += step
+        # A run planned to branch starts at its trunk's end of the first task: the caption
+        # counts the steps the sweep trains, so those shared steps count once (the trunk's).
+        shared = plan.run.config.steps_per_task if plan.trunk is not None else 0
+        total += steps - shared
+        done += max(step - shared, 0)
         success = row.get("mean_success")
         table.add_row(
             name,
@@ -582,7 +585,8 @@ def _sweep_table(plans: list, rows: dict, states: dict) -> Table:
             f"{row['steps_per_s']:.0f}" if "steps_per_s" in row else "—",
             "—" if success is None else f"{success:.2f}",
         )
-    table.caption = f"all runs: {done:,}/{total:,} env steps ({100 * done / max(total, 1):.1f}%)"
+    share = 100 * done / max(total, 1)
+    table.caption = f"all runs: {done:,}/{total:,} env steps to train ({share:.1f}%)"
     return table
 
 

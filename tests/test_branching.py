@@ -12,7 +12,7 @@ import torch
 from conftest import tiny_config, with_small_memories
 from typer.testing import CliRunner
 
-from ecd_robot.cli import app
+from ecd_robot.cli import _sweep_table, app
 from ecd_robot.config import TrainConfig
 from ecd_robot.continual.registry import METHODS
 from ecd_robot.continual.run_dir import RunDir
@@ -167,6 +167,17 @@ def test_a_branch_waits_for_its_trunk_and_learns_alone_if_the_trunk_keeps_nothin
     assert _next_run([pd, trunk], states) == (trunk, None)  # trunks first
     states[trunk.run.name] = "failed"
     assert _next_run([pd], states) == (pd, None)  # it learns the first task itself
+
+
+def test_the_sweep_tables_caption_counts_a_branchs_shared_steps_once(tmp_path):
+    s = sharing_spec(share_first_task="finetune")
+    trunk, pd, perfect = plans = plan_sweep(s, expand(s), tmp_path / "sweep")
+    # 2 tasks x 300 steps each; pd branches, so it trains only its second task's 300.
+    caption = _sweep_table(plans, {}, {}).caption
+    assert caption.startswith("all runs: 0/1,500 env steps to train")
+    rows = {trunk.run.name: {"global_step": 450}, pd.run.name: {"global_step": 300}}
+    states = {trunk.run.name: "running", pd.run.name: "running", perfect.run.name: "finished"}
+    assert _sweep_table(plans, rows, states).caption.startswith("all runs: 1,050/1,500")
 
 
 def test_sharing_names_a_method():
