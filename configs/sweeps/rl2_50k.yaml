@@ -4,7 +4,8 @@
 # 0.8: at 30k, finetune's seeds 1-2 learned handle-press-side to 0.6 and 0.2 only
 # (results/rl2/README.md). Each seed's first task is learned once, by its finetune run, and
 # every method that can branches from it (bit-identical to its own run; README, "Learning the
-# first task once"). About 2.3 h a trunk and 1.2 h a branch per core on the 2-core AMD EPYC.
+# first task once"). Measured: a trunk took 26 min beside a second training on a 2-core AMD EPYC
+# (2026-12-24, ~60-100 steps/s per training); rl2's slower 2-core machine ran 10-13 steps/s.
 #   ecd sweep configs/sweeps/rl2_50k.yaml
 #   ecd report results/rl2-50k --out results/rl2-50k/report
 name: rl2-50k
