@@ -48,3 +48,24 @@ def test_the_episode_tracer_traces_a_scripted_push_episode():
     # Each step: what was seen and the truth beside what the policy was given and did.
     assert {"seen", "truth", "hand", "obj", "action", "peak_force_n"} <= set(steps[0])
     assert max(step["peak_force_n"] for step in steps) > 0  # the fingers touched the puck
+
+
+def test_the_memory_overlap_measure_finds_a_random_memory_on_its_tasks_states(tmp_path):
+    from conftest import tiny_config, with_small_memories
+
+    from ecd_robot.continual.run_dir import RunDir
+    from ecd_robot.continual.trainer import Trainer
+    from ecd_robot.envs import resolve_sequence
+
+    config = with_small_memories(tiny_config(method="pd", eval_every=1000))
+    config.eval_deterministic_episodes = 0
+    run = RunDir.create(tmp_path / "pd", config, resolve_sequence(config.sequence))
+    Trainer(config, run, keep_first_task=True).run()
+    result = _run([str(BENCH / "memory_overlap.py"), str(run.path), "--held-out", "200"])
+    (row,) = [json.loads(line) for line in result.stdout.splitlines()]
+    assert (row["method"], row["memory"], row["task1_states"]) == ("pd", 40, 1000)
+    assert row["task0_states"] == 800  # 1000 of the first task's, less those held out
+    # pd keeps real states of the first task: those not held out are their own nearest state.
+    assert row["to_task0"]["memory"]["p10"] == 0.0
+    assert row["to_task0"]["held_out"]["median"] > 0.0
+    assert 0.0 <= row["memory_near_task1"] <= 1.0
