@@ -6,13 +6,14 @@ For each RUN (a two-task sequence, finished, its run directory still holding its
 checkpoints): the memory of task 0 (`memories/task-00-*.npz`, the states the KL replays) against
 - task 0's real states: the buffer kept at the end of task 0's learning
   (`checkpoints/first-task-learned/buffer.npz`, the run's own or, for a branched run, its
-  trunk's), less 1000 held-out states (`--held-out`);
+  trunk's), less two whole episodes held out (`--held-out-episodes`: states of a new episode,
+  not neighbours in time of the states they are compared with);
 - task 1's real states: the run's last buffer (`checkpoints/latest/buffer.npz`), its task-1 rows.
 The same two distances for the held-out real task-0 states (what a random memory such as
 pd's keeps) are the baseline. Distances are Euclidean in the 12-D observation scaled per
-dimension by task 0's standard deviation (hand, objects and goal count alike), to the nearest
-state. "off" = farther from task 0's states than 99% of the held-out ones; "near task 1" =
-nearer to task 1's states than 90% of the held-out ones.
+dimension by the standard deviation of both tasks' states together (hand, objects and goal count
+alike), to the nearest state. "off" = farther from task 0's states than 99% of the held-out
+ones; "near task 1" = nearer to task 1's states than 90% of the held-out ones.
 
 Prints one JSON line per run.
 
@@ -31,14 +32,14 @@ from memory_distance import nearest
 from ecd_robot.config import code_commit
 
 
-def buffer_states(path: Path, task: int, held_out: int) -> np.ndarray:
+def buffer_states(path: Path, task: int, at_least: int) -> np.ndarray:
     if not path.is_file():
         raise SystemExit(f"no buffer at {path}: the run's checkpoints are needed")
     with np.load(path, allow_pickle=False) as data:
         size = int(data["size"])
         obs, tasks = data["obs"][:size], data["task"][:size]
     states = obs[tasks == task].astype(float)
-    if len(states) <= held_out:
+    if len(states) <= at_least:
         raise SystemExit(f"{path} holds {len(states)} states of task {task}: too few")
     return states
 
@@ -61,7 +62,9 @@ def summary(values: np.ndarray) -> dict[str, float]:
     return {q: round(float(np.percentile(values, p)), 3) for q, p in (("p10", 10), ("median", 50))}
 
 
-def overlap(run: Path, rng: np.random.Generator, held_out_count: int = 1000) -> dict:
+def overlap(
+    run: Path, rng: np.random.Generator, held_out_episodes: int = 2, episode_steps: int = 500
+) -> dict:
     record = json.loads((run / "config.json").read_text())
     tasks = record["tasks"]
     if len(tasks) != 2:
@@ -71,12 +74,14 @@ def overlap(run: Path, rng: np.random.Generator, held_out_count: int = 1000) -> 
         raise SystemExit(f"{run} has no memory of {tasks[0]} ({memory_path})")
     with np.load(memory_path, allow_pickle=False) as data:
         memory = data["obs"].astype(float)
-    first = buffer_states(first_task_buffer(run), 0, held_out_count)
+    first = buffer_states(first_task_buffer(run), 0, held_out_episodes * episode_steps)
     second = buffer_states(run / "checkpoints" / "latest" / "buffer.npz", 1, 0)
+    # The buffer is in insertion order, so whole episodes are blocks of episode_steps rows.
     pick = np.zeros(len(first), bool)
-    pick[rng.choice(len(first), held_out_count, replace=False)] = True
+    for episode in rng.choice(len(first) // episode_steps, held_out_episodes, replace=False):
+        pick[episode * episode_steps : (episode + 1) * episode_steps] = True
     held_out, reference = first[pick], first[~pick]
-    scale = np.maximum(first.std(axis=0), 1e-6)
+    scale = np.maximum(np.concatenate([first, second]).std(axis=0), 1e-6)
     to_first = {n: nearest(x / scale, reference / scale) for n, x in
                 (("memory", memory), ("held_out", held_out))}  # fmt: skip
     to_second = {n: nearest(x / scale, second / scale) for n, x in
@@ -99,10 +104,15 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("runs", type=Path, nargs="+")
     parser.add_argument("--seed", type=int, default=0, help="which states are held out")
-    parser.add_argument("--held-out", type=int, default=1000, help="real task-0 states held out")
+    parser.add_argument("--held-out-episodes", type=int, default=2, help="of task 0, held out")
+    parser.add_argument(
+        "--episode-steps", type=int, default=500, help="Meta-World's episode length"
+    )
     args = parser.parse_args()
     for run in args.runs:
-        print(json.dumps(overlap(run, np.random.default_rng(args.seed), args.held_out)), flush=True)
+        rng = np.random.default_rng(args.seed)
+        row = overlap(run, rng, args.held_out_episodes, args.episode_steps)
+        print(json.dumps(row), flush=True)
 
 
 if __name__ == "__main__":

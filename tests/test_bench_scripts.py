@@ -61,10 +61,10 @@ def test_the_memory_overlap_measure_finds_a_random_memory_on_its_tasks_states(tm
     config.eval_deterministic_episodes = 0
     run = RunDir.create(tmp_path / "pd", config, resolve_sequence(config.sequence))
     Trainer(config, run, keep_first_task=True).run()
-    result = _run([str(BENCH / "memory_overlap.py"), str(run.path), "--held-out", "200"])
+    result = _run([str(BENCH / "memory_overlap.py"), str(run.path), "--held-out-episodes", "1"])
     (row,) = [json.loads(line) for line in result.stdout.splitlines()]
     assert (row["method"], row["memory"], row["task1_states"]) == ("pd", 40, 1000)
-    assert row["task0_states"] == 800  # 1000 of the first task's, less those held out
+    assert row["task0_states"] == 500  # the first task's two episodes, less one held out
     # pd keeps real states of the first task: those not held out are their own nearest state.
     assert row["to_task0"]["memory"]["p10"] == 0.0
     assert row["to_task0"]["held_out"]["median"] > 0.0
