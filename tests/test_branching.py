@@ -169,6 +169,25 @@ def test_a_branch_waits_for_its_trunk_and_learns_alone_if_the_trunk_keeps_nothin
     assert _next_run([pd], states) == (pd, None)  # it learns the first task itself
 
 
+def test_branches_and_resumes_start_before_runs_that_could_start_anywhere(tmp_path):
+    from ecd_robot.continual.run_dir import CHECKPOINT_FILES
+    from ecd_robot.experiments.sweep import RESUME
+
+    s = sharing_spec(share_first_task="finetune")
+    trunk, pd, perfect = plan_sweep(s, expand(s), tmp_path / "sweep")
+    states = {trunk.run.name: "running", pd.run.name: "queued", perfect.run.name: "queued"}
+    # While the trunk learns its first task, the run that learns alone goes (no core idles).
+    assert _next_run([perfect, pd], states) == (perfect, None)
+    kept = RunDir(trunk.path).first_task_learned
+    kept.mkdir(parents=True)
+    for name in CHECKPOINT_FILES:
+        (kept / name).write_bytes(b"")
+    # Once the trunk has kept it, the branch goes first: its start lives only on this machine.
+    assert _next_run([perfect, pd], states) == (pd, str(trunk.path))
+    perfect.status = RESUME  # a checkpointed run ranks with the branches: file order between them
+    assert _next_run([perfect, pd], states) == (perfect, None)
+
+
 def test_the_sweep_tables_caption_counts_a_branchs_shared_steps_once(tmp_path):
     s = sharing_spec(share_first_task="finetune")
     trunk, pd, perfect = plans = plan_sweep(s, expand(s), tmp_path / "sweep")

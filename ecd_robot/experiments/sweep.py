@@ -506,7 +506,12 @@ def _drive(
 
 def _next_run(waiting: list[RunPlan], states: dict[str, str]) -> tuple[RunPlan, str | None] | None:
     """The next run to start and the trunk it branches from (None: it learns every task), or
-    None while every waiting run waits for a trunk. Trunks go first, so that branches can."""
+    None while every waiting run waits for a trunk.
+
+    Trunks go first, so that branches can; then the runs whose start lives only on this machine
+    (a branch whose trunk has kept its first task, a run to resume from its checkpoint), as a
+    sweep may end with the machine; then runs that learn from scratch, which can start anywhere.
+    File order otherwise."""
     from ecd_robot.continual.run_dir import CHECKPOINT_FILES
 
     def trunk_of(plan: RunPlan) -> tuple[bool, str | None]:
@@ -518,12 +523,13 @@ def _next_run(waiting: list[RunPlan], states: dict[str, str]) -> tuple[RunPlan, 
         # Ready anyway once the trunk will keep no first task (finished before, failed, stopped).
         return states.get(plan.trunk.run.name) not in ("queued", "to resume", "running"), None
 
-    ordered = sorted(waiting, key=lambda p: not p.keeps_first_task)  # stable: file order else
-    for plan in ordered:
-        ready, trunk = trunk_of(plan)
-        if ready:
-            return plan, trunk
-    return None
+    def rank(plan: RunPlan, trunk: str | None) -> int:
+        if plan.keeps_first_task:
+            return 0
+        return 1 if trunk is not None or plan.status == RESUME else 2
+
+    ready = [(plan, trunk) for plan in waiting for ok, trunk in [trunk_of(plan)] if ok]
+    return min(ready, key=lambda pair: rank(*pair), default=None)  # min: the first of a rank
 
 
 def _collect(
