@@ -184,7 +184,9 @@ def test_branches_and_resumes_start_before_runs_that_could_start_anywhere(tmp_pa
         (kept / name).write_bytes(b"")
     # Once the trunk has kept it, the branch goes first: its start lives only on this machine.
     assert _next_run([perfect, pd], states) == (pd, str(trunk.path))
-    perfect.status = RESUME  # a checkpointed run ranks with the branches: file order between them
+    perfect.status = RESUME  # started, but not yet checkpointed: nothing of it to lose
+    assert _next_run([perfect, pd], states) == (pd, str(trunk.path))
+    RunDir(perfect.path).latest.mkdir(parents=True)  # checkpointed: it ranks with the branches
     assert _next_run([perfect, pd], states) == (perfect, None)
 
 

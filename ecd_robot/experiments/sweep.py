@@ -526,7 +526,8 @@ def _next_run(waiting: list[RunPlan], states: dict[str, str]) -> tuple[RunPlan, 
     def rank(plan: RunPlan, trunk: str | None) -> int:
         if plan.keeps_first_task:
             return 0
-        return 1 if trunk is not None or plan.status == RESUME else 2
+        checkpointed = plan.status == RESUME and RunDir(plan.path).latest.is_dir()
+        return 1 if trunk is not None or checkpointed else 2
 
     ready = [(plan, trunk) for plan in waiting for ok, trunk in [trunk_of(plan)] if ok]
     return min(ready, key=lambda pair: rank(*pair), default=None)  # min: the first of a rank
