@@ -9,11 +9,13 @@ checkpoints): the memory of task 0 (`memories/task-00-*.npz`, the states the KL 
   trunk's), less two whole episodes held out (`--held-out-episodes`: states of a new episode,
   not neighbours in time of the states they are compared with);
 - task 1's real states: the run's last buffer (`checkpoints/latest/buffer.npz`), its task-1 rows.
-The same two distances for the held-out real task-0 states (what a random memory such as
-pd's keeps) are the baseline. Distances are Euclidean in the 12-D observation scaled per
+The baselines are real task-0 states: the held-out episodes for the distance to task 0, and 1000
+states drawn from the whole task-0 buffer (what a random memory such as pd's keeps) for the
+distance to task 1. Distances are Euclidean in the 12-D observation scaled per
 dimension by the standard deviation of both tasks' states together (hand, objects and goal count
 alike), to the nearest state. "off" = farther from task 0's states than 99% of the held-out
-ones; "near task 1" = nearer to task 1's states than 90% of the held-out ones.
+ones; "near task 1" = nearer to task 1's states than 90% of the drawn ones (0.1 for a random
+memory, by construction).
 
 Prints one JSON line per run.
 
@@ -84,10 +86,11 @@ def overlap(
     scale = np.maximum(np.concatenate([first, second]).std(axis=0), 1e-6)
     to_first = {n: nearest(x / scale, reference / scale) for n, x in
                 (("memory", memory), ("held_out", held_out))}  # fmt: skip
+    drawn = first[rng.choice(len(first), min(1000, len(first)), replace=False)]
     to_second = {n: nearest(x / scale, second / scale) for n, x in
-                 (("memory", memory), ("held_out", held_out))}  # fmt: skip
+                 (("memory", memory), ("task0_drawn", drawn))}  # fmt: skip
     off = np.percentile(to_first["held_out"], 99)
-    near = np.percentile(to_second["held_out"], 10)
+    near = np.percentile(to_second["task0_drawn"], 10)
     return {
         "bench": "memory_overlap", "run": str(run), "method": record["config"]["method"],
         "seed": record["config"]["seed"], "tasks": tasks, "memory": len(memory),
