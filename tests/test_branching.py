@@ -147,6 +147,8 @@ def test_a_sweep_learns_each_seeds_first_task_once(tmp_path):
                         ray_init_kwargs={"num_cpus": 2})  # fmt: skip
     assert sorted(outcome.finished) == sorted(p.run.name for p in plans) and not outcome.failed
     assert any(states.get(pd.run.name) == "waiting for its trunk" for states in seen)
+    # Submitted, the branch builds its memory before its first report: "starting", not waiting.
+    assert any(states.get(pd.run.name) == "starting" for states in seen)
     branched = RunDir(pd.path)
     resumes = json.loads(branched.summary_path.read_text())["resumes"]
     assert branched_from(resumes) == str(trunk.path)
@@ -165,6 +167,8 @@ def test_a_branch_waits_for_its_trunk_and_learns_alone_if_the_trunk_keeps_nothin
     states = {p.run.name: "queued" for p in plans}
     assert _next_run([pd], states) is None  # its trunk has not learned the first task yet
     assert _next_run([pd, trunk], states) == (trunk, None)  # trunks first
+    states[trunk.run.name] = "starting"  # submitted, not yet reporting: still to come
+    assert _next_run([pd], states) is None
     states[trunk.run.name] = "failed"
     assert _next_run([pd], states) == (pd, None)  # it learns the first task itself
 

@@ -35,6 +35,8 @@ from ecd_robot.experiments.sweep_spec import PlannedRun, SweepSpec
 from ecd_robot.outputs import replace_atomically
 
 FINISHED, RESUME, NEW = "finished", "resume", "new"
+# A run in one of these states may still keep its first task for its branches.
+UNDER_WAY = ("queued", "to resume", "starting", "running")
 # What a finished run leaves to commit: no checkpoints, no recordings.
 RECORD_FILES = ("config.json", "metrics.jsonl", "summary.json")
 
@@ -474,6 +476,9 @@ def _drive(
                     str(Path.cwd()), plan.keeps_first_task, trunk,
                 )  # fmt: skip
                 running[ref] = plan
+                # Until its first report: Ray may still queue it, or a branch builds its memory
+                # of the first task (minutes), so it is no longer waiting for anything.
+                states[plan.run.name] = "starting"
             for plan in waiting:
                 if plan.trunk is not None and states[plan.run.name] == "queued":
                     states[plan.run.name] = "waiting for its trunk"
@@ -521,7 +526,7 @@ def _next_run(waiting: list[RunPlan], states: dict[str, str]) -> tuple[RunPlan, 
         if all((shared / name).is_file() for name in CHECKPOINT_FILES):
             return True, str(plan.trunk.path)
         # Ready anyway once the trunk will keep no first task (finished before, failed, stopped).
-        return states.get(plan.trunk.run.name) not in ("queued", "to resume", "running"), None
+        return states.get(plan.trunk.run.name) not in UNDER_WAY, None
 
     def rank(plan: RunPlan, trunk: str | None) -> int:
         if plan.keeps_first_task:
