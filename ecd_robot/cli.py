@@ -560,6 +560,7 @@ def release(
 # --------------------------------------------------------------------------- sweep
 def _sweep_table(plans: list, rows: dict, states: dict) -> Table:
     from ecd_robot.envs import resolve_sequence
+    from ecd_robot.experiments.sweep import FIRST_TASK_KEPT
 
     table = Table(title="sweep", title_justify="left")
     for column in ("run", "state", "task", "step", "steps/s", "mean success"):
@@ -567,10 +568,11 @@ def _sweep_table(plans: list, rows: dict, states: dict) -> Table:
     total = done = 0
     for plan in plans:
         name = plan.run.name
-        steps = plan.run.config.steps_per_task * len(resolve_sequence(plan.run.config.sequence))
+        tasks = 1 if plan.first_task_only else len(resolve_sequence(plan.run.config.sequence))
+        steps = plan.run.config.steps_per_task * tasks
         row = rows.get(name, {})
         state = states.get(name, plan.status)
-        step = steps if state == "finished" else row.get("global_step", 0)
+        step = steps if state in ("finished", FIRST_TASK_KEPT) else row.get("global_step", 0)
         # A run planned to branch starts at its trunk's end of the first task: the caption
         # counts the steps the sweep trains, so those shared steps count once (the trunk's).
         shared = plan.run.config.steps_per_task if plan.trunk is not None else 0
@@ -707,12 +709,19 @@ def sweep(
     runs = expand(spec)
     check_devices(spec, runs)
     plans = plan_sweep(spec, runs, out, records_dir)
-    counts = {s: sum(p.status == s for p in plans) for s in ("finished", "resume", "new")}
-    in_records = sum(p.in_records for p in plans)
+    own = [p for p in plans if not p.first_task_only]  # the rest learn a trunk's first task again
+    counts = {s: sum(p.status == s for p in own) for s in ("finished", "resume", "new")}
+    in_records = sum(p.in_records for p in own)
+    again = sum(p.first_task_only and p.status != "finished" for p in plans)
     console.print(
-        f"sweep {spec.name}: {len(plans)} runs in {out} — {counts['new']} new, "
+        f"sweep {spec.name}: {len(own)} runs in {out} — {counts['new']} new, "
         f"{counts['resume']} to resume, {counts['finished']} finished"
         + (f" ({in_records} by the records in {records_dir})" if records_dir else "")
+        + (
+            f"; {again} finished trunks' first tasks to learn again for their branches"
+            if again
+            else ""
+        )
     )
     if dry_run:
         for plan in plans:

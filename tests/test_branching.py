@@ -160,6 +160,37 @@ def test_a_sweep_learns_each_seeds_first_task_once(tmp_path):
     assert first_task(branched) == first_task(RunDir(trunk.path))
 
 
+def test_a_trunk_known_only_by_its_records_has_its_first_task_learned_again(tmp_path):
+    # The trunk finished on another machine (and kept nothing): only its records are here.
+    records = tmp_path / "records"
+    alone = sharing_spec(("finetune",), share_first_task="finetune")
+    run_sweep(alone, plan_sweep(alone, expand(alone), tmp_path / "elsewhere", records), None,
+              ray_init_kwargs={"num_cpus": 2}, records=records)  # fmt: skip
+    s = sharing_spec(("finetune", "pd"), share_first_task="finetune", max_concurrent=2)
+    out = tmp_path / "sweep"
+    trunk, pd, again = plans = plan_sweep(s, expand(s), out, records)
+    assert trunk.in_records and pd.trunk is again and again.first_task_only
+    assert (again.path, again.keeps_first_task) == (out / "first-tasks" / trunk.run.name, True)
+    outcome = run_sweep(s, plans, None, ray_init_kwargs={"num_cpus": 2}, records=records)
+    assert outcome.finished == [pd.run.name] and not (outcome.failed or outcome.interrupted)
+    resumes = json.loads(RunDir(pd.path).summary_path.read_text())["resumes"]
+    assert branched_from(resumes) == str(again.path)
+
+    # The first task learned again is the trunk's to the bit: the branch's first-task
+    # evaluations are the trunk's recorded ones.
+    def first_task(rows: list) -> list:
+        return [(r["step"], r["return"]) for r in rows if r["step"] <= 300]
+
+    recorded = RunDir(records / trunk.run.name).read_metrics()
+    assert first_task(RunDir(pd.path).read_metrics()) == first_task(recorded)
+    assert not (records / again.run.name).exists()  # not one of the sweep's runs
+    assert again.run.name not in json.loads((out / "sweep.json").read_text())["runs"]
+    # Once kept, it is not learned a third time: a new branch of the same trunk uses it.
+    more = sharing_spec(("finetune", "pd", "full"), share_first_task="finetune")
+    *_, full, kept = plan_sweep(more, expand(more), out, records)
+    assert (full.trunk, kept.first_task_only, kept.status) == (kept, True, "finished")
+
+
 def test_a_branch_waits_for_its_trunk_and_learns_alone_if_the_trunk_keeps_nothing(tmp_path):
     s = sharing_spec(share_first_task="finetune")
     trunk, pd, perfect = plans = plan_sweep(s, expand(s), tmp_path / "sweep")

@@ -29,12 +29,13 @@ from pathlib import Path
 from typing import Any
 
 from ecd_robot.config import TrainConfig, dumps, provenance
-from ecd_robot.continual.run_dir import RunDir, exclusive_lock
+from ecd_robot.continual.run_dir import CHECKPOINT_FILES, RunDir, exclusive_lock
 from ecd_robot.errors import CheckpointError, ConfigError, EcdError, RunDirectoryError
 from ecd_robot.experiments.sweep_spec import PlannedRun, SweepSpec
 from ecd_robot.outputs import replace_atomically
 
 FINISHED, RESUME, NEW = "finished", "resume", "new"
+FIRST_TASK_KEPT = "first task kept"  # how a run that learns only a trunk's first task ends
 # A run in one of these states may still keep its first task for its branches.
 UNDER_WAY = ("queued", "to resume", "starting", "running")
 # What a finished run leaves to commit: no checkpoints, no recordings.
@@ -49,6 +50,9 @@ class RunPlan:
     in_records: bool = False  # finished, by the records directory's word
     trunk: RunPlan | None = None  # the run whose first task this new run branches from
     keeps_first_task: bool = False  # new runs branch from this one's first task
+    # Learns only the first task of a finished trunk whose kept state is not on this machine
+    # (its records say finished), in SWEEP/first-tasks/NAME, for that trunk's branches.
+    first_task_only: bool = False
 
 
 def assign_trunks(spec: SweepSpec, plans: list[RunPlan], out: Path) -> None:
@@ -62,8 +66,17 @@ def assign_trunks(spec: SweepSpec, plans: list[RunPlan], out: Path) -> None:
 
     candidates = [p for p in plans if p.run.config.method == spec.share_first_task]
     candidates += _trunks_in_directory(spec.share_first_task, out, {p.run.name for p in plans})
-    # One that never kept its first task and is past it cannot provide one.
-    candidates = [trunk for trunk in candidates if not _passed_first_task_unkept(trunk)]
+    # One that never kept its first task and is past it cannot provide one; a finished one
+    # (its records, a run from before first tasks were kept) can have its first task learned
+    # again, to the bit (the same config and seed), which costs one task instead of a task in
+    # every branch.
+    usable = []
+    for trunk in candidates:
+        if not _passed_first_task_unkept(trunk):
+            usable.append(trunk)
+        elif trunk.status == FINISHED:
+            usable.append(_first_task_again(trunk, out))
+    candidates = usable
     for plan in plans:
         if plan.status != NEW or plan.run.config.method == spec.share_first_task:
             continue
@@ -72,6 +85,21 @@ def assign_trunks(spec: SweepSpec, plans: list[RunPlan], out: Path) -> None:
                 plan.trunk = trunk
                 trunk.keeps_first_task = trunk.status != FINISHED
                 break
+    plans += [t for t in candidates if t.first_task_only and any(p.trunk is t for p in plans)]
+
+
+def _first_task_again(trunk: RunPlan, out: Path) -> RunPlan:
+    """A plan that learns `trunk`'s first task again and keeps it (finished once it has)."""
+    path = out / "first-tasks" / trunk.run.name
+    run = PlannedRun(f"{trunk.run.name} (first task again)", trunk.run.values, trunk.run.config)
+    status = FINISHED if has_kept_first_task(path) else run_status(path, trunk.run.config)
+    return RunPlan(run, path, status, first_task_only=True)
+
+
+def has_kept_first_task(path: Path) -> bool:
+    """Whether the run directory holds a complete kept first-task state to branch from."""
+    kept = RunDir(path).first_task_learned
+    return all((kept / name).is_file() for name in CHECKPOINT_FILES)
 
 
 def _trunks_in_directory(method: str, out: Path, planned: set[str]) -> list[RunPlan]:
@@ -219,7 +247,7 @@ def write_sweep_record(spec: SweepSpec, plans: list[RunPlan], out: Path) -> None
     runs = {}
     if record_path.is_file():
         runs = json.loads(record_path.read_text()).get("runs", {})  # runs added earlier stay
-    for plan in plans:
+    for plan in (p for p in plans if not p.first_task_only):  # the sweep's own runs
         runs[plan.run.name] = {
             "path": f"runs/{plan.run.name}",
             "values": plan.run.values,
@@ -303,11 +331,13 @@ def train_run(
     report: Callable[[dict], None],
     keep_first_task: bool = False,
     trunk: str | None = None,
+    first_task_only: bool = False,
 ) -> dict:
     """Train (or resume) one run directory to its end; returns {state, summary|error}.
 
     `keep_first_task`: keep the first task's state for branches; `trunk`: a new run starts
-    from that run directory's first task (continual/branching.py)."""
+    from that run directory's first task (continual/branching.py); `first_task_only`: stop
+    once the first task is kept (state FIRST_TASK_KEPT)."""
     import os
 
     os.environ.setdefault("MUJOCO_GL", "egl")
@@ -353,9 +383,12 @@ def train_run(
             except BaseException:
                 run.discard_unstarted()
                 raise
-        summary = trainer.run()
+        stop = config_obj.steps_per_task if first_task_only else None
+        summary = trainer.run(stop_after_step=stop)
         return {"state": FINISHED, "summary": summary}
     except TrainingInterrupted as exc:
+        if first_task_only and has_kept_first_task(run.path):
+            return {"state": FIRST_TASK_KEPT}
         return {"state": "interrupted", "error": str(exc)}
     except EcdError as exc:
         return {"state": "failed", "error": str(exc)}
@@ -376,7 +409,7 @@ class _ProgressBoard:
 
 def _remote_train(
     board: Any, name: str, path: str, config: dict[str, Any], cwd: str,
-    keep_first_task: bool = False, trunk: str | None = None,
+    keep_first_task: bool = False, trunk: str | None = None, first_task_only: bool = False,
 ) -> dict:  # fmt: skip
     import os
 
@@ -384,7 +417,7 @@ def _remote_train(
     # `ecd train` run where the sweep was started, wherever Ray starts its workers.
     os.chdir(cwd)
     report = lambda row: board.update.remote(name, row)  # noqa: E731
-    return train_run(path, config, report, keep_first_task, trunk)
+    return train_run(path, config, report, keep_first_task, trunk, first_task_only)
 
 
 def error_line(exc: BaseException) -> str:
@@ -473,7 +506,7 @@ def _drive(
                            "num_gpus": spec.resources.gpus, "max_retries": 0}  # fmt: skip
                 ref = task.options(**options).remote(
                     board, plan.run.name, str(plan.path), plan.run.config.to_dict(),
-                    str(Path.cwd()), plan.keeps_first_task, trunk,
+                    str(Path.cwd()), plan.keeps_first_task, trunk, plan.first_task_only,
                 )  # fmt: skip
                 running[ref] = plan
                 # Until its first report: Ray may still queue it, or a branch builds its memory
@@ -517,13 +550,11 @@ def _next_run(waiting: list[RunPlan], states: dict[str, str]) -> tuple[RunPlan, 
     (a branch whose trunk has kept its first task, a run to resume from its checkpoint), as a
     sweep may end with the machine; then runs that learn from scratch, which can start anywhere.
     File order otherwise."""
-    from ecd_robot.continual.run_dir import CHECKPOINT_FILES
 
     def trunk_of(plan: RunPlan) -> tuple[bool, str | None]:
         if plan.trunk is None:
             return True, None
-        shared = RunDir(plan.trunk.path).first_task_learned
-        if all((shared / name).is_file() for name in CHECKPOINT_FILES):
+        if has_kept_first_task(plan.trunk.path):
             return True, str(plan.trunk.path)
         # Ready anyway once the trunk will keep no first task (finished before, failed, stopped).
         return states.get(plan.trunk.run.name) not in UNDER_WAY, None
@@ -552,6 +583,8 @@ def _collect(
     states[name] = result["state"]
     if result["state"] == FINISHED:
         outcome.finished.append(name)
+    elif result["state"] == FIRST_TASK_KEPT:
+        pass  # not one of the sweep's runs: its branches report
     elif result["state"] == "interrupted":
         outcome.interrupted.append(name)
     else:
@@ -559,7 +592,7 @@ def _collect(
 
 
 def _sweep_dir(plans: list[RunPlan]) -> Path:
-    return plans[0].path.parent.parent  # SWEEP/runs/NAME
+    return plans[0].path.parent.parent  # SWEEP/runs/NAME (and SWEEP/first-tasks/NAME)
 
 
 def _sweep_lock(plans: list[RunPlan]) -> contextlib.AbstractContextManager[None]:
