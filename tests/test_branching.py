@@ -189,6 +189,11 @@ def test_a_trunk_known_only_by_its_records_has_its_first_task_learned_again(tmp_
     more = sharing_spec(("finetune", "pd", "full"), share_first_task="finetune")
     *_, full, kept = plan_sweep(more, expand(more), out, records)
     assert (full.trunk, kept.first_task_only, kept.status) == (kept, True, "finished")
+    # A sweep file without the trunk's method in its grid (Fig. 6's) finds it in the records.
+    fresh = tmp_path / "fresh"
+    full_only = sharing_spec(("full",), share_first_task="finetune")
+    full, again = plan_sweep(full_only, expand(full_only), fresh, records)
+    assert (full.trunk, again.path) == (again, fresh / "first-tasks" / trunk.run.name)
 
 
 def test_a_branch_waits_for_its_trunk_and_learns_alone_if_the_trunk_keeps_nothing(tmp_path):

@@ -55,17 +55,24 @@ class RunPlan:
     first_task_only: bool = False
 
 
-def assign_trunks(spec: SweepSpec, plans: list[RunPlan], out: Path) -> None:
+def assign_trunks(
+    spec: SweepSpec, plans: list[RunPlan], out: Path, records: Path | None = None
+) -> None:
     """With `share_first_task`, each new run that can branch (continual/branching.py) waits
     for a run of that method whose config is the same outside the methods' own fields (its
-    seed included): one of this sweep's, else one already in the sweep directory (trained by
-    another sweep file of the same name and directory). The trunk keeps its first task."""
+    seed included): one of this sweep's, else one already in the sweep directory or the
+    records directory (trained by another sweep file of the same name and directory). The
+    trunk keeps its first task."""
     if spec.share_first_task is None:
         return
     from ecd_robot.continual.branching import branch_refusal
 
     candidates = [p for p in plans if p.run.config.method == spec.share_first_task]
-    candidates += _trunks_in_directory(spec.share_first_task, out, {p.run.name for p in plans})
+    planned = {p.run.name for p in plans}
+    candidates += _trunks_in_directory(spec.share_first_task, out, planned)
+    if records is not None:
+        known = planned | {c.run.name for c in candidates}
+        candidates += _trunks_in_records(spec.share_first_task, records, out, known)
     # One that never kept its first task and is past it cannot provide one; a finished one
     # (its records, a run from before first tasks were kept) can have its first task learned
     # again, to the bit (the same config and seed), which costs one task instead of a task in
@@ -94,6 +101,24 @@ def _first_task_again(trunk: RunPlan, out: Path) -> RunPlan:
     run = PlannedRun(f"{trunk.run.name} (first task again)", trunk.run.values, trunk.run.config)
     status = FINISHED if has_kept_first_task(path) else run_status(path, trunk.run.config)
     return RunPlan(run, path, status, first_task_only=True)
+
+
+def _trunks_in_records(method: str, records: Path, out: Path, known: set[str]) -> list[RunPlan]:
+    """Finished runs of `method` whose records are all that is here (another sweep file's)."""
+    found = []
+    for config_path in sorted(records.glob("*/config.json")):
+        run = RunDir(config_path.parent)
+        if run.path.name in known:
+            continue
+        try:
+            config = run.read_config()
+            if config.method != method or not run.read_summary().get("finished"):
+                continue
+        except (CheckpointError, ConfigError):
+            continue  # damaged records are no trunk
+        name = run.path.name
+        found.append(RunPlan(PlannedRun(name, {}, config), out / "runs" / name, FINISHED, True))
+    return found
 
 
 def has_kept_first_task(path: Path) -> bool:
@@ -224,7 +249,7 @@ def plan_sweep(
             plans.append(RunPlan(run, path, FINISHED, in_records=True))
         else:
             plans.append(RunPlan(run, path, run_status(path, run.config)))
-    assign_trunks(spec, plans, out)
+    assign_trunks(spec, plans, out, records)
     return plans
 
 
