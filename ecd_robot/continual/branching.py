@@ -21,7 +21,7 @@ from typing import Any
 
 from ecd_robot.config import TrainConfig
 from ecd_robot.continual.registry import check_train_config, method_class
-from ecd_robot.continual.run_dir import CHECKPOINT_FILES, RunDir
+from ecd_robot.continual.run_dir import RunDir
 from ecd_robot.envs import resolve_sequence
 from ecd_robot.errors import CheckpointError, ConfigError
 
@@ -55,7 +55,7 @@ def branch_refusal(trunk: TrainConfig, config: TrainConfig) -> str | None:
 def first_task_checkpoint(trunk: RunDir) -> Path:
     """The trunk's kept first-task state, refused by name when absent or incomplete."""
     where = trunk.first_task_learned
-    missing = [name for name in CHECKPOINT_FILES if not (where / name).is_file()]
+    missing = trunk.missing_first_task_files()
     if missing:
         raise CheckpointError(
             f"{trunk.path} has no complete first-task state to branch from ({where} lacks "

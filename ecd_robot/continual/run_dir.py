@@ -59,6 +59,13 @@ class RunDir:
     latest = property(lambda self: self.path / "checkpoints" / "latest")
     first_task_learned = property(lambda self: self.path / "checkpoints" / "first-task-learned")
 
+    def missing_first_task_files(self) -> list[str]:
+        """The files a complete kept first-task state (to branch from) lacks here."""
+        return [n for n in CHECKPOINT_FILES if not (self.first_task_learned / n).is_file()]
+
+    def has_kept_first_task(self) -> bool:
+        return not self.missing_first_task_files()
+
     def resumable_checkpoint(self) -> Path | None:
         """The newest complete training state, or None before the first checkpoint.
 

@@ -29,7 +29,7 @@ from pathlib import Path
 from typing import Any
 
 from ecd_robot.config import TrainConfig, dumps, provenance
-from ecd_robot.continual.run_dir import CHECKPOINT_FILES, RunDir, exclusive_lock
+from ecd_robot.continual.run_dir import RunDir, exclusive_lock
 from ecd_robot.errors import CheckpointError, ConfigError, EcdError, RunDirectoryError
 from ecd_robot.experiments.sweep_spec import PlannedRun, SweepSpec
 from ecd_robot.outputs import replace_atomically
@@ -99,50 +99,42 @@ def _first_task_again(trunk: RunPlan, out: Path) -> RunPlan:
     """A plan that learns `trunk`'s first task again and keeps it (finished once it has)."""
     path = out / "first-tasks" / trunk.run.name
     run = PlannedRun(f"{trunk.run.name} (first task again)", trunk.run.values, trunk.run.config)
-    status = FINISHED if has_kept_first_task(path) else run_status(path, trunk.run.config)
+    status = FINISHED if RunDir(path).has_kept_first_task() else run_status(path, trunk.run.config)
     return RunPlan(run, path, status, first_task_only=True)
 
 
-def _trunks_in_records(method: str, records: Path, out: Path, known: set[str]) -> list[RunPlan]:
-    """Finished runs of `method` whose records are all that is here (another sweep file's)."""
+def _runs_of(method: str, root: Path, known: set[str]) -> list[tuple[RunDir, TrainConfig, bool]]:
+    """(run, config, finished) for each run directory or records of `method` under `root`
+    not named in `known`; damaged ones are skipped (their own sweep file names the damage)."""
     found = []
-    for config_path in sorted(records.glob("*/config.json")):
+    for config_path in sorted(root.glob("*/config.json")):
         run = RunDir(config_path.parent)
         if run.path.name in known:
             continue
         try:
             config = run.read_config()
-            if config.method != method or not run.read_summary().get("finished"):
-                continue
+            if config.method == method:
+                found.append((run, config, bool(run.read_summary().get("finished"))))
         except (CheckpointError, ConfigError):
-            continue  # damaged records are no trunk
-        name = run.path.name
-        found.append(RunPlan(PlannedRun(name, {}, config), out / "runs" / name, FINISHED, True))
+            continue
     return found
 
 
-def has_kept_first_task(path: Path) -> bool:
-    """Whether the run directory holds a complete kept first-task state to branch from."""
-    kept = RunDir(path).first_task_learned
-    return all((kept / name).is_file() for name in CHECKPOINT_FILES)
+def _trunks_in_records(method: str, records: Path, out: Path, known: set[str]) -> list[RunPlan]:
+    """Finished runs of `method` whose records are all that is here (another sweep file's)."""
+    return [
+        RunPlan(PlannedRun(run.path.name, {}, config), out / "runs" / run.path.name, FINISHED, True)
+        for run, config, finished in _runs_of(method, records, known)
+        if finished
+    ]
 
 
 def _trunks_in_directory(method: str, out: Path, planned: set[str]) -> list[RunPlan]:
     """Runs of `method` in the sweep directory that this sweep file does not list."""
-    found = []
-    for config_path in sorted((out / "runs").glob("*/config.json")):
-        run = RunDir(config_path.parent)
-        if run.path.name in planned:
-            continue
-        try:
-            config = run.read_config()
-            if config.method != method:
-                continue
-            status = FINISHED if run.read_summary().get("finished") else RESUME
-        except (CheckpointError, ConfigError):
-            continue  # a damaged record is no trunk (its own sweep file names the damage)
-        found.append(RunPlan(PlannedRun(run.path.name, {}, config), run.path, status))
-    return found
+    return [
+        RunPlan(PlannedRun(run.path.name, {}, config), run.path, FINISHED if finished else RESUME)
+        for run, config, finished in _runs_of(method, out / "runs", planned)
+    ]
 
 
 def _passed_first_task_unkept(plan: RunPlan) -> bool:
@@ -412,7 +404,7 @@ def train_run(
         summary = trainer.run(stop_after_step=stop)
         return {"state": FINISHED, "summary": summary}
     except TrainingInterrupted as exc:
-        if first_task_only and has_kept_first_task(run.path):
+        if first_task_only and run.has_kept_first_task():
             return {"state": FIRST_TASK_KEPT}
         return {"state": "interrupted", "error": str(exc)}
     except EcdError as exc:
@@ -579,7 +571,7 @@ def _next_run(waiting: list[RunPlan], states: dict[str, str]) -> tuple[RunPlan, 
     def trunk_of(plan: RunPlan) -> tuple[bool, str | None]:
         if plan.trunk is None:
             return True, None
-        if has_kept_first_task(plan.trunk.path):
+        if RunDir(plan.trunk.path).has_kept_first_task():
             return True, str(plan.trunk.path)
         # Ready anyway once the trunk will keep no first task (finished before, failed, stopped).
         return states.get(plan.trunk.run.name) not in UNDER_WAY, None
