@@ -8,6 +8,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parent.parent
 BENCH = ROOT / "bench"
 
@@ -50,7 +52,9 @@ def test_the_episode_tracer_traces_a_scripted_push_episode():
     assert max(step["peak_force_n"] for step in steps) > 0  # the fingers touched the puck
 
 
-def test_the_memory_overlap_measure_finds_a_random_memory_on_its_tasks_states(tmp_path):
+@pytest.fixture(scope="module")
+def tiny_pd_run(tmp_path_factory) -> Path:
+    """A finished two-task pd run that kept its first task (its buffer and checkpoints)."""
     from conftest import tiny_config, with_small_memories
 
     from ecd_robot.continual.run_dir import RunDir
@@ -59,9 +63,15 @@ def test_the_memory_overlap_measure_finds_a_random_memory_on_its_tasks_states(tm
 
     config = with_small_memories(tiny_config(method="pd", eval_every=1000))
     config.eval_deterministic_episodes = 0
-    run = RunDir.create(tmp_path / "pd", config, resolve_sequence(config.sequence))
+    run = RunDir.create(tmp_path_factory.mktemp("bench") / "pd", config,
+                        resolve_sequence(config.sequence))  # fmt: skip
     Trainer(config, run, keep_first_task=True).run()
-    result = _run([str(BENCH / "memory_overlap.py"), str(run.path), "--held-out-episodes", "1"])
+    return run.path
+
+
+def test_the_memory_overlap_measure_finds_a_random_memory_on_its_tasks_states(tiny_pd_run):
+    run = tiny_pd_run
+    result = _run([str(BENCH / "memory_overlap.py"), str(run), "--held-out-episodes", "1"])
     (row,) = [json.loads(line) for line in result.stdout.splitlines()]
     assert (row["method"], row["memory"], row["task1_states"]) == ("pd", 40, 1000)
     assert row["task0_states"] == 500  # the first task's two episodes, less one held out
@@ -69,3 +79,16 @@ def test_the_memory_overlap_measure_finds_a_random_memory_on_its_tasks_states(tm
     assert row["to_task0"]["memory"]["p10"] == 0.0
     assert row["to_task0"]["held_out"]["median"] > 0.0
     assert 0.0 <= row["memory_near_task1"] <= 1.0
+
+
+def test_the_head_drift_measure_compares_the_old_head_with_the_final_one(tiny_pd_run):
+    result = _run([str(BENCH / "head_drift.py"), str(tiny_pd_run)])
+    (task0, summary) = [json.loads(line) for line in result.stdout.splitlines()]
+    assert task0["task"] == "window-close-v3" and task0["index"] == 0
+    # The memory's stored old Gaussians are the end-of-task policy's, to the last bit.
+    assert task0["stored_mu_max_error"] == 0.0
+    assert task0["memory"]["states"] == 40
+    assert task0["real"]["states"] == 1000  # the first task's kept buffer, all of it
+    # The second task trained the shared trunk: head 0 moved, on real and memory states alike.
+    assert task0["real"]["kl_mean"] > 0.0 and task0["memory"]["kl_mean"] > 0.0
+    assert summary["method"] == "pd" and summary["kl_real_mean"] == task0["real"]["kl_mean"]
