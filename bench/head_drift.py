@@ -109,10 +109,13 @@ def measure(run: Path, demos: Path, max_states: int) -> None:
         memory_path = run_dir.memory_path(index, task)
         if memory_path.is_file():
             with np.load(memory_path, allow_pickle=False) as memory:
-                obs, stored_mu = memory["obs"], memory["mu_old"]
+                obs = memory["obs"]
+                stored_mu = memory["mu_old"] if "mu_old" in memory.files else None
             row["memory"] = drift(old, final, obs, index)
-            mu_old, _ = gaussian(old, obs, index)
-            row["stored_mu_max_error"] = float((mu_old - torch.from_numpy(stored_mu)).abs().max())
+            if stored_mu is not None:  # a memory replayed through the KL keeps the old Gaussian
+                mu_old, _ = gaussian(old, obs, index)
+                error = (mu_old - torch.from_numpy(stored_mu)).abs().max()
+                row["stored_mu_max_error"] = float(error)
         row["success_end_of_window"] = end_of_window.get(index, [None] * len(tasks))[index]
         row["success_final"] = at_end[index]
         rows.append(row)
