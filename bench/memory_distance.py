@@ -7,7 +7,9 @@ kept), against the same distance for held-out real states (the demonstrations of
 seed, same expert, same noise). Distances are Euclidean in the 12-D observation, and also in the
 observation scaled per dimension by the demonstrations' standard deviation (so the gripper and
 the positions count alike). A memory state counts as off the manifold when it is farther than the
-99th percentile of the held-out states' distances.
+99th percentile of the held-out states' distances. Per task also the Frechet distance between
+Gaussian fits of the memory's states and the demonstrations' (is the memory distributed like the
+task's states?), beside the held-out states' own.
 
 Prints one JSON line per task and one summary line.
 
@@ -48,6 +50,20 @@ def nearest(points: np.ndarray, reference: np.ndarray) -> np.ndarray:
     return out
 
 
+def _sqrt_psd(matrix: np.ndarray) -> np.ndarray:
+    values, vectors = np.linalg.eigh(matrix)
+    return (vectors * np.sqrt(np.clip(values, 0.0, None))) @ vectors.T
+
+
+def frechet(a: np.ndarray, b: np.ndarray) -> float:
+    """The Frechet distance between Gaussian fits of two state sets (Eq. 4 in state space)."""
+    mean_a, mean_b = a.mean(axis=0), b.mean(axis=0)
+    cov_a, cov_b = np.cov(a, rowvar=False), np.cov(b, rowvar=False)
+    root_a = _sqrt_psd(cov_a)
+    middle = _sqrt_psd(root_a @ cov_b @ root_a)
+    return float(((mean_a - mean_b) ** 2).sum() + np.trace(cov_a + cov_b - 2.0 * middle))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("run", type=Path)
@@ -77,6 +93,10 @@ def main() -> None:
                 "heldout_median": round(float(np.median(d_heldout)), 4),
                 "heldout_p90": round(float(np.percentile(d_heldout, 90)), 4),
                 "off_manifold": round(float((d_memory > threshold).mean()), 3),
+                # Distributed like the task's states? Against the held-out states' own distance,
+                # which a random memory of the same size matches up to sampling.
+                "frechet_memory": round(frechet(memory / s, real / s), 4),
+                "frechet_heldout": round(frechet(heldout / s, real / s), 4),
             }
         rows.append(row)
         print(json.dumps(row), flush=True)
@@ -86,6 +106,10 @@ def main() -> None:
         "run_commit": record.get("git_commit", "")[:7],
         "off_manifold_mean_scaled": round(float(np.mean([r["scaled"]["off_manifold"]
                                                           for r in rows])), 3),
+        "frechet_memory_mean_scaled": round(float(np.mean([r["scaled"]["frechet_memory"]
+                                                            for r in rows])), 4),
+        "frechet_heldout_mean_scaled": round(float(np.mean([r["scaled"]["frechet_heldout"]
+                                                             for r in rows])), 4),
     }))  # fmt: skip
 
 

@@ -92,3 +92,24 @@ def test_the_head_drift_measure_compares_the_old_head_with_the_final_one(tiny_pd
     # The second task trained the shared trunk: head 0 moved, on real and memory states alike.
     assert task0["real"]["kl_mean"] > 0.0 and task0["memory"]["kl_mean"] > 0.0
     assert summary["method"] == "pd" and summary["kl_real_mean"] == task0["real"]["kl_mean"]
+
+
+def test_the_memory_distance_frechet_is_zero_for_one_set_and_sees_a_shift():
+    import importlib.util
+
+    import numpy as np
+
+    sys.path.insert(0, str(BENCH))
+    spec = importlib.util.spec_from_file_location(
+        "bench_memory_distance", BENCH / "memory_distance.py"
+    )
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    states = np.random.default_rng(0).normal(size=(2000, 12)) * np.linspace(0.1, 2.0, 12)
+    assert abs(module.frechet(states, states)) < 1e-8
+    shift = np.zeros(12)
+    shift[3] = 0.5
+    assert np.isclose(module.frechet(states + shift, states), 0.25, atol=1e-8)
+    # Scaled by 2: the means differ by the mean, and tr(4S + S - 2 * 2S) = tr S.
+    expected = (states.mean(axis=0) ** 2).sum() + np.var(states, axis=0, ddof=1).sum()
+    assert np.isclose(module.frechet(2.0 * states, states), expected, rtol=1e-6)
