@@ -9,7 +9,8 @@ the final policy, with the old log sigma floored as the method's KL term floors 
 - the task's real states: its demonstrations for a demonstration learner (bc, dagger: the run's
   own, from the demo cache), the buffer kept at the end of the first learned task for SAC
   (`checkpoints/first-task-learned`, the run's own or its trunk's; later SAC tasks' buffers are
-  not kept, so they are skipped), at most `--max-states` of them drawn at random;
+  not kept, so they are skipped; perfect_memory's last buffer holds every task's), at most
+  `--max-states` of them drawn at random;
 - the memory's states (`memories/task-XX-NAME.npz`), where the method has one.
 A memory that holds its head where the KL looks, but not on the task's real states, shows as a
 small memory KL beside a large real one. Also per task: the mean action gap |tanh mu_old - tanh
@@ -71,8 +72,12 @@ def real_states(run: Path, config: TrainConfig, index: int, task: str, demos: Pa
     """The task's real states, or None with the reason they are not kept."""
     if config.learner in DEMO_LEARNERS:
         return demo_states(demos, task, config.seed, index, config), None
-    if index == 0:
+    if index == 0 and config.method != "perfect_memory":
         return buffer_states(first_task_buffer(run), 0, at_least=1), None
+    # perfect_memory never resets its buffer: the last one still holds every task's rows.
+    latest = run / "checkpoints" / "latest" / "buffer.npz"
+    if config.method == "perfect_memory" and latest.is_file():
+        return buffer_states(latest, index, at_least=1), None
     return None, "a SAC run keeps no buffer of this task"
 
 
