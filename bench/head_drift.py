@@ -61,6 +61,9 @@ def drift(old: Policy, new: Policy, obs: np.ndarray, head: int) -> dict[str, flo
     gap = (torch.tanh(mu_old) - torch.tanh(mu_new)).norm(dim=-1)
     return {
         "states": len(obs),
+        # How narrow the heads are here: the KL weighs a mean error by 1 / (2 sigma_new^2).
+        "log_std_min_old": _sig(log_std_old.min()),
+        "log_std_min_new": _sig(log_std_new.min()),
         "kl_mean": _sig(kl.mean()),
         "kl_median": _sig(kl.median()),
         "kl_p90": _sig(torch.quantile(kl, 0.9)),
