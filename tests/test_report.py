@@ -192,6 +192,10 @@ def test_buffer_size_and_frechet_weight_figures(tmp_path):
     assert {"fig6-buffer-size.png", "fig7-frechet-weight.png"} <= names
     for name in ("fig6-buffer-size.png", "fig7-frechet-weight.png"):
         assert (tmp_path / "report" / name).stat().st_size > 10_000
+    # Each value's final average success in text too (one seed each: no range).
+    text = (tmp_path / "report" / "report.md").read_text()
+    # Fig. 7 finds memory 1000 at the default weight (1) among the fig6 runs.
+    assert "| method | 100 | 500 | 1000 |" in text and "| method | 0.1 | 1 | 10 |" in text
     rows = read_csv(tmp_path / "report" / "comparison.csv")
     assert {
         "ecd (frechet_weight=1.0, memory_size=100)",
@@ -405,3 +409,24 @@ def test_bench_rows_cut_short_or_repeated_are_refused(tmp_path):
     assert result.exit_code == 0, result.output
     text = (tmp_path / "r" / "report.md").read_text()
     assert "| krr | 100 |" in text and "| krr (init subset) | 100 |" in text
+
+
+def test_fig6_compares_every_method_that_varies_the_memory_size(tmp_path):
+    root = tmp_path / "runs"
+    for method, seeds in (("ecd", (0, 1)), ("pd", (0,))):
+        for size in (100, 1000):
+            for seed in seeds:
+                rows = SEED0 if seed == 0 else SEED1
+                write_run(root / f"{method}{size}s{seed}", method, seed, rows, kept=[size, size],
+                          replay={"memory_size": size})  # fmt: skip
+    report = build_report([root], tmp_path / "report")
+    assert "fig6-buffer-size.png" in {p.name for p in report.files}
+    text = (tmp_path / "report" / "report.md").read_text()
+    assert "### Fig. 6: per-task buffer size (ecd, pd)" in text  # the larger family first
+    rows = read_csv(tmp_path / "report" / "comparison.csv")
+    ecd, pd = rows["ecd (memory_size=100)"], rows["pd (memory_size=1000)"]
+    (ecd_line,) = [line for line in text.splitlines() if line.startswith("| ecd | ")]
+    (pd_line,) = [line for line in text.splitlines() if line.startswith("| pd | ")]
+    # ecd: two seeds, so a range; pd: one seed, its value alone.
+    assert ecd_line.split(" | ")[1].startswith(f"{float(ecd['average_success']):.2f} [")
+    assert pd_line.split(" | ")[2].rstrip(" |") == f"{float(pd['average_success']):.2f}"

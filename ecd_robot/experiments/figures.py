@@ -95,52 +95,62 @@ def plot_average(variants: list[Variant], path: Path, title: str) -> Path:
     return save(fig, path)
 
 
-def plot_field_sweep(variants: list[Variant], field: str, path: Path, title: str) -> Path:
-    """Fig. 6/7: average-success curves per value of `field`, and the final value against it."""
+def plot_field_sweep(families: list[list[Variant]], field: str, path: Path, title: str) -> Path:
+    """Fig. 6/7: the first family's average-success curves per value of `field`, and every
+    family's (one per method) final value against it, so a method compares with its baselines."""
     plt = pyplot()
-    ordered = sorted(variants, key=lambda v: float(v.config[field]))
+    short = field.rsplit(".", 1)[-1]
     fig, (left, right) = plt.subplots(1, 2, figsize=(11, 4), width_ratios=[2, 1])
-    values, finals, lows, highs = [], [], [], []
-    for variant, color in zip(ordered, _colors(len(ordered)), strict=True):
+    first = sorted(families[0], key=lambda v: float(v.config[field]))
+    for variant, color in zip(first, _colors(len(first)), strict=True):
         steps, success = curves(variant)
-        value = variant.config[field]
-        _band(left, steps, success.mean(axis=2), f"{field.rsplit('.', 1)[-1]}={value}", color)
-        per_seed = [r.average_success for r in variant.runs]
-        values.append(float(value))
-        finals.append(float(np.mean(per_seed)))
-        lows.append(min(per_seed))
-        highs.append(max(per_seed))
+        _band(left, steps, success.mean(axis=2), f"{short}={variant.config[field]}", color)
+    left.set_title(f"{first[0].method}", fontsize=9)
     left.set_xlabel("environment steps")
     left.set_ylabel("average success")
     left.set_ylim(-0.02, 1.02)
     left.grid(alpha=0.3)
     left.legend(fontsize=8)
-    right.errorbar(values, finals, yerr=[np.subtract(finals, lows), np.subtract(highs, finals)],
-                   marker="o", capsize=3)  # fmt: skip
-    if min(values) > 0 and max(values) / min(values) >= 10:
+    every_value: list[float] = []
+    for family, marker in zip(families, "osD^v<>", strict=False):
+        points = field_seeds(family, field)
+        values = [value for value, _ in points]
+        finals = [float(np.mean(seeds)) for _, seeds in points]
+        lows, highs = [min(s) for _, s in points], [max(s) for _, s in points]
+        every_value += values
+        right.errorbar(values, finals, yerr=[np.subtract(finals, lows), np.subtract(highs, finals)],
+                       marker=marker, capsize=3, label=family[0].method)  # fmt: skip
+    if min(every_value) > 0 and max(every_value) / min(every_value) >= 10:
         right.set_xscale("log")
-    right.set_xlabel(field.rsplit(".", 1)[-1])
-    right.set_ylabel("final average success")
+    right.set_xlabel(short)
+    right.set_ylabel("final average success (seeds' range)")
     right.set_ylim(-0.02, 1.02)
     right.grid(alpha=0.3)
+    right.legend(fontsize=8)
     fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     return save(fig, path)
 
 
-def _field_family(variants: list[Variant], field: str) -> list[Variant]:
-    """The largest set of variants of one method that differ only in `field`."""
-    best: list[Variant] = []
+def field_seeds(family: list[Variant], field: str) -> list[tuple[float, list[float]]]:
+    """(value of `field`, each seed's final average success), by value."""
+    ordered = sorted(family, key=lambda v: float(v.config[field]))
+    return [(float(v.config[field]), [r.average_success for r in v.runs]) for v in ordered]
+
+
+def field_families(variants: list[Variant], field: str) -> list[list[Variant]]:
+    """Per method, its largest set of variants that differ only in `field` (two values at
+    least); the largest set first (ties: by method name)."""
+    families: list[list[Variant]] = []
     for method in sorted({v.method for v in variants}):
-        mine = [v for v in variants if v.method == method]
         groups: dict[tuple, list[Variant]] = {}
-        for v in mine:
+        for v in (v for v in variants if v.method == method):
             rest = tuple((k, x) for k, x in v.key if k != field)
             groups.setdefault(rest, []).append(v)
-        for group in groups.values():
-            if len({v.config.get(field) for v in group}) >= 2 and len(group) > len(best):
-                best = group
-    return best
+        best = max(groups.values(), key=len)
+        if len({v.config.get(field) for v in best}) >= 2:
+            families.append(best)
+    return sorted(families, key=len, reverse=True)
 
 
 def comparison_variants(variants: list[Variant]) -> list[Variant]:
@@ -167,21 +177,21 @@ def write_figures(
         (FIG6_FIELD, "fig6-buffer-size", "Fig. 6: per-task buffer size"),
         (FIG7_FIELD, "fig7-frechet-weight", "Fig. 7: Fréchet (FID) loss weight"),
     ):
-        family = _field_family(variants, field)
-        if family:
-            title = f"{caption} ({family[0].method})"
-            written.append((title, plot_field_sweep(family, field, out / f"{stem}.png", title)))
+        families = field_families(variants, field)
+        if families:
+            title = f"{caption} ({', '.join(f[0].method for f in families)})"
+            written.append((title, plot_field_sweep(families, field, out / f"{stem}.png", title)))
     return written
 
 
 def missing_figure_notes(variants: list[Variant]) -> list[str]:
     notes = []
-    if not _field_family(variants, FIG6_FIELD):
+    if not field_families(variants, FIG6_FIELD):
         notes.append(
             "Fig. 6 (buffer size) needs runs of one method that differ only in memory_size, "
             "e.g. `ecd sweep … --grid memory_size=100,500,1000`."
         )
-    if not _field_family(variants, FIG7_FIELD):
+    if not field_families(variants, FIG7_FIELD):
         notes.append(
             "Fig. 7 (Fréchet weight) needs ecd runs that differ only in frechet_weight, "
             "e.g. `ecd sweep … --grid frechet_weight=0.1,1,10,100,1000`."

@@ -284,6 +284,11 @@ def build_report(
     md += ["## Per-task success at the end (mean over seeds of the last K evaluations)", ""]
     md += per_task_table(variants, tasks)
     md.append("")
+    for field, label in ((figures.FIG6_FIELD, "Fig. 6"), (figures.FIG7_FIELD, "Fig. 7")):
+        families = figures.field_families(variants, field)
+        if families:
+            md += [f"## {label}: final average success by {field.rsplit('.', 1)[-1]}", ""]
+            md += [*field_sweep_table(families, field), ""]
     md += ["## Figures", ""]
     for caption, path in figures.write_figures(variants, tasks, out):
         files.append(path)
@@ -294,6 +299,24 @@ def build_report(
     report_path.write_text("\n".join(md).rstrip() + "\n")
     files.insert(0, report_path)
     return Report(out, files)
+
+
+def field_sweep_table(families: list[list[Variant]], field: str) -> list[str]:
+    """One row per method: the mean over seeds [lowest, highest seed] at each value of `field`."""
+    from ecd_robot.experiments.figures import field_seeds
+
+    def cell(seeds: list[float]) -> str:
+        mean = f"{sum(seeds) / len(seeds):.2f}"
+        return mean if len(seeds) == 1 else f"{mean} [{min(seeds):.2f}, {max(seeds):.2f}]"
+
+    columns = sorted({float(v.config[field]) for f in families for v in f})
+    lines = ["| method | " + " | ".join(f"{c:g}" for c in columns) + " |",
+             "|---|" + "---|" * len(columns)]  # fmt: skip
+    for family in families:
+        cells = {value: cell(seeds) for value, seeds in field_seeds(family, field)}
+        row = " | ".join(cells.get(c, "—") for c in columns)
+        lines.append(f"| {family[0].method} | {row} |")
+    return lines
 
 
 def per_task_table(variants: list[Variant], tasks: Sequence[str]) -> list[str]:
