@@ -7,6 +7,7 @@ lowest and highest seed.
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -112,7 +113,7 @@ def plot_field_sweep(families: list[list[Variant]], field: str, path: Path, titl
     left.grid(alpha=0.3)
     left.legend(fontsize=8)
     every_value: list[float] = []
-    for family, marker in zip(families, "osD^v<>", strict=False):
+    for family, marker in zip(families, itertools.cycle("osD^v<>")):
         points = field_seeds(family, field)
         values = [value for value, _ in points]
         finals = [float(np.mean(seeds)) for _, seeds in points]
