@@ -9,7 +9,7 @@ observation scaled per dimension by the demonstrations' standard deviation (so t
 the positions count alike). A memory state counts as off the manifold when it is farther than the
 99th percentile of the held-out states' distances. Per task also the Frechet distance between
 Gaussian fits of the memory's states and the demonstrations' (is the memory distributed like the
-task's states?), beside the held-out states' own.
+task's states?), beside the held-out states' (other episodes: not a sampling baseline).
 
 Prints one JSON line per task and one summary line.
 
@@ -93,8 +93,8 @@ def main() -> None:
                 "heldout_median": round(float(np.median(d_heldout)), 4),
                 "heldout_p90": round(float(np.percentile(d_heldout, 90)), 4),
                 "off_manifold": round(float((d_memory > threshold).mean()), 3),
-                # Distributed like the task's states? Against the held-out states' own distance,
-                # which a random memory of the same size matches up to sampling.
+                # Distributed like the task's states? A random memory (a subsample) is near 0;
+                # the held-out states, other episodes with other start states, lie further.
                 "frechet_memory": round(frechet(memory / s, real / s), 4),
                 "frechet_heldout": round(frechet(heldout / s, real / s), 4),
             }
