@@ -5,12 +5,13 @@ fidelity win not show in continual learning?).
 For each RUN (finished, its run directory holding `checkpoints/task-XX-NAME/policy.pt`, the
 policy at the end of each task, and `policy.pt`, the final one) and each task k before the last:
 the KL(old || new) of head k's pre-tanh Gaussians, old = the policy at the end of task k, new =
-the final policy, with the old log sigma floored as the method's KL term floors it. Measured on
+the final policy, with the old log sigma floored as the run's KL term floors it
+(`replay.kl_log_std_floor`). Measured on
 - the task's real states: its demonstrations for a demonstration learner (bc, dagger: the run's
   own, from the demo cache), the buffer kept at the end of the first learned task for SAC
-  (`checkpoints/first-task-learned`, the run's own or its trunk's; later SAC tasks' buffers are
-  not kept, so they are skipped; perfect_memory's last buffer holds every task's), at most
-  `--max-states` of them drawn at random;
+  (`checkpoints/first-task-learned`, the run's own or its trunk's) or the last buffer where it
+  still holds the task (perfect_memory's holds every task's; other SAC tasks are skipped), at
+  most `--max-states` of them drawn at random;
 - the memory's states (`memories/task-XX-NAME.npz`), where the method has one.
 A memory that holds its head where the KL looks, but not on the task's real states, shows as a
 small memory KL beside a large real one. Also per task: the mean action gap |tanh mu_old - tanh
@@ -36,17 +37,15 @@ from memory_overlap import buffer_states, first_task_buffer
 from ecd_robot.config import TrainConfig, code_commit
 from ecd_robot.continual.run_dir import RunDir
 from ecd_robot.policy import Policy, load_policy
-from ecd_robot.rl.policy_kl import KlTerm, gaussian_kl
+from ecd_robot.rl.policy_kl import gaussian_kl
 
 DEMO_LEARNERS = ("bc", "dagger")
 
 
-@torch.no_grad()
 def gaussian(policy: Policy, obs: np.ndarray, head: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """Head `head`'s pre-tanh (mu, log sigma) on raw observations, normalised as the policy is."""
+    """Head `head`'s pre-tanh (mu, log sigma) on raw observations."""
     x = torch.from_numpy(np.asarray(obs, dtype=np.float32))
-    x = (x - torch.tensor(policy.meta.obs_mean)) / torch.tensor(policy.meta.obs_std)
-    return policy.actor(x, torch.full((len(x),), head, dtype=torch.long))
+    return policy.gaussian(x, torch.full((len(x),), head, dtype=torch.long))
 
 
 def _sig(x) -> float:
@@ -54,10 +53,11 @@ def _sig(x) -> float:
     return float(f"{float(x):.4g}")
 
 
-def drift(old: Policy, new: Policy, obs: np.ndarray, head: int) -> dict[str, float]:
+def drift(old: Policy, new: Policy, obs: np.ndarray, head: int, floor: float) -> dict[str, float]:
+    """KL(old || new) per state, the old log sigma floored at `floor` as the run's KL term does."""
     mu_old, log_std_old = gaussian(old, obs, head)
     mu_new, log_std_new = gaussian(new, obs, head)
-    kl = gaussian_kl(mu_old, log_std_old.clamp_min(KlTerm.log_std_floor), mu_new, log_std_new)
+    kl = gaussian_kl(mu_old, log_std_old.clamp_min(floor), mu_new, log_std_new)
     gap = (torch.tanh(mu_old) - torch.tanh(mu_new)).norm(dim=-1)
     return {
         "states": len(obs),
@@ -75,21 +75,24 @@ def real_states(run: Path, config: TrainConfig, index: int, task: str, demos: Pa
     """The task's real states, or None with the reason they are not kept."""
     if config.learner in DEMO_LEARNERS:
         return demo_states(demos, task, config.seed, index, config), None
-    if index == 0 and config.method != "perfect_memory":
-        return buffer_states(first_task_buffer(run), 0, at_least=1), None
-    # perfect_memory never resets its buffer: the last one still holds every task's rows.
+    # The last buffer, where it still holds the task (perfect_memory never resets it), else the
+    # buffer kept at the end of the first task.
     latest = run / "checkpoints" / "latest" / "buffer.npz"
-    if config.method == "perfect_memory" and latest.is_file():
-        return buffer_states(latest, index, at_least=1), None
+    if latest.is_file():
+        with np.load(latest, allow_pickle=False) as data:
+            holds_task = bool((data["task"][: int(data["size"])] == index).any())
+        if holds_task:
+            return buffer_states(latest, index, at_least=1), None
+    if index == 0:
+        return buffer_states(first_task_buffer(run), 0, at_least=1), None
     return None, "a SAC run keeps no buffer of this task"
 
 
-def successes(run: Path) -> tuple[dict[int, list[float]], list[float]]:
+def successes(run_dir: RunDir) -> tuple[dict[int, list[float]], list[float]]:
     """Each task window's last evaluation (all tasks' success) and the run's last one."""
-    rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
-    evals = [r for r in rows if "success" in r and "train_task" in r]
-    end_of_window = {r["train_task"]: r["success"] for r in evals}  # the last row per task wins
-    return end_of_window, evals[-1]["success"]
+    rows = run_dir.read_metrics()
+    end_of_window = {r["train_task"]: r["success"] for r in rows}  # the last row per task wins
+    return end_of_window, rows[-1]["success"]
 
 
 def measure(run: Path, demos: Path, max_states: int) -> None:
@@ -98,7 +101,8 @@ def measure(run: Path, demos: Path, max_states: int) -> None:
     tasks = record["tasks"]
     run_dir = RunDir(run)
     final = load_policy(run / "policy.pt")
-    end_of_window, at_end = successes(run)
+    end_of_window, at_end = successes(run_dir)
+    floor = config.replay.kl_log_std_floor
     rng = np.random.default_rng(0)
     rows = []
     for index, task in enumerate(tasks[:-1]):
@@ -113,13 +117,13 @@ def measure(run: Path, demos: Path, max_states: int) -> None:
         else:
             if len(real) > max_states:
                 real = real[rng.choice(len(real), max_states, replace=False)]
-            row["real"] = drift(old, final, real, index)
+            row["real"] = drift(old, final, real, index, floor)
         memory_path = run_dir.memory_path(index, task)
         if memory_path.is_file():
             with np.load(memory_path, allow_pickle=False) as memory:
                 obs = memory["obs"]
                 stored_mu = memory["mu_old"] if "mu_old" in memory.files else None
-            row["memory"] = drift(old, final, obs, index)
+            row["memory"] = drift(old, final, obs, index, floor)
             if stored_mu is not None:  # a memory replayed through the KL keeps the old Gaussian
                 mu_old, _ = gaussian(old, obs, index)
                 error = (mu_old - torch.from_numpy(stored_mu)).abs().max()

@@ -56,7 +56,11 @@ def _sqrt_psd(matrix: np.ndarray) -> np.ndarray:
 
 
 def frechet(a: np.ndarray, b: np.ndarray) -> float:
-    """The Frechet distance between Gaussian fits of two state sets (Eq. 4 in state space)."""
+    """The Frechet distance between Gaussian fits of two state sets (Eq. 4 in state space).
+
+    Exact, not `distill.kernels.frechet_distance`: that one floors small eigenvalues so its
+    gradient stays finite, which shifts the value where dimensions are constant (zero padding).
+    """
     mean_a, mean_b = a.mean(axis=0), b.mean(axis=0)
     cov_a, cov_b = np.cov(a, rowvar=False), np.cov(b, rowvar=False)
     root_a = _sqrt_psd(cov_a)

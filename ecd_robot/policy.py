@@ -99,11 +99,17 @@ class Policy:
         return self.tasks.index(task)
 
     @torch.no_grad()
+    def gaussian(self, obs: torch.Tensor, head: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The pre-tanh (mu, log sigma) of raw observations, row i through head[i], normalised
+        as the policy was trained."""
+        return self.actor((obs - self._mean) / self._std, head)
+
+    @torch.no_grad()
     def sample(self, obs: torch.Tensor, head: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
         """tanh(mu + sigma * noise) for a batch of raw observations, row i through head[i];
         a zero noise row is that row's deterministic action. Everything that runs a trained
         policy (`act`, `act_batch`, evaluation) goes through here, normalisation included."""
-        mu, log_std = self.actor((obs - self._mean) / self._std, head)
+        mu, log_std = self.gaussian(obs, head)
         return torch.tanh(mu + log_std.exp() * noise)
 
     @torch.no_grad()
