@@ -188,6 +188,34 @@ def test_records_count_as_finished_only_when_they_say_so_with_the_same_config(tm
         plan_sweep(s, runs, out, records)
 
 
+def test_records_from_before_a_field_existed_are_read_as_they_ran(tmp_path):
+    """A field added after a run was recorded must not make its records "another config"
+    (every committed result would be redone): the saved config is read as the run ran."""
+    s = tiny_spec(seeds=(0, 1))
+    runs = expand(s)
+    out, records = tmp_path / "sweep", tmp_path / "records"
+    write_sweep_record(s, plan_sweep(s, runs, out), out)
+    for run in runs:
+        RunDir.create(records / run.name, run.config, ("window-close-v3",)).write_summary(
+            {"finished": True}
+        )
+
+    def drop(name: str, section: str, field: str) -> None:
+        path = records / name / "config.json"
+        record = json.loads(path.read_text())
+        del record["config"][section][field]
+        path.write_text(json.dumps(record))
+
+    # kl_direction's default is what runs did before it existed: still the same run.
+    drop("seed=0", "replay", "kl_direction")
+    assert [p.in_records for p in plan_sweep(s, runs, out, records)] == [True, True]
+    # krr_reduction's is not (runs before it took the mean; the sweep asks for the sum):
+    # another run, refused by name.
+    drop("seed=1", "replay", "krr_reduction")
+    with pytest.raises(ConfigError, match=r"replay\.krr_reduction 'mean' \(saved\) vs 'sum'"):
+        plan_sweep(s, runs, out, records)
+
+
 def test_records_field_is_checked_and_an_unwritable_records_directory_is_refused(tmp_path):
     with pytest.raises(ConfigError, match="records must be a directory path"):
         spec(records=3)

@@ -169,7 +169,14 @@ def _check_same_config(
     wanted = config.to_dict()
     if wanted["sac"]["update_backend"] == "auto":  # whatever it resolved to when it started
         wanted["sac"]["update_backend"] = saved.get("sac", {}).get("update_backend", "auto")
-    clashes = _differences(saved, wanted)
+    # Compared as the run ran: a field added since it was recorded reads as that field's
+    # behaviour before it existed (TrainConfig.from_record), so adding a field does not turn
+    # every committed record and checkpointed run into "another config".
+    try:
+        as_ran = TrainConfig.from_record(saved).to_dict()
+    except ConfigError as exc:
+        raise ConfigError(f"run {path} has a config this version cannot read: {exc}") from exc
+    clashes = _differences(as_ran, wanted)
     if clashes:
         raise ConfigError(
             f"run {path} was started with another config: {'; '.join(clashes)}; {remedy}"
