@@ -375,6 +375,19 @@ def test_identical_runs_count_as_one_seed(tmp_path):
     assert list(rows) == ["full"] and rows["full"]["seeds"] == "0"
 
 
+def test_a_run_recorded_before_a_field_existed_is_the_same_variant(tmp_path):
+    # Seed 1 was recorded before kl_direction existed; its runs used what is now the default.
+    for seed in (0, 1):
+        write_run(tmp_path / "runs" / f"ecd-{seed}", "ecd", seed, SEED0)
+    path = tmp_path / "runs" / "ecd-1" / "config.json"
+    record = json.loads(path.read_text())
+    del record["config"]["replay"]["kl_direction"]
+    path.write_text(json.dumps(record))
+    build_report([tmp_path / "runs"], tmp_path / "report")
+    rows = read_csv(tmp_path / "report" / "comparison.csv")
+    assert list(rows) == ["ecd"] and rows["ecd"]["seeds"] == "0 1"
+
+
 def test_runs_away_from_the_main_setting_keep_their_label(tmp_path):
     # Only Frechet weights 0.1 and 10: no ecd run at the main setting; nothing may crash.
     for weight in (0.1, 10.0):

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from ecd_robot.config import TrainConfig
 from ecd_robot.continual import metrics
 from ecd_robot.continual.run_dir import RunDir
 from ecd_robot.errors import ConfigError, RunDirectoryError
@@ -121,6 +122,16 @@ class NoEvaluations(RunDirectoryError):
     """A run directory that has not evaluated yet."""
 
 
+def _config_as_ran(saved: dict[str, Any]) -> dict[str, Any]:
+    """The recorded config with the fields added since read as the run ran (a run from before
+    an option existed is the same variant as a later one at that option's default); a config
+    this version cannot read (a field since removed) is reported as it was saved."""
+    try:
+        return TrainConfig.from_record(saved).to_dict()
+    except ConfigError:
+        return saved
+
+
 def load_run(path: Path) -> RunResult:
     """Read one run directory; a run that has not evaluated yet is an error naming it."""
     run = RunDir.open(path)
@@ -138,7 +149,7 @@ def load_run(path: Path) -> RunResult:
     unfinished = [None] * (len(tasks) - len(buffer_size_per_task))
     return RunResult(
         path=path,
-        config=flatten(record["config"]),
+        config=flatten(_config_as_ran(record["config"])),
         tasks=tasks,
         rows=rows,
         commit=_commits(record, summary),
