@@ -448,3 +448,29 @@ def test_a_file_that_is_not_a_checkpoint_is_refused_in_one_line(places):
     fake = places["root"] / "policy.pt"
     fake.write_text("not a checkpoint")
     _refused(["eval", str(fake)], places["root"], "corrupt or not a checkpoint")
+
+
+def test_records_from_an_older_ecd_are_read_as_they_ran_by_the_sweep_and_the_report(tmp_path):
+    """A committed run recorded before a config field existed (here: kl_direction) is still the
+    same finished run for `ecd sweep` (not "another config", which would refuse the sweep or
+    redo the run) and the same variant for `ecd report`."""
+    import json
+    import shutil
+
+    records = tmp_path / "records"
+    for name in ("seed=0,method=ecd", "seed=1,method=ecd"):
+        shutil.copytree(ROOT / "results" / "rl2-50k" / name, records / name)
+    path = records / "seed=0,method=ecd" / "config.json"
+    record = json.loads(path.read_text())
+    del record["config"]["replay"]["kl_direction"]
+    path.write_text(json.dumps(record))
+    sweep = CliRunner().invoke(
+        app, ["sweep", str(ROOT / "configs" / "sweeps" / "rl2_50k.yaml"), "--records", str(records),
+              "--out", str(tmp_path / "out"), "--dry-run"],
+    )  # fmt: skip
+    assert sweep.exit_code == 0, sweep.output
+    assert "recorded  seed=0,method=ecd" in sweep.output
+    report = CliRunner().invoke(app, ["report", str(records), "--out", str(tmp_path / "rep")])
+    assert report.exit_code == 0, report.output
+    text = (tmp_path / "rep" / "report.md").read_text()
+    assert "| ecd | 2 (handle-press-side-v3,window-close-v3) | 50,000 | 0,1 |" in text
