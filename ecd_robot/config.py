@@ -30,6 +30,10 @@ class ReplayConfig:
     kl_direction: str = "old_new"  # KL(old || new) as the paper's Eq. 8; or new_old
     kl_log_std_floor: float = -5.0  # floor on the stored log sigma: keeps gamma=1e4 stable
     kl_batch_size: int = 128  # memory states per SAC update for the KL term
+    # every N updates, each memory's KL on its first kl_monitor_states states, logged per task
+    # in the evaluation rows (`memory_kl`); 0: off. Forward passes only: training is unchanged
+    kl_monitor_every: int = 0
+    kl_monitor_states: int = 256
     replay_batch_size: int = 128  # memory transitions mixed into SAC batches (icarl, critic replay)
     replay_to_critic: bool = False  # policy-distillation methods: also replay tuples to SAC
     herding_pool: int = 20_000  # candidates herding chooses from (cost is pool x size x 256)
@@ -214,6 +218,11 @@ class TrainConfig:
             raise ConfigError("replay.frechet_weight must be >= 0")
         if self.replay.kl_weight < 0:
             raise ConfigError(f"replay.kl_weight must be >= 0, got {self.replay.kl_weight}")
+        if self.replay.kl_monitor_every < 0 or self.replay.kl_monitor_states < 1:
+            raise ConfigError(
+                "replay.kl_monitor_every must be >= 0 (0: off) and replay.kl_monitor_states "
+                f">= 1, got {self.replay.kl_monitor_every} and {self.replay.kl_monitor_states}"
+            )
         for name in ("l2_coef", "ewc_coef"):
             value = getattr(self.reg, name)
             if not (math.isfinite(value) and value >= 0):

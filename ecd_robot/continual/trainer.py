@@ -35,6 +35,7 @@ import torch
 from ecd_robot.config import CLONING_LEARNERS, TrainConfig, provenance
 from ecd_robot.continual.checkpoint import load_training_state, save_training_state
 from ecd_robot.continual.evaluation import Evaluator, PendingEvaluation
+from ecd_robot.continual.kl_monitor import KlMonitor
 from ecd_robot.continual.methods import ContinualMethod, TaskContext
 from ecd_robot.continual.metrics import ROW_BUFFER_SIZE_PER_TASK, smoothing_window, summarize
 from ecd_robot.continual.registry import check_train_config, make_method, method_class
@@ -214,6 +215,13 @@ class Trainer:
         self.env: ContinualWorldEnv | None = None
         self._stop_signal: str | None = None
         self._acc = _Accumulator()
+        replay = config.replay
+        self._kl_monitor: KlMonitor | None = None
+        if replay.kl_monitor_every:
+            self._kl_monitor = KlMonitor(
+                replay.kl_monitor_every, replay.kl_monitor_states, replay.kl_direction,
+                replay.kl_log_std_floor,
+            )  # fmt: skip
         # The evaluation the workers are running while training goes on: its row, all but the
         # results; written when collected (before the next one, and before every checkpoint).
         self._pending: tuple[dict[str, Any], PendingEvaluation] | None = None
@@ -393,6 +401,8 @@ class Trainer:
             "memory_stats": {str(k): v for k, v in self.method.memory_stats().items()},
             "train": self._acc.row(),
         }
+        if self._kl_monitor is not None:
+            row["memory_kl"] = self._kl_monitor.row()
         s.eval_index += 1
         self._acc = _Accumulator()
         self._pending = (row, pending)
@@ -538,6 +548,7 @@ class Trainer:
                 self._save_nonfinite(exc)
             s.updates += 1
             self._acc.add_losses(stats.as_floats())
+            self._monitor_memories()
             s.task_step += 1
             s.global_step += 1
             if s.global_step % cfg.eval_every == 0 or s.task_step == cfg.steps_per_task:
@@ -685,6 +696,15 @@ class Trainer:
                 self._save_nonfinite(exc)
             self.state.updates += 1
             self._acc.add_losses(stats.as_floats())
+            self._monitor_memories()
+
+    def _monitor_memories(self) -> None:
+        """`replay.kl_monitor_every`: each finished task's memory against its head."""
+        if self._kl_monitor is None:
+            return
+        finished = range(self.state.task_index)
+        memories = [m for m in map(self.method.task_memory, finished) if m is not None]
+        self._kl_monitor.after_update(self.state.updates, self.sac.actor, memories, self.sac.device)
 
     def _save_nonfinite(self, exc: NonFiniteLossError) -> None:
         """Keep the weights that produced a non-finite loss and raise, naming them."""
