@@ -33,7 +33,7 @@ class ReplayConfig:
     # every N updates, each memory's KL on its first kl_monitor_states states, logged per task
     # in the evaluation rows (`memory_kl`); 0: off. Forward passes only: training is unchanged
     kl_monitor_every: int = 0
-    kl_monitor_states: int = 256
+    kl_monitor_states: int = 1000  # (a memory smaller than this is measured whole)
     replay_batch_size: int = 128  # memory transitions mixed into SAC batches (icarl, critic replay)
     replay_to_critic: bool = False  # policy-distillation methods: also replay tuples to SAC
     herding_pool: int = 20_000  # candidates herding chooses from (cost is pool x size x 256)

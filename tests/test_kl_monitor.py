@@ -57,11 +57,13 @@ def test_the_monitor_logs_each_memory_and_changes_no_training(tmp_path, learner,
     assert all(r["memory_kl"] == {} for r in first)
     task0 = resolve_sequence(tiny_config().sequence)[0]
     logged = [r["memory_kl"][task0] for r in second]
-    assert logged and all(v["checks"] > 0 and 0 <= v["mean"] <= v["max"] for v in logged)
+    assert logged and all(
+        v["checks"] > 0 and 0 <= v["mean"] <= v["max"] <= v["state_max"] for v in logged
+    )
 
     # The last value is the KL the term would give the final head on the memory's states.
     memory = TaskMemory.load(next((seen_dir.path / "memories").glob("task-00-*.npz")))
-    n = min(256, len(memory))
+    n = min(1000, len(memory))
     obs = torch.as_tensor(memory.obs[:n], dtype=torch.float32)
     with torch.no_grad():
         want = distillation_loss(

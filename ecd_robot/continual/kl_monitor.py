@@ -21,7 +21,7 @@ import torch
 
 from ecd_robot.continual.memory import TaskMemory
 from ecd_robot.rl.networks import MultiHeadActor
-from ecd_robot.rl.policy_kl import distillation_loss
+from ecd_robot.rl.policy_kl import per_state_kl
 
 
 @dataclass
@@ -41,7 +41,8 @@ class KlMonitor:
     direction: str
     log_std_floor: float
     _fixed: dict[int, _Fixed] = field(default_factory=dict)
-    _values: dict[str, list[float]] = field(default_factory=dict)
+    _means: dict[str, list[float]] = field(default_factory=dict)  # per check, over states
+    _state_max: dict[str, float] = field(default_factory=dict)  # the largest one state gave
 
     def after_update(
         self, updates: int, actor: MultiHeadActor, memories: list[TaskMemory], device: torch.device
@@ -52,24 +53,28 @@ class KlMonitor:
         with torch.no_grad():
             for memory in memories:
                 rows = self._rows(memory, device)
-                kl = distillation_loss(
+                kl = per_state_kl(
                     actor, rows.obs, rows.task, rows.mu_old, rows.log_std_old,
                     self.direction, self.log_std_floor,
                 )  # fmt: skip
-                self._values.setdefault(memory.task_name, []).append(float(kl))
+                name = memory.task_name
+                self._means.setdefault(name, []).append(float(kl.mean()))
+                self._state_max[name] = max(self._state_max.get(name, 0.0), float(kl.max()))
 
     def row(self) -> dict[str, dict[str, float]]:
-        """Per task: mean, max and last KL over the checks since the last row; then starts over."""
+        """Per task, over the checks since the last row (then it starts over): the mean, largest
+        and last of the memory's mean KL, and the largest KL of any one state."""
         out = {
             name: {
-                "mean": sum(values) / len(values),
-                "max": max(values),
-                "last": values[-1],
-                "checks": len(values),
+                "mean": sum(means) / len(means),
+                "max": max(means),
+                "last": means[-1],
+                "state_max": self._state_max[name],
+                "checks": len(means),
             }
-            for name, values in self._values.items()
+            for name, means in self._means.items()
         }
-        self._values = {}
+        self._means, self._state_max = {}, {}
         return out
 
     def _rows(self, memory: TaskMemory, device: torch.device) -> _Fixed:

@@ -29,6 +29,31 @@ def gaussian_kl(
     return per_dim.sum(-1)
 
 
+def per_state_kl(
+    actor: MultiHeadActor,
+    obs: torch.Tensor,
+    task: torch.Tensor,
+    mu_old: torch.Tensor,
+    log_std_old: torch.Tensor,
+    direction: str = "old_new",
+    log_std_floor: float = -5.0,
+) -> torch.Tensor:
+    """The KL between the stored old policy and the current one per row, each row through its
+    own head.
+
+    `direction="old_new"` is the paper's KL(old || new) (Eq. 8); `"new_old"` is KL(new || old),
+    which weights mean errors by the *old* policy's confidence. The stored log sigma is floored
+    (SAC lets it reach -20, which would make the penalty explode at weight 1e4).
+    """
+    mu_new, log_std_new = actor(obs, task)
+    log_std_old = log_std_old.clamp_min(log_std_floor)
+    if direction == "old_new":
+        return gaussian_kl(mu_old, log_std_old, mu_new, log_std_new)
+    if direction == "new_old":
+        return gaussian_kl(mu_new, log_std_new, mu_old, log_std_old)
+    raise ValueError(f"unknown KL direction {direction!r}")
+
+
 def distillation_loss(
     actor: MultiHeadActor,
     obs: torch.Tensor,
@@ -38,21 +63,8 @@ def distillation_loss(
     direction: str = "old_new",
     log_std_floor: float = -5.0,
 ) -> torch.Tensor:
-    """Mean KL between the stored old policy and the current one, each row through its own head.
-
-    `direction="old_new"` is the paper's KL(old || new) (Eq. 8); `"new_old"` is KL(new || old),
-    which weights mean errors by the *old* policy's confidence. The stored log sigma is floored
-    (SAC lets it reach -20, which would make the penalty explode at weight 1e4).
-    """
-    mu_new, log_std_new = actor(obs, task)
-    log_std_old = log_std_old.clamp_min(log_std_floor)
-    if direction == "old_new":
-        kl = gaussian_kl(mu_old, log_std_old, mu_new, log_std_new)
-    elif direction == "new_old":
-        kl = gaussian_kl(mu_new, log_std_new, mu_old, log_std_old)
-    else:
-        raise ValueError(f"unknown KL direction {direction!r}")
-    return kl.mean()
+    """The mean of `per_state_kl` over the rows: the distillation term before its weight."""
+    return per_state_kl(actor, obs, task, mu_old, log_std_old, direction, log_std_floor).mean()
 
 
 @dataclass(frozen=True)
