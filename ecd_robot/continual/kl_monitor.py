@@ -9,8 +9,10 @@ memory on its own, every N updates, on the same fixed states each time (the memo
 task's head. Forward passes only, and no random numbers: a monitored run trains exactly as an
 unmonitored one.
 
-Each evaluation row gets `memory_kl`: per task name, the mean, largest and last value over the
-checks since the row before (a resumed run's first interval counts from the resume).
+Each evaluation row gets `memory_kl`: per task name, the mean, largest and last of the memory's
+mean KL over the checks since the row before, and the largest KL of any one state (a few states
+far off show there long before they move a mean); a resumed run's first interval counts from the
+resume.
 """
 
 from __future__ import annotations
