@@ -14,7 +14,7 @@ from ecd_robot.continual.trainer import Trainer
 from ecd_robot.envs import resolve_sequence
 from ecd_robot.errors import ConfigError
 from ecd_robot.policy import load_policy
-from ecd_robot.rl.policy_kl import distillation_loss
+from ecd_robot.rl.policy_kl import per_state_kl
 
 
 def run(tmp_path, name: str, monitor_every: int, **overrides):
@@ -66,10 +66,10 @@ def test_the_monitor_logs_each_memory_and_changes_no_training(tmp_path, learner,
     n = min(1000, len(memory))
     obs = torch.as_tensor(memory.obs[:n], dtype=torch.float32)
     with torch.no_grad():
-        want = distillation_loss(
+        want = per_state_kl(
             b.actor, obs, torch.zeros(n, dtype=torch.long),
             torch.as_tensor(memory.mu_old[:n]), torch.as_tensor(memory.log_std_old[:n]),
-        )  # fmt: skip
+        ).mean()  # fmt: skip
     if learner == "bc":  # one update a step: the last check (step 400) follows the last update
         assert logged[-1]["last"] == pytest.approx(float(want), rel=1e-5, abs=1e-7)
 

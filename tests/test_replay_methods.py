@@ -13,7 +13,7 @@ from ecd_robot.distill.selection import herding, k_center_greedy, random_subset
 from ecd_robot.envs import resolve_sequence
 from ecd_robot.errors import CheckpointError, ConfigError, TrainingInterrupted
 from ecd_robot.rl.networks import MultiHeadActor, NetworkSpec
-from ecd_robot.rl.policy_kl import distillation_loss, gaussian_kl
+from ecd_robot.rl.policy_kl import gaussian_kl, per_state_kl
 from ecd_robot.rl.sac import SAC
 
 
@@ -29,6 +29,11 @@ def test_gaussian_kl_matches_torch_and_monte_carlo():
     monte_carlo = (p.log_prob(x) - q.log_prob(x)).sum(-1).mean(0)
     torch.testing.assert_close(ours, monte_carlo, atol=0.05, rtol=0.02)
     assert torch.allclose(gaussian_kl(mu_p, ls_p, mu_p, ls_p), torch.zeros(6), atol=1e-6)
+
+
+def distillation_loss(*args, **kwargs) -> torch.Tensor:
+    """The KL term before its weight: the mean per-state KL."""
+    return per_state_kl(*args, **kwargs).mean()
 
 
 def test_distillation_loss_directions_and_floor():

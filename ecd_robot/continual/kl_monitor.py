@@ -46,12 +46,14 @@ class KlMonitor:
     _means: dict[str, list[float]] = field(default_factory=dict)  # per check, over states
     _state_max: dict[str, float] = field(default_factory=dict)  # the largest one state gave
 
-    def after_update(
-        self, updates: int, actor: MultiHeadActor, memories: list[TaskMemory], device: torch.device
+    def due(self, updates: int) -> bool:
+        """Whether the run's update count `updates` calls for a check."""
+        return updates % self.every == 0
+
+    def check(
+        self, actor: MultiHeadActor, memories: list[TaskMemory], device: torch.device
     ) -> None:
-        """Check every memory when `updates` (the run's update count) is a multiple of `every`."""
-        if updates % self.every or not memories:
-            return
+        """Every memory's KL to the current actor, now."""
         with torch.no_grad():
             for memory in memories:
                 rows = self._rows(memory, device)

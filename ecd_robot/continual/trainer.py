@@ -700,11 +700,12 @@ class Trainer:
 
     def _monitor_memories(self) -> None:
         """`replay.kl_monitor_every`: each finished task's memory against its head."""
-        if self._kl_monitor is None:
+        monitor = self._kl_monitor
+        if monitor is None or not monitor.due(self.state.updates):
             return
         finished = range(self.state.task_index)
         memories = [m for m in map(self.method.task_memory, finished) if m is not None]
-        self._kl_monitor.after_update(self.state.updates, self.sac.actor, memories, self.sac.device)
+        monitor.check(self.sac.actor, memories, self.sac.device)
 
     def _save_nonfinite(self, exc: NonFiniteLossError) -> None:
         """Keep the weights that produced a non-finite loss and raise, naming them."""

@@ -54,23 +54,10 @@ def per_state_kl(
     raise ValueError(f"unknown KL direction {direction!r}")
 
 
-def distillation_loss(
-    actor: MultiHeadActor,
-    obs: torch.Tensor,
-    task: torch.Tensor,
-    mu_old: torch.Tensor,
-    log_std_old: torch.Tensor,
-    direction: str = "old_new",
-    log_std_floor: float = -5.0,
-) -> torch.Tensor:
-    """The mean of `per_state_kl` over the rows: the distillation term before its weight."""
-    return per_state_kl(actor, obs, task, mu_old, log_std_old, direction, log_std_floor).mean()
-
-
 @dataclass(frozen=True)
 class KlTerm:
-    """One update's distillation term as data: `weight * distillation_loss(...)` on these rows.
-    Given as data (not a loss tensor) so an update can differentiate it without autograd."""
+    """One update's distillation term as data: `weight` times the mean `per_state_kl` of these
+    rows. Given as data (not a loss tensor) so an update can differentiate it without autograd."""
 
     obs: torch.Tensor
     task: torch.Tensor
@@ -82,8 +69,8 @@ class KlTerm:
 
     def loss(self, actor: MultiHeadActor) -> torch.Tensor:
         """The term through autograd."""
-        kl = distillation_loss(
+        kl = per_state_kl(
             actor, self.obs, self.task, self.mu_old, self.log_std_old,
             direction=self.direction, log_std_floor=self.log_std_floor,
         )  # fmt: skip
-        return self.weight * kl
+        return self.weight * kl.mean()
