@@ -405,6 +405,22 @@ def test_runs_away_from_the_main_setting_keep_their_label(tmp_path):
     assert "| pd (memory_size=500) |" in text
 
 
+def test_one_method_at_several_settings_is_no_paper_table(tmp_path):
+    # ecd alone at three KL weights, all at the main setting: three rows, one method.
+    for weight in (0.1, 1.0, 10.0):
+        write_run(tmp_path / "runs" / f"k{weight}", "ecd", 0, SEED0,
+                  demo={"bc_kl_weight": weight})  # fmt: skip
+    report = build_report([tmp_path / "runs"], tmp_path / "report")
+    text = (tmp_path / "report" / "report.md").read_text()
+    assert "*Table I: comparison with replay-based methods: not enough of its methods" in text
+    assert not [p for p in report.files if p.name.startswith("table-")]
+    assert len(read_csv(tmp_path / "report" / "comparison.csv")) == 3
+    # A second method of Table I makes it a comparison, with every ecd row in it.
+    write_run(tmp_path / "runs" / "ft", "finetune", 0, SEED0)
+    build_report([tmp_path / "runs"], tmp_path / "report")
+    assert len(read_csv(tmp_path / "report" / "table-i.csv")) == 4
+
+
 def test_bench_rows_cut_short_or_repeated_are_refused(tmp_path):
     short = write_rows(tmp_path / "short.jsonl", [
         {"method": "ecd", "finished_task": 0, "task": "a", "success": [1.0, 0.0]},

@@ -271,7 +271,8 @@ def build_report(
         ("Continual World's methods (not in the paper)", "table-cw", CONTINUAL_WORLD_TABLE),
     ):
         rows = paper_table(variants, names)
-        if len(rows) >= 2:
+        # Two of its methods, not two rows: one method's kl_weight sweep compares nothing.
+        if len({m for m, _ in names if main_variants(variants, m)}) >= 2:
             sections.append((label, stem, rows))
         else:
             md += [f"*{label}: not enough of its methods were run "
