@@ -2,6 +2,7 @@
 
 import csv
 import json
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -419,6 +420,23 @@ def test_one_method_at_several_settings_is_no_paper_table(tmp_path):
     write_run(tmp_path / "runs" / "ft", "finetune", 0, SEED0)
     build_report([tmp_path / "runs"], tmp_path / "report")
     assert len(read_csv(tmp_path / "report" / "table-i.csv")) == 4
+
+
+def test_a_new_render_removes_what_it_no_longer_writes_and_nothing_else(tmp_path):
+    for method in ("finetune", "pd", "ecd"):
+        write_run(tmp_path / "runs" / method, method, 0, SEED0)
+    for weight in (0.1, 10.0):
+        write_run(tmp_path / "runs" / f"f{weight}", "ecd", 0, SEED0,
+                  replay={"frechet_weight": weight})  # fmt: skip
+    out = tmp_path / "report"
+    first = {p.name for p in build_report([tmp_path / "runs"], out).files}
+    assert {"table-i.csv", "table-ii.csv", "fig7-frechet-weight.png"} <= first
+    (out / "notes.txt").write_text("mine")
+    for gone in ("finetune", "pd", "f0.1", "f10.0"):
+        shutil.rmtree(tmp_path / "runs" / gone)
+    second = {p.name for p in build_report([tmp_path / "runs"], out).files}
+    assert {p.name for p in out.iterdir()} == second | {"notes.txt"}
+    assert not {"table-i.csv", "table-ii.csv", "fig7-frechet-weight.png"} & second
 
 
 def test_bench_rows_cut_short_or_repeated_are_refused(tmp_path):

@@ -17,6 +17,12 @@ from ecd_robot.experiments.collect import Variant, main_variants
 
 FIG6_FIELD = "replay.memory_size"
 FIG7_FIELD = "replay.frechet_weight"
+FIG5_FILE, AVERAGE_FILE = "fig5-per-task-success.png", "average-success.png"
+FIELD_FIGURES = (  # (field, file, caption)
+    (FIG6_FIELD, "fig6-buffer-size.png", "Fig. 6: per-task buffer size"),
+    (FIG7_FIELD, "fig7-frechet-weight.png", "Fig. 7: Fréchet (FID) loss weight"),
+)
+FIGURE_FILES = (FIG5_FILE, AVERAGE_FILE, *(name for _, name, _ in FIELD_FIGURES))
 
 
 def pyplot():
@@ -169,19 +175,16 @@ def write_figures(
     if shown:
         written = [
             ("Fig. 5: success of each task during continual learning",
-             plot_per_task(shown, tasks, out / "fig5-per-task-success.png")),
+             plot_per_task(shown, tasks, out / FIG5_FILE)),
             ("Average success over all tasks during continual learning",
-             plot_average(shown, out / "average-success.png",
+             plot_average(shown, out / AVERAGE_FILE,
                           "average success (stochastic policy)")),
         ]  # fmt: skip
-    for field, stem, caption in (
-        (FIG6_FIELD, "fig6-buffer-size", "Fig. 6: per-task buffer size"),
-        (FIG7_FIELD, "fig7-frechet-weight", "Fig. 7: Fréchet (FID) loss weight"),
-    ):
+    for field, name, caption in FIELD_FIGURES:
         families = field_families(variants, field)
         if families:
             title = f"{caption} ({', '.join(f[0].method for f in families)})"
-            written.append((title, plot_field_sweep(families, field, out / f"{stem}.png", title)))
+            written.append((title, plot_field_sweep(families, field, out / name, title)))
     return written
 
 

@@ -28,6 +28,7 @@ from ecd_robot.experiments.collect import (
     smoothing_of,
     split_references,
 )
+from ecd_robot.experiments.figures import FIGURE_FILES
 from ecd_robot.experiments.stats import Estimate, bootstrap_ci
 
 PAPER_STEPS_PER_TASK = 1_000_000
@@ -58,6 +59,17 @@ CONTINUAL_WORLD_TABLE = (
     ("ecd", "Ours (ECD)"),
 )
 METHOD_ORDER = [m for m, _ in TABLE_I] + ["pd", "pd_krr", "packnet", "ewc", "l2", "clonex"]
+PAPER_TABLES = (  # (heading, file stem, rows)
+    ("Table I: comparison with replay-based methods", "table-i", TABLE_I),
+    ("Table II: buffer storage strategies", "table-ii", TABLE_II),
+    ("Table III: ablation of the components", "table-iii", TABLE_III),
+    ("Continual World's methods (not in the paper)", "table-cw", CONTINUAL_WORLD_TABLE),
+)
+# Every file a report writes into its folder; a new render removes those it did not write.
+REPORT_FILES = frozenset(
+    {"report.md", "references.csv", "comparison.csv", *FIGURE_FILES}
+    | {f"{stem}.csv" for _, stem, _ in PAPER_TABLES}
+)
 
 
 @dataclass
@@ -264,12 +276,7 @@ def build_report(
     ]
     all_rows = [variant_row(v.label, v) for v in variants]
     sections = [("All runs", "comparison", all_rows)]
-    for label, stem, names in (
-        ("Table I: comparison with replay-based methods", "table-i", TABLE_I),
-        ("Table II: buffer storage strategies", "table-ii", TABLE_II),
-        ("Table III: ablation of the components", "table-iii", TABLE_III),
-        ("Continual World's methods (not in the paper)", "table-cw", CONTINUAL_WORLD_TABLE),
-    ):
+    for label, stem, names in PAPER_TABLES:
         rows = paper_table(variants, names)
         # Two of its methods, not two rows: one method's kl_weight sweep compares nothing.
         if len({m for m, _ in names if main_variants(variants, m)}) >= 2:
@@ -299,7 +306,15 @@ def build_report(
     report_path = out / "report.md"
     report_path.write_text("\n".join(md).rstrip() + "\n")
     files.insert(0, report_path)
+    remove_stale(out, files)
     return Report(out, files)
+
+
+def remove_stale(out: Path, written: list[Path]) -> None:
+    """Delete the report files of an earlier render that this one did not write (a table that
+    no longer has two of its methods, a figure whose runs are gone); nothing else in `out`."""
+    for name in REPORT_FILES - {p.name for p in written}:
+        (out / name).unlink(missing_ok=True)
 
 
 def field_sweep_table(families: list[list[Variant]], field: str) -> list[str]:
@@ -366,4 +381,5 @@ def build_reference_report(runs: list[RunResult], out: Path) -> Report:
                              " ".join(map(str, seeds))])  # fmt: skip
     path = out / "report.md"
     path.write_text("\n".join(md) + "\n")
+    remove_stale(out, [path, csv_path])
     return Report(out, [path, csv_path])
