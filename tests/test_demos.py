@@ -1,6 +1,8 @@
 """Learning from demonstrations in the trainer: the bc learner, sac with demos, demo sources."""
 
 import dataclasses
+import time
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import pytest
@@ -176,6 +178,29 @@ def test_scripted_demos_are_cached_and_a_damaged_cache_is_collected_again(tmp_pa
     np.testing.assert_array_equal(source.load("window-close-v3", 0).action, first.action)
     other_seed = demo_source(bc_config(tmp_path, seed=4)).load("window-close-v3", 0)
     assert not np.array_equal(other_seed.obs, first.obs)  # each seed its own demonstrations
+
+
+def test_runs_side_by_side_collect_a_cache_entry_once(tmp_path, monkeypatch):
+    # Two loads at once (a sweep's ecd and pd of one seed): one collects, the other waits
+    # on the entry's lock and reads what the first saved.
+    calls = []
+
+    def slow_collect(*args, **kwargs):
+        calls.append(args)
+        time.sleep(0.3)  # both loads are inside load() before the first one saves
+        return collect_expert_data(*args, **kwargs)
+
+    monkeypatch.setattr(demos_module, "collect_expert_data", slow_collect)
+    source = demo_source(bc_config(tmp_path))
+    with ThreadPoolExecutor(2) as pool:
+        first, second = pool.map(lambda _: source.load("window-close-v3", 0), range(2))
+    assert len(calls) == 1
+    np.testing.assert_array_equal(first.obs, second.obs)
+    # An unwritable cache still gives demonstrations (collected, not kept).
+    blocked = tmp_path / "file"
+    blocked.write_text("")
+    unlocked = demo_source(bc_config(tmp_path, demo=DemoConfig(demos=2, demo_cache=str(blocked))))
+    np.testing.assert_array_equal(unlocked.load("window-close-v3", 0).obs, first.obs)
 
 
 def bad_dir_config(tmp_path, **demo):

@@ -15,7 +15,9 @@ wrong file is refused with one line before anything trains or is written.
 from __future__ import annotations
 
 import contextlib
+import fcntl
 import hashlib
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -177,19 +179,42 @@ class DemoSource:
             name += "-" + hashlib.sha256(repr(self.env_options).encode()).hexdigest()[:10]
         name += ".npz"
         path = self.cache / name
-        if path.is_file():
-            try:
-                data = _checked(ExpertDataset.load(path), path, task, self.obs_layout)
-            except CheckpointError:
-                data = None  # a damaged cache entry is collected again below
-            if data is not None and data.expert_action is not None:
-                return data
-        data = collect_expert_data(
-            task, self.episodes, self.noise, seed, self.obs_layout, self.env_options
-        )
-        with contextlib.suppress(OSError):  # an unwritable cache costs a re-collection next time
-            data.save(path)
+        # Runs side by side (a sweep's ecd and pd of one seed) want the same entry at the same
+        # moment: the first collects it, the others wait and read it.
+        with _entry_lock(path):
+            data = self._cached(path, task)
+            if data is None:
+                data = collect_expert_data(
+                    task, self.episodes, self.noise, seed, self.obs_layout, self.env_options
+                )
+                with contextlib.suppress(OSError):  # unwritable: re-collected next time
+                    data.save(path)
         return data
+
+    def _cached(self, path: Path, task: str) -> ExpertDataset | None:
+        """The cache entry, or None when it is missing, damaged or lacks expert labels."""
+        if not path.is_file():
+            return None
+        try:
+            data = _checked(ExpertDataset.load(path), path, task, self.obs_layout)
+        except CheckpointError:
+            return None  # a damaged cache entry is collected again
+        return data if data.expert_action is not None else None
+
+
+@contextlib.contextmanager
+def _entry_lock(path: Path) -> Iterator[None]:
+    """An exclusive lock on a cache entry across processes (flock, released if a holder dies);
+    a cache that cannot hold the lock file is used unlocked, as before."""
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        handle = open(path.with_name(f".{path.name}.lock"), "a")  # noqa: SIM115 (closed by the with below)
+    except OSError:
+        yield
+        return
+    with handle:
+        fcntl.flock(handle, fcntl.LOCK_EX)  # Ctrl-C interrupts the wait
+        yield
 
 
 def demo_source(config) -> DemoSource:
