@@ -208,7 +208,8 @@ def _entry_lock(path: Path) -> Iterator[None]:
     a cache that cannot hold the lock file is used unlocked, as before."""
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        handle = open(path.with_name(f".{path.name}.lock"), "a")  # noqa: SIM115 (closed by the with below)
+        # Opened here so that only opening is guarded; the with below closes it.
+        handle = open(path.with_name(f".{path.name}.lock"), "a")  # noqa: SIM115
     except OSError:
         yield
         return
