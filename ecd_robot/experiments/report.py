@@ -17,6 +17,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+from ecd_robot.experiments import figures
 from ecd_robot.experiments.collect import (
     RunResult,
     Variant,
@@ -28,7 +29,6 @@ from ecd_robot.experiments.collect import (
     smoothing_of,
     split_references,
 )
-from ecd_robot.experiments.figures import FIGURE_FILES
 from ecd_robot.experiments.stats import Estimate, bootstrap_ci
 
 PAPER_STEPS_PER_TASK = 1_000_000
@@ -67,7 +67,7 @@ PAPER_TABLES = (  # (heading, file stem, rows)
 )
 # Every file a report writes into its folder; a new render removes those it did not write.
 REPORT_FILES = frozenset(
-    {"report.md", "references.csv", "comparison.csv", *FIGURE_FILES}
+    {"report.md", "references.csv", "comparison.csv", *figures.FIGURE_FILES}
     | {f"{stem}.csv" for _, stem, _ in PAPER_TABLES}
 )
 
@@ -240,8 +240,6 @@ def build_report(
     include_unfinished: bool = False,
 ) -> Report:
     """Read the runs, write report.md, the CSV tables and the PNG figures into `out`."""
-    from ecd_robot.experiments import figures
-
     collected = collect_runs(paths, include_unfinished)
     continual, references = split_references(collected.runs)
     if not continual:
@@ -319,7 +317,6 @@ def remove_stale(out: Path, written: list[Path]) -> None:
 
 def field_sweep_table(families: list[list[Variant]], field: str) -> list[str]:
     """One row per method: the mean over seeds [lowest, highest seed] at each value of `field`."""
-    from ecd_robot.experiments.figures import field_seeds
 
     def cell(seeds: list[float]) -> str:
         mean = f"{sum(seeds) / len(seeds):.2f}"
@@ -329,7 +326,7 @@ def field_sweep_table(families: list[list[Variant]], field: str) -> list[str]:
     lines = ["| method | " + " | ".join(f"{c:g}" for c in columns) + " |",
              "|---|" + "---|" * len(columns)]  # fmt: skip
     for family in families:
-        cells = {value: cell(seeds) for value, seeds in field_seeds(family, field)}
+        cells = {value: cell(seeds) for value, seeds in figures.field_seeds(family, field)}
         row = " | ".join(cells.get(c, "—") for c in columns)
         lines.append(f"| {family[0].method} | {row} |")
     return lines
