@@ -209,7 +209,8 @@ def test_ecd_train_learns_a_ur5e_sequence_with_a_memory(tmp_path):
     assert sorted(p.name for p in (out / "memories").iterdir()) == [
         "task-00-ur5e-push-v3.npz", "task-01-ur5e-shelf-place-v3.npz",
     ]  # fmt: skip
-    demos = sorted(p.name for p in (tmp_path / "demos").iterdir())
+    # Entries only: each has a hidden lock file beside it (see DemoSource.load).
+    demos = sorted(p.name for p in (tmp_path / "demos").glob("*.npz"))
     assert demos and all(":" not in name for name in demos)
     # Demonstrations under a perturbation are cached apart from nominal ones.
     assert all(re.search(r"-s\d+-[0-9a-f]{10}\.npz$", name) for name in demos), demos
