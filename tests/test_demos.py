@@ -40,6 +40,29 @@ def weights(run):
     return {k: v.clone() for k, v in load_policy(run.policy_path).actor.state_dict().items()}
 
 
+def test_checkpoints_follow_the_schedule_and_a_task_end_stands_in_for_a_due_one(
+    tmp_path, monkeypatch
+):
+    written = []
+    checkpoint = Trainer._checkpoint
+
+    def recording(self, where=None):
+        written.append((self.state.global_step, where is None, self.state.next_checkpoint))
+        checkpoint(self, where)
+
+    monkeypatch.setattr(Trainer, "_checkpoint", recording)
+    # A periodic checkpoint due at a task's end is that task-end checkpoint: none one step later.
+    _, trainer = start(tmp_path, "aligned", bc_config(tmp_path, checkpoint_every=300))
+    trainer.run()
+    assert [step for step, _, _ in written] == [300, 600, 600]  # the task ends, the finished run
+    # Each checkpoint holds the schedule after it: a run resumed from it checkpoints no sooner.
+    assert all(due > step for step, latest, due in written if latest)
+    written.clear()
+    _, trainer = start(tmp_path, "between", bc_config(tmp_path, checkpoint_every=200))
+    trainer.run()
+    assert [step for step, _, _ in written] == [200, 300, 400, 600, 600]
+
+
 def test_bc_run_clones_each_task_into_the_run_directory(tmp_path):
     run, trainer = start(tmp_path, "bc", bc_config(tmp_path, method="pd"))
     summary = trainer.run()

@@ -653,6 +653,7 @@ class Trainer:
         s.task_index += 1
         s.task_step = 0
         self.env = None
+        self._schedule_next_checkpoint()  # this one stands in for a periodic one due by now
         self._checkpoint()
         self.run_dir.write_summary(self._summary())
         self._emit("task_end", f"task {i + 1}/{len(self.tasks)} done: {name}")
@@ -669,9 +670,16 @@ class Trainer:
             self._checkpoint()
             self._raise_interrupted()
         if s.global_step >= s.next_checkpoint:
+            self._schedule_next_checkpoint()
             self._checkpoint()
-            while s.next_checkpoint <= s.global_step:
-                s.next_checkpoint += self.config.checkpoint_every
+
+    def _schedule_next_checkpoint(self) -> None:
+        """The next periodic checkpoint: the first multiple of `checkpoint_every` after this step.
+        Moved before a checkpoint is written, so that a run resumed from it keeps the schedule
+        (otherwise it would write the same checkpoint again at its first boundary)."""
+        s = self.state
+        while s.next_checkpoint <= s.global_step:
+            s.next_checkpoint += self.config.checkpoint_every
 
     def _raise_interrupted(self) -> None:
         reason = self._stop_signal or f"stop requested after step {self.state.global_step}"
