@@ -894,6 +894,11 @@ def distill(
             "data's validation loss through unrolled training)"
         ),
     ] = "krr",
+    ofss_reset_every: Annotated[
+        Optional[int],  # noqa: UP045
+        typer.Option(help="ofss: iterations one inner network trains through before a fresh "
+                     "one (default 15; 1: a fresh network every iteration)"),
+    ] = None,
 ) -> None:
     """Distill a task's experience into a small synthetic set (KRR + Frechet, Eqs. 1-5, or an
     unrolled-training rule: --rule mtt / ofss)."""
@@ -907,6 +912,8 @@ def distill(
         raise UnknownNameError("distillation rule", rule, list(rules))
     if rule != "krr" and (frechet_weight != 1.0 or krr_reduction != "sum"):
         raise ConfigError("--frechet-weight and --krr-reduction belong to --rule krr")
+    if rule != "ofss" and ofss_reset_every is not None:
+        raise ConfigError("--ofss-reset-every belongs to --rule ofss")
     if out.exists():
         raise ConfigError(f"{out} exists; choose another --out")
     output_file(out)
@@ -914,6 +921,8 @@ def distill(
     torch.set_num_threads(1)  # measured: small float64 solves are fastest single-threaded
     if rule != "krr":
         ucfg = UnrolledConfig(rule=rule, size=size, iterations=iterations, seed=seed, init=init)
+        if ofss_reset_every is not None:
+            ucfg.inner_reset_every = ofss_reset_every
         result = distill_unrolled(obs, action, ucfg)
         result.log.update(described)
         result.save(out)

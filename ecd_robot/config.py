@@ -48,6 +48,9 @@ class ReplayConfig:
     # clonex: deterministic episodes each earlier head runs on a new task, to pick the one that
     # explores it (sac learner); 0: explore uniformly at random, as every other method
     clonex_probe_episodes: int = 3
+    # ofss: iterations one inner network trains through before a fresh one (distill/unrolled.py;
+    # 1: a fresh network each iteration, as runs before this field distilled)
+    ofss_reset_every: int = 15
 
 
 @dataclass
@@ -163,6 +166,7 @@ class TrainConfig:
             "replay.agem_memory_size": self.replay.agem_memory_size,
             "replay.distill_iterations": self.replay.distill_iterations,
             "replay.state_pool": self.replay.state_pool,
+            "replay.ofss_reset_every": self.replay.ofss_reset_every,
             "reg.fisher_batches": self.reg.fisher_batches,
             "reg.fisher_batch_size": self.reg.fisher_batch_size,
             "reg.gpm_samples": self.reg.gpm_samples,
@@ -343,6 +347,7 @@ RECORDED_BEFORE = {
     "sac.layer_norm_eps": LEGACY_NETWORK["layer_norm_eps"],
     "sac.network_init": LEGACY_NETWORK["init"],
     "replay.krr_reduction": "mean",
+    "replay.ofss_reset_every": 1,
 }
 
 

@@ -258,6 +258,14 @@ def test_distill_an_expert_dataset(tmp_path):
         ),
         "belong to --rule krr",
     )
+    ofss = invoke("distill", str(data), "--out", str(tmp_path / "o.npz"), "--size", "40",
+                  "--iterations", "4", "--rule", "ofss", "--ofss-reset-every", "2")  # fmt: skip
+    assert ofss.exit_code == 0, ofss.output
+    assert DistilledSet.load(tmp_path / "o.npz").log["config"]["inner_reset_every"] == 2
+    assert_clean_error(
+        invoke("distill", str(data), "--out", str(tmp_path / "r.npz"), "--ofss-reset-every", "2"),
+        "belongs to --rule ofss",
+    )
     too_big = invoke("distill", str(data), "--out", str(tmp_path / "x.npz"), "--size", "5000")
     assert_clean_error(too_big, "5000", "smaller --size")
     assert_clean_error(

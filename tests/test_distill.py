@@ -167,6 +167,43 @@ def test_ofss_lowers_the_real_data_loss_of_a_network_trained_on_its_set():
     assert result.obs.shape == (40, 12)
 
 
+def test_ofss_carries_its_inner_network_and_starts_a_fresh_one_every_reset(monkeypatch):
+    import torch
+
+    from ecd_robot.distill import unrolled
+
+    starts, ends = [], []
+    sgd_steps = unrolled.sgd_steps
+
+    def recording(cfg, params, x, y, steps, lr, gen, differentiable):
+        out = sgd_steps(cfg, params, x, y, steps, lr, gen, differentiable)
+        if differentiable:  # the outer objective's inner training, not the held-out score's
+            starts.append(torch.cat([p.detach().reshape(-1) for p in params]))
+            ends.append(torch.cat([p.detach().reshape(-1) for p in out]))
+        return out
+
+    monkeypatch.setattr(unrolled, "sgd_steps", recording)
+    obs, action = synthetic(2000)
+    cfg = unrolled_small("ofss", iterations=12, inner_steps=10, inner_reset_every=5)
+    unrolled.distill_unrolled(obs, action, cfg)
+    assert len(starts) == 12
+    for i in range(1, 12):
+        # Within a cycle each iteration goes on from the last one's trained network; a reset
+        # (iterations 6 and 11) starts from a fresh one.
+        assert torch.equal(starts[i], ends[i - 1]) == (i % 5 != 0), i
+
+
+def test_ofss_whose_inner_networks_span_the_held_out_horizon_lowers_its_error():
+    from ecd_robot.distill.unrolled import distill_unrolled
+
+    obs, action = synthetic(2000)
+    # 10 inner steps, 10 iterations per network: the 100 steps the held-out score trains.
+    cfg = unrolled_small("ofss", inner_steps=10, inner_reset_every=10, eval_steps=100)
+    result = distill_unrolled(obs, action, cfg)
+    assert result.log["best_iteration"] > 0
+    assert result.log["final"]["val_mse"] < result.log["initial"]["val_mse"]
+
+
 def test_unrolled_settings_are_checked():
     from ecd_robot.distill.unrolled import distill_unrolled
     from ecd_robot.errors import UnknownNameError
@@ -178,6 +215,8 @@ def test_unrolled_settings_are_checked():
         distill_unrolled(obs, action, unrolled_small("kip"))
     with pytest.raises(ConfigError, match="smaller --size"):
         distill_unrolled(obs[:30], action[:30], unrolled_small("ofss"))
+    with pytest.raises(ConfigError, match="inner_reset_every must be positive"):
+        distill_unrolled(obs, action, unrolled_small("ofss", inner_reset_every=0))
     bad = obs.copy()
     bad[3, 2] = np.nan
     with pytest.raises(ConfigError, match="NaN"):

@@ -76,15 +76,17 @@ def test_the_released_policy_keeps_the_network_it_was_trained_with():
 def test_a_run_recorded_before_the_fields_resumes_as_it_began():
     recorded = TrainConfig().to_dict()
     for section, name in (("sac", "leaky_slope"), ("sac", "layer_norm_eps"),
-                          ("sac", "network_init"), ("replay", "krr_reduction")):  # fmt: skip
+                          ("sac", "network_init"), ("replay", "krr_reduction"),
+                          ("replay", "ofss_reset_every")):  # fmt: skip
         del recorded[section][name]
     old = TrainConfig.from_record(recorded)
     assert (old.sac.leaky_slope, old.sac.layer_norm_eps, old.sac.network_init) == (
         0.01, 1e-5, "torch"
     )  # fmt: skip
-    assert old.replay.krr_reduction == "mean"
+    assert (old.replay.krr_reduction, old.replay.ofss_reset_every) == ("mean", 1)
     new = TrainConfig.from_record(TrainConfig().to_dict())
     assert (new.sac.leaky_slope, new.replay.krr_reduction) == (0.2, "sum")
+    assert new.replay.ofss_reset_every == 15
     # A user's partial config means today's defaults, not the old behaviour.
     assert TrainConfig.from_dict({"seed": 3}).sac.leaky_slope == 0.2
 

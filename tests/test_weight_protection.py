@@ -226,7 +226,8 @@ def test_gpm_and_clonex_resume_exactly(tmp_path):
 def test_each_new_methods_settings_outside_their_range_are_refused():
     cases = (("gpm", "reg", "gpm_threshold", 0.0), ("gpm", "reg", "gpm_threshold", 1.2),
              ("gpm", "reg", "gpm_threshold_step", -0.1), ("gpm", "reg", "gpm_samples", 0),
-             ("clonex", "replay", "clonex_probe_episodes", -1))  # fmt: skip
+             ("clonex", "replay", "clonex_probe_episodes", -1),
+             ("ofss", "replay", "ofss_reset_every", 0))  # fmt: skip
     for method, section, field, value in cases:
         config = tiny_config(method=method)
         setattr(getattr(config, section), field, value)

@@ -327,6 +327,7 @@ class UnrolledDistilledMemory(DistilledMemory):
             depth=sac.hidden_layers,
             leaky_slope=sac.leaky_slope,
             layer_norm_eps=sac.layer_norm_eps,
+            inner_reset_every=self.replay.ofss_reset_every,  # ofss's; mtt has no inner network
             seed=seed,
         )
         distilled = distill_unrolled(arrays["obs"], arrays["action"], cfg)

@@ -18,11 +18,17 @@ box and the action range, as in `experience.py`.
   the data and the step size.
 - **`ofss`**. The ECD paper's description is all there is: it "updates the buffer with
   synthesized data using validation loss on real data, and replays it"; no public source was
-  found. The rule implemented: each iteration draws a freshly initialised network, trains it
-  for `inner_steps` SGD steps on synthetic minibatches, and takes its squared error on a batch of
-  the task's real data (the "validation loss on real data") as the loss of the synthetic set,
-  backpropagated through the training (Dataset Distillation's bilevel scheme, Wang et al. 2018,
-  with real data as the outer objective).
+  found. The rule implemented: each iteration trains an inner network for `inner_steps` SGD
+  steps on synthetic minibatches and takes its squared error on a batch of the task's real data
+  (the "validation loss on real data") as the loss of the synthetic set, backpropagated through
+  those steps (Dataset Distillation's bilevel scheme, Wang et al. 2018, with real data as the
+  outer objective). The inner network carries on from one iteration to the next and is
+  re-initialised every `inner_reset_every` iterations (as Dataset Condensation trains its network
+  between outer steps, Zhao et al. 2021), so the objective covers networks trained from 20 to
+  300 steps: the horizon the held-out score trains for. A fresh network every iteration (1) sees
+  only 20-step networks; measured on the proxy's demonstrations (`bench/ofss_horizon.py`), that
+  objective falls while the held-out error rises, and the best-by-held-out rule then keeps the
+  starting subset.
 
 Both keep the set with the lowest held-out score: a fresh network trained on the synthetic set
 for `eval_steps` steps, its error on held-out real rows (`val_mse`), the score `ofss` optimises
@@ -72,6 +78,9 @@ class UnrolledConfig:
     max_start_epoch: int = 10  # t is drawn below this (CIFAR: 20)
     # ofss
     inner_steps: int = 20  # training steps on the synthetic set per iteration
+    # iterations one inner network trains through before a fresh one: 15 x 20 steps span the
+    # held-out score's eval_steps (1: a fresh network each iteration, the rule before this field)
+    inner_reset_every: int = 15
     real_batch: int = 1024  # real rows of the outer (validation) loss per iteration
     # held-out score, both rules
     eval_steps: int = 300
@@ -90,7 +99,7 @@ class UnrolledConfig:
         positive = (
             "size", "iterations", "width", "depth", "syn_batch", "experts", "trajectory_epochs",
             "expert_batch", "syn_steps", "expert_epochs", "max_start_epoch", "inner_steps",
-            "real_batch", "eval_steps", "val_every",
+            "inner_reset_every", "real_batch", "eval_steps", "val_every",
         )  # fmt: skip
         for name in positive:
             if getattr(self, name) <= 0:
@@ -236,10 +245,12 @@ def distill_unrolled(obs: np.ndarray, labels: np.ndarray, cfg: UnrolledConfig) -
             end = torch.cat([p.reshape(-1) for p in student])
             loss = (end - target).square().sum() / (start - target).square().sum()
         else:
-            fresh = init_params(cfg, obs.shape[1], labels.shape[1], gen)
-            trained = sgd_steps(cfg, fresh, s_d, a_d, cfg.inner_steps, lr, gen, differentiable=True)
+            if (iteration - 1) % cfg.inner_reset_every == 0:
+                inner = init_params(cfg, obs.shape[1], labels.shape[1], gen)
+            trained = sgd_steps(cfg, inner, s_d, a_d, cfg.inner_steps, lr, gen, differentiable=True)
             x_r, y_r = src.batch(rng, cfg.real_batch)
             loss = mse(cfg, trained, x_r, y_r)
+            inner = [p.detach() for p in trained]  # goes on training from here next iteration
         if not torch.isfinite(loss):
             raise ConfigError(f"{cfg.rule} distillation loss became non-finite at {iteration}")
         data_opt.zero_grad(set_to_none=True)
