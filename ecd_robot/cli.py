@@ -896,8 +896,10 @@ def distill(
     ] = "krr",
     ofss_reset_every: Annotated[
         Optional[int],  # noqa: UP045
-        typer.Option(help="ofss: iterations one inner network trains through before a fresh "
-                     "one (default 15; 1: a fresh network every iteration)"),
+        typer.Option(
+            help="ofss: iterations one inner network trains through before a fresh "
+            "one (default 15; 1: a fresh network every iteration)"
+        ),
     ] = None,
 ) -> None:
     """Distill a task's experience into a small synthetic set (KRR + Frechet, Eqs. 1-5, or an
