@@ -389,6 +389,24 @@ def test_a_run_recorded_before_a_field_existed_is_the_same_variant(tmp_path):
     assert list(rows) == ["ecd"] and rows["ecd"]["seeds"] == "0 1"
 
 
+def test_a_field_only_other_methods_read_never_splits_a_method(tmp_path):
+    # ofss's inner-network reset, recorded before it existed (1) and after (15): the clonex
+    # runs are one variant, the ofss runs two, labelled by it.
+    for seed in (0, 1):
+        for method in ("clonex", "ofss"):
+            write_run(tmp_path / "runs" / f"{method}-{seed}", method, seed, SEED0)
+    for method in ("clonex", "ofss"):
+        path = tmp_path / "runs" / f"{method}-1" / "config.json"
+        record = json.loads(path.read_text())
+        del record["config"]["replay"]["ofss_reset_every"]
+        path.write_text(json.dumps(record))
+    build_report([tmp_path / "runs"], tmp_path / "report")
+    rows = read_csv(tmp_path / "report" / "comparison.csv")
+    assert rows["clonex"]["seeds"] == "0 1"
+    assert rows["ofss (ofss_reset_every=15)"]["seeds"] == "0"
+    assert rows["ofss (ofss_reset_every=1)"]["seeds"] == "1"
+
+
 def test_runs_away_from_the_main_setting_keep_their_label(tmp_path):
     # Only Frechet weights 0.1 and 10: no ecd run at the main setting; nothing may crash.
     for weight in (0.1, 10.0):

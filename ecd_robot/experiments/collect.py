@@ -334,6 +334,8 @@ _METHOD_FIELDS = {
     "replay.frechet_weight": {"ecd"},
     "replay.distill_iterations": {"pd_krr", "ecd", "mtt", "ofss"},
     "replay.distill_init": {"pd_krr", "ecd", "mtt", "ofss"},
+    "replay.krr_reduction": {"pd_krr", "ecd"},
+    "replay.ofss_reset_every": {"ofss"},
     "replay.agem_memory_size": {"agem"},
     "reg.l2_coef": {"l2"},
     "reg.ewc_coef": {"ewc"},
