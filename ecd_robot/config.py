@@ -351,6 +351,38 @@ RECORDED_BEFORE = {
 }
 
 
+# Fields that only some methods read; every other method ignores them, so a difference in one is
+# no difference between two runs of another method: not a variant in `ecd report`, not "another
+# config" for `ecd sweep`'s records. A field not listed here counts for every method.
+METHOD_ONLY_FIELDS: dict[str, frozenset[str]] = {
+    key: frozenset(methods)
+    for key, methods in {
+        "replay.memory_size": {"pd", "pd_krr", "ecd", "coreset", "icarl", "clonex", "mtt", "ofss"},
+        "replay.clonex_probe_episodes": {"clonex"},
+        "replay.frechet_weight": {"ecd"},
+        "replay.distill_iterations": {"pd_krr", "ecd", "mtt", "ofss"},
+        "replay.distill_init": {"pd_krr", "ecd", "mtt", "ofss"},
+        "replay.krr_reduction": {"pd_krr", "ecd"},
+        "replay.ofss_reset_every": {"ofss"},
+        "replay.agem_memory_size": {"agem"},
+        "reg.l2_coef": {"l2"},
+        "reg.ewc_coef": {"ewc"},
+        "reg.fisher_batches": {"ewc"},
+        "reg.fisher_batch_size": {"ewc"},
+        "reg.packnet_retrain_fraction": {"packnet"},
+        "reg.gpm_threshold": {"gpm"},
+        "reg.gpm_threshold_step": {"gpm"},
+        "reg.gpm_samples": {"gpm"},
+        "perfect_memory_batch_size": {"perfect_memory"},
+    }.items()
+}
+
+
+def method_reads(method: str, dotted: str) -> bool:
+    """Whether runs of `method` read the config field `dotted` ("section.name" or "name")."""
+    return dotted not in METHOD_ONLY_FIELDS or method in METHOD_ONLY_FIELDS[dotted]
+
+
 def _field_names(obj: Any) -> set[str]:
     return {f.name for f in dataclasses.fields(obj)}
 

@@ -91,6 +91,7 @@ LIMITS: dict[str, Limit] = {
     "size": Limit(1, 1_000_000, "distilled pairs"),
     "frechet_weight": Limit(0, 1e6),
     "iterations": Limit(1, 1_000_000),
+    "ofss_reset_every": Limit(1, 1_000_000, "iterations; 1: a fresh inner network every one"),
     "task_index": Limit(0, 99),
     "cpus_per_run": Limit(0, 1024, low_open=True),
     "gpus_per_run": Limit(0, 64),

@@ -191,7 +191,7 @@ def test_records_count_as_finished_only_when_they_say_so_with_the_same_config(tm
 def test_records_from_before_a_field_existed_are_read_as_they_ran(tmp_path):
     """A field added after a run was recorded must not make its records "another config"
     (every committed result would be redone): the saved config is read as the run ran."""
-    s = tiny_spec(seeds=(0, 1))
+    s = tiny_spec(seeds=(0, 1), method="ecd", replay={"memory_size": 50})  # ecd reads both
     runs = expand(s)
     out, records = tmp_path / "sweep", tmp_path / "records"
     write_sweep_record(s, plan_sweep(s, runs, out), out)
@@ -214,6 +214,28 @@ def test_records_from_before_a_field_existed_are_read_as_they_ran(tmp_path):
     drop("seed=1", "replay", "krr_reduction")
     with pytest.raises(ConfigError, match=r"replay\.krr_reduction 'mean' \(saved\) vs 'sum'"):
         plan_sweep(s, runs, out, records)
+
+
+def test_a_field_the_method_does_not_read_never_makes_another_config(tmp_path):
+    """ofss_reset_every read as it was before it existed (1, not 15) is another config for an
+    ofss run only: ecd's records stay the same runs (config.METHOD_ONLY_FIELDS)."""
+    out = tmp_path / "sweep"
+    for method, same in (("ecd", True), ("ofss", False)):
+        s = tiny_spec(seeds=(0,), method=method, replay={"memory_size": 50})
+        (run,) = expand(s)
+        records = tmp_path / method
+        RunDir.create(records / run.name, run.config, ("window-close-v3",)).write_summary(
+            {"finished": True}
+        )
+        path = records / run.name / "config.json"
+        record = json.loads(path.read_text())
+        del record["config"]["replay"]["ofss_reset_every"]
+        path.write_text(json.dumps(record))
+        if same:
+            assert [p.in_records for p in plan_sweep(s, [run], out, records)] == [True]
+        else:
+            with pytest.raises(ConfigError, match=r"replay\.ofss_reset_every 1 \(saved\) vs 15"):
+                plan_sweep(s, [run], out, records)
 
 
 def test_records_field_is_checked_and_an_unwritable_records_directory_is_refused(tmp_path):

@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from ecd_robot.config import TrainConfig
+from ecd_robot.config import TrainConfig, method_reads
 from ecd_robot.continual import metrics
 from ecd_robot.continual.run_dir import RunDir
 from ecd_robot.errors import ConfigError, RunDirectoryError
@@ -298,7 +298,7 @@ def group_variants(runs: list[RunResult]) -> list[Variant]:
             sorted(
                 (k, repr(v))
                 for k, v in run.config.items()
-                if k not in EXECUTION_FIELDS and _matters(run.method, k)
+                if k not in EXECUTION_FIELDS and method_reads(run.method, k)
             )
         )
         groups.setdefault(key, []).append(run)
@@ -313,7 +313,7 @@ def group_variants(runs: list[RunResult]) -> list[Variant]:
         shown = [
             f"{k.rsplit('.', 1)[-1]}={variant.config.get(k)}"
             for k in differing
-            if _matters(variant.method, k)
+            if method_reads(variant.method, k)
         ]
         variant.label = variant.method + (f" ({', '.join(shown)})" if shown else "")
     return variants
@@ -325,32 +325,6 @@ def _one_per_seed(runs: list[RunResult]) -> list[RunResult]:
     for run in sorted(runs, key=lambda r: (r.seed, str(r.path))):
         by_seed.setdefault(run.seed, run)
     return list(by_seed.values())
-
-
-# Fields that only some methods read: shown in a label only where they change something.
-_METHOD_FIELDS = {
-    "replay.memory_size": {"pd", "pd_krr", "ecd", "coreset", "icarl", "clonex", "mtt", "ofss"},
-    "replay.clonex_probe_episodes": {"clonex"},
-    "replay.frechet_weight": {"ecd"},
-    "replay.distill_iterations": {"pd_krr", "ecd", "mtt", "ofss"},
-    "replay.distill_init": {"pd_krr", "ecd", "mtt", "ofss"},
-    "replay.krr_reduction": {"pd_krr", "ecd"},
-    "replay.ofss_reset_every": {"ofss"},
-    "replay.agem_memory_size": {"agem"},
-    "reg.l2_coef": {"l2"},
-    "reg.ewc_coef": {"ewc"},
-    "reg.fisher_batches": {"ewc"},
-    "reg.fisher_batch_size": {"ewc"},
-    "reg.packnet_retrain_fraction": {"packnet"},
-    "reg.gpm_threshold": {"gpm"},
-    "reg.gpm_threshold_step": {"gpm"},
-    "reg.gpm_samples": {"gpm"},
-    "perfect_memory_batch_size": {"perfect_memory"},
-}
-
-
-def _matters(method: str, key: str) -> bool:
-    return key not in _METHOD_FIELDS or method in _METHOD_FIELDS[key]
 
 
 # The paper's main setting: 1000 transitions per task, Fréchet weight 1.

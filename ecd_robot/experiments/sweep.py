@@ -28,7 +28,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from ecd_robot.config import TrainConfig, dumps, provenance
+from ecd_robot.config import TrainConfig, dumps, method_reads, provenance
 from ecd_robot.continual.run_dir import RunDir, exclusive_lock
 from ecd_robot.errors import CheckpointError, ConfigError, EcdError, RunDirectoryError
 from ecd_robot.experiments.sweep_spec import PlannedRun, SweepSpec
@@ -149,13 +149,17 @@ def _passed_first_task_unkept(plan: RunPlan) -> bool:
     return state.get("task_index", 0) >= 1
 
 
-def _differences(saved: dict[str, Any], wanted: dict[str, Any], prefix: str = "") -> list[str]:
+def _differences(
+    saved: dict[str, Any], wanted: dict[str, Any], method: str, prefix: str = ""
+) -> list[str]:
+    """The fields that differ, but for those `method` does not read (config.METHOD_ONLY_FIELDS):
+    a field another method reads, added since a run was recorded, leaves it the same run."""
     out = []
     for key in sorted(set(saved) | set(wanted)):
         a, b = saved.get(key), wanted.get(key)
         if isinstance(a, dict) and isinstance(b, dict):
-            out += _differences(a, b, f"{prefix}{key}.")
-        elif a != b:
+            out += _differences(a, b, method, f"{prefix}{key}.")
+        elif a != b and method_reads(method, f"{prefix}{key}"):
             out.append(f"{prefix}{key} {a!r} (saved) vs {b!r} (sweep)")
     return out
 
@@ -176,7 +180,7 @@ def _check_same_config(
         as_ran = TrainConfig.from_record(saved).to_dict()
     except ConfigError as exc:
         raise ConfigError(f"run {path} has a config this version cannot read: {exc}") from exc
-    clashes = _differences(as_ran, wanted)
+    clashes = _differences(as_ran, wanted, config.method)
     if clashes:
         raise ConfigError(
             f"run {path} was started with another config: {'; '.join(clashes)}; {remedy}"
