@@ -23,6 +23,7 @@ from rich.table import Table
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 from ecd_robot.config import SECTIONS, TrainConfig, apply_overrides, load_config_file, provenance
+from ecd_robot.distill import OFSS_RESET_EVERY
 from ecd_robot.errors import ConfigError, EcdError, UnknownNameError
 from ecd_robot.option_limits import check_options
 from ecd_robot.outputs import output_dir, output_file, write_text_safely
@@ -898,7 +899,7 @@ def distill(
         Optional[int],  # noqa: UP045
         typer.Option(
             help="ofss: iterations one inner network trains through before a fresh "
-            "one (default 15; 1: a fresh network every iteration)"
+            f"one (default {OFSS_RESET_EVERY}; 1: a fresh network every iteration)"
         ),
     ] = None,
 ) -> None:

@@ -15,7 +15,7 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any
 
-from ecd_robot.distill import KRR_REDUCTIONS
+from ecd_robot.distill import KRR_REDUCTIONS, OFSS_RESET_EVERY
 from ecd_robot.errors import ConfigError
 from ecd_robot.rl.network_constants import INITS, LEGACY_NETWORK
 from ecd_robot.rl.settings import UPDATE_BACKENDS, SACConfig
@@ -50,7 +50,7 @@ class ReplayConfig:
     clonex_probe_episodes: int = 3
     # ofss: iterations one inner network trains through before a fresh one (distill/unrolled.py;
     # 1: a fresh network each iteration, as runs before this field distilled)
-    ofss_reset_every: int = 15
+    ofss_reset_every: int = OFSS_RESET_EVERY
 
 
 @dataclass

@@ -46,6 +46,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from ecd_robot.distill import OFSS_RESET_EVERY
 from ecd_robot.distill.experience import INITS, DistilledSet, SourceData, checked_source
 from ecd_robot.errors import ConfigError, UnknownNameError
 from ecd_robot.rl.network_constants import CONTINUAL_WORLD_NETWORK
@@ -80,7 +81,7 @@ class UnrolledConfig:
     inner_steps: int = 20  # training steps on the synthetic set per iteration
     # iterations one inner network trains through before a fresh one: 15 x 20 steps span the
     # held-out score's eval_steps (1: a fresh network each iteration, the rule before this field)
-    inner_reset_every: int = 15
+    inner_reset_every: int = OFSS_RESET_EVERY
     real_batch: int = 1024  # real rows of the outer (validation) loss per iteration
     # held-out score, both rules
     eval_steps: int = 300
