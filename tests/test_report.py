@@ -407,6 +407,34 @@ def test_a_field_only_other_methods_read_never_splits_a_method(tmp_path):
     assert rows["ofss (ofss_reset_every=1)"]["seeds"] == "1"
 
 
+def test_the_kl_weight_labels_only_the_methods_that_weigh_a_kl(tmp_path):
+    # ecd at two KL weights beside gpm, which keeps no memory: ecd's rows are labelled by the
+    # weight, gpm's row is gpm alone (it does not read the weight it was recorded with).
+    for weight in (0.1, 1.0):
+        write_run(tmp_path / "runs" / f"ecd-{weight}", "ecd", 0, SEED0,
+                  demo={"bc_kl_weight": weight})  # fmt: skip
+    write_run(tmp_path / "runs" / "gpm", "gpm", 0, SEED0)
+    build_report([tmp_path / "runs"], tmp_path / "report")
+    rows = read_csv(tmp_path / "report" / "comparison.csv")
+    assert {"ecd (bc_kl_weight=0.1)", "ecd (bc_kl_weight=1.0)", "gpm"} <= set(rows)
+
+
+def test_the_method_only_kl_fields_name_every_method_that_reads_them():
+    """config.py cannot import the methods (torch); the tables it keeps of who reads the KL's
+    fields must follow the classes: a new method with a memory, or one that weighs a KL, fails
+    here until it is listed."""
+    from ecd_robot.config import METHOD_ONLY_FIELDS
+    from ecd_robot.continual.registry import METHODS
+    from ecd_robot.continual.replay_methods import ClonEx, MemoryMethod
+
+    banks = {n for n, cls in METHODS.items() if issubclass(cls, MemoryMethod)}
+    weighted = {n for n in banks if METHODS[n].uses_kl or issubclass(METHODS[n], ClonEx)}
+    assert METHOD_ONLY_FIELDS["replay.kl_weight"] == weighted
+    assert METHOD_ONLY_FIELDS["demo.bc_kl_weight"] == weighted
+    assert METHOD_ONLY_FIELDS["replay.kl_direction"] == banks
+    assert METHOD_ONLY_FIELDS["replay.kl_log_std_floor"] == banks
+
+
 def test_runs_away_from_the_main_setting_keep_their_label(tmp_path):
     # Only Frechet weights 0.1 and 10: no ecd run at the main setting; nothing may crash.
     for weight in (0.1, 10.0):
