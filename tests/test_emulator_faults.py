@@ -8,6 +8,7 @@ from __future__ import annotations
 import contextlib
 import functools
 import gc
+import os
 import time
 
 import numpy as np
@@ -298,6 +299,22 @@ def test_the_emulator_serves_only_a_loopback_address():
     assert result.exit_code != 0 and "loopback address only" in result.output
 
 
+def skip_on_an_overloaded_host() -> None:
+    """A whole episode through the wire is a real-time run: the stack paces its stream by the
+    host's clock, the emulated controller's clock falls behind when the host is short of CPU, and
+    the arm's moves then run short (or fast) in controller time. Beside four trainings (load ~7
+    on 2 cores) the clock ran at 0.68-0.83 of real time and the episode ran out of steps or hit
+    a workspace stop, where the suite alone passes (two trainings beside it load the host to
+    ~3.7). Skipped, saying so, above 3 runnable tasks per core: a condition of the host, read
+    before the test, never of its outcome."""
+    load, cores = os.getloadavg()[0], os.cpu_count() or 1
+    if load > 3 * cores:
+        pytest.skip(
+            f"real-time episode: the host's 1-minute load is {load:.1f} on {cores} cores "
+            f"(above {3 * cores}); the emulated controller's clock would lag real time"
+        )
+
+
 def test_a_scripted_push_back_episode_through_rtde_with_true_observations_succeeds():
     """The deployment loop end to end through the wire: the scripted expert acts on the
     emulator's ground truth, the stack streams servoJ through the real ur_rtde, the puck in the
@@ -315,6 +332,7 @@ def test_a_scripted_push_back_episode_through_rtde_with_true_observations_succee
     from ecd_robot.perception.observation import observation_12d
     from ecd_robot.world.tasks import task_scene
 
+    skip_on_an_overloaded_host()
     scene = task_scene("push-back-v3")
     # Made before the arm is started: building Meta-World's expert takes ~0.15 s, longer than
     # the stack's loop watchdog (and the controller's) allows between two cycles.
