@@ -351,13 +351,14 @@ RECORDED_BEFORE = {
 }
 
 
-# Fields that only some methods read; every other method ignores them, so a difference in one is
-# no difference between two runs of another method: not a variant in `ecd report`, not "another
-# config" for `ecd sweep`'s records. A field not listed here counts for every method.
 # The methods whose actor loss carries the policy-distillation KL (or, for clonex, its weight on a
 # cloning loss), and those that keep a memory bank at all (the KL monitor reads every bank).
 _KL_WEIGHTED = {"pd", "full", "coreset", "ecd", "pd_krr", "mtt", "ofss", "clonex"}
 _MEMORY_BANKS = _KL_WEIGHTED | {"icarl", "agem"}
+
+# Fields that only some methods read; every other method ignores them, so a difference in one is
+# no difference between two runs of another method: not a variant in `ecd report`, not "another
+# config" for `ecd sweep`'s records. A field not listed here counts for every method.
 METHOD_ONLY_FIELDS: dict[str, frozenset[str]] = {
     key: frozenset(methods)
     for key, methods in {

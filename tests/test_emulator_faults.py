@@ -304,9 +304,9 @@ def skip_on_an_overloaded_host() -> None:
     host's clock, the emulated controller's clock falls behind when the host is short of CPU, and
     the arm's moves then run short (or fast) in controller time. Beside four trainings (load ~7
     on 2 cores) the clock ran at 0.68-0.83 of real time and the episode ran out of steps or hit
-    a workspace stop, where the suite alone passes (two trainings beside it load the host to
-    ~3.7). Skipped, saying so, above 3 runnable tasks per core: a condition of the host, read
-    before the test, never of its outcome."""
+    a workspace stop; CI's suite alone passes (two trainings beside the emulator benchmark loaded
+    the host to 3.7). Skipped, saying so, above 3 runnable tasks per core: a condition of the
+    host, read before the test, never of its outcome."""
     load, cores = os.getloadavg()[0], os.cpu_count() or 1
     if load > 3 * cores:
         pytest.skip(
