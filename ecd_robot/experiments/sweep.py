@@ -521,9 +521,11 @@ def _drive(
     running: dict[Any, RunPlan] = {}
     cancelled: set[Any] = set()
     states = {p.run.name: ("queued" if p.status == NEW else "to resume") for p in todo}
+    rows: dict[str, dict[str, Any]] = {}
     stopping = False
     while waiting or running:
         try:
+            submitted = False
             while len(running) < limit and not stopping:
                 picked = _next_run(waiting, states)
                 if picked is None:
@@ -540,9 +542,12 @@ def _drive(
                 # Until its first report: Ray may still queue it, or a branch builds its memory
                 # of the first task (minutes), so it is no longer waiting for anything.
                 states[plan.run.name] = "starting"
+                submitted = True
             for plan in waiting:
                 if plan.trunk is not None and states[plan.run.name] == "queued":
                     states[plan.run.name] = "waiting for its trunk"
+            if submitted and on_progress is not None:  # shown now: a run may report within the wait
+                on_progress(rows, dict(states))
             done, _ = ray.wait(list(running), num_returns=1, timeout=1.0)
             for ref in done:
                 plan = running.pop(ref)
