@@ -336,13 +336,16 @@ def test_tiny_sweep_on_local_ray_trains_resumes_and_skips(tmp_path):
     records = tmp_path / "results" / "tiny"  # the committed folder of a checkout
     plans = plan_sweep(s, runs, out, records)
     assert [p.status for p in plans] == [NEW, RESUME]
-    seen: list[dict] = []  # run_sweep itself records the sweep (sweep.json), under its lock
+    seen: list[tuple[dict, dict]] = []  # run_sweep records the sweep (sweep.json), under its lock
     outcome = run_sweep(
-        s, plans, None, on_progress=lambda rows, states: seen.append(states),
+        s, plans, None, on_progress=lambda rows, states: seen.append((rows, states)),
         ray_init_kwargs={"num_cpus": 2}, records=records,
     )  # fmt: skip
     assert sorted(outcome.finished) == ["seed=0", "seed=1"] and not outcome.failed
-    assert any("running" in states.values() for states in seen)
+    # Both runs' reports reach the table, and a run that has reported is never shown as queued
+    # or starting. (Whether a poll falls between a run's first report and its end is timing.)
+    assert {name for rows, _ in seen for name in rows} == {"seed=0", "seed=1"}
+    assert all(states[name] in ("running", "finished") for rows, states in seen for name in rows)
     for run in runs:
         run_dir = RunDir(out / "runs" / run.name)
         rows = run_dir.read_metrics()
