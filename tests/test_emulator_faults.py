@@ -195,6 +195,8 @@ def test_an_expired_watchdog_stops_the_program(robot):
     emulator, driver = robot
     driver.servo_joint(HOME_Q)
     time.sleep(0.3)  # the host stalls: no servoJ and no kick for 6 watchdog periods (20 Hz)
+    # The emulated controller has stopped the program by now, unless it got no CPU itself.
+    wait_for(lambda: emulator.command("state")["program"] is None)
     with pytest.raises(DriverError, match="no longer running"):
         driver.servo_joint(HOME_Q)
     assert any("watchdog" in line for line in emulator.command("state")["log"])

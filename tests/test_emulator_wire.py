@@ -91,11 +91,16 @@ def test_inputs_reach_the_registers_and_are_owned_by_one_client(emulator):
             assert time.monotonic() < deadline
             time.sleep(0.01)
         assert emulator.controller.registers.input_double[24] == 2.5
-    # Once the writer is gone, its fields are free again.
-    time.sleep(0.2)
-    with connect(emulator) as c:
-        handshake(c)
-        assert ask(c, rtde.SETUP_INPUTS, names)[1][0] == 1
+    # Once the writer is gone, its fields are free again (when its session has seen the close:
+    # asked again until then, within a bound).
+    deadline = time.monotonic() + 5
+    while True:
+        with connect(emulator) as c:
+            handshake(c)
+            if ask(c, rtde.SETUP_INPUTS, names)[1][0] == 1:
+                break
+        assert time.monotonic() < deadline, "the closed writer's fields stayed taken"
+        time.sleep(0.05)
 
 
 @pytest.mark.parametrize(

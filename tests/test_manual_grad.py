@@ -200,7 +200,9 @@ def test_auto_backend_is_compiled_where_the_method_allows_it_and_recorded(monkey
 def test_the_compile_cache_outlives_tmp(monkeypatch, tmp_path):
     from ecd_robot.rl.manual_grad import keep_compile_cache
 
-    monkeypatch.delenv("TORCHINDUCTOR_CACHE_DIR", raising=False)
+    # Set (empty: unset to it), not deleted: monkeypatch only undoes a delenv of a set variable,
+    # and keep_compile_cache() would leave its tmp path to every later test's compilations.
+    monkeypatch.setenv("TORCHINDUCTOR_CACHE_DIR", "")
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
     assert keep_compile_cache() == str(tmp_path / "ecd" / "torchinductor")
     monkeypatch.setenv("TORCHINDUCTOR_CACHE_DIR", str(tmp_path / "mine"))

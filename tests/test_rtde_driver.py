@@ -155,6 +155,10 @@ def test_the_probe_bounds_and_names_a_peer_that_does_not_speak_rtde(reply, words
         with pytest.raises(DriverError, match=words):
             probe_rtde("127.0.0.1", peer.port, timeout=1.0, handshake_timeout=0.3)
         assert time.monotonic() - start < 3.0  # a behaviour check, not a benchmark
+        # A silent peer's thread may record the request after the probe has given up on it.
+        deadline = time.monotonic() + 2.0
+        while not peer.requests and time.monotonic() < deadline:
+            time.sleep(0.01)
         assert peer.requests == [b"\x00\x05V\x00\x02"]  # RTDE's 'V' package, version 2
 
 
