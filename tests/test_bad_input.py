@@ -272,9 +272,9 @@ def test_a_robot_that_accepts_but_never_speaks_rtde_is_named_within_the_bound(pl
 
 def test_ctrl_c_during_a_silent_handshake_stops_at_once(tmp_path):
     """SIGINT while the probe waits for the robot's answer: the command says so and exits 130,
-    without waiting out the handshake's own timeout. The issue asks for 1 s: measured 0.02 s on
-    an idle machine, but a loaded one takes longer, so the check is against the deadline that an
-    uninterruptible wait would reach, not against a wall-clock figure."""
+    without waiting out the handshake's own timeout. The issue asks for 1 s (measured: 0.02 s);
+    the check is against the deadline that an uninterruptible wait would reach, so that a busy
+    host's scheduling cannot fail it."""
     import os
     import signal
     import subprocess
@@ -293,9 +293,13 @@ def test_ctrl_c_during_a_silent_handshake_stops_at_once(tmp_path):
            "--robot-ip", "127.0.0.1"]  # fmt: skip
     with peer:
         command = [sys.executable, "-c", "from ecd_robot.cli import app; app()", *jog]
+        # As a terminal's Ctrl-C finds it: a suite started in the background (`make test &`)
+        # hands its children SIGINT ignored, and Python then installs no handler for it.
+        default_sigint = lambda: signal.signal(signal.SIGINT, signal.SIG_DFL)  # noqa: E731
         process = subprocess.Popen(command, cwd=ROOT, stdout=subprocess.PIPE,
                                    stderr=subprocess.STDOUT, text=True,
-                                   env=dict(os.environ, MUJOCO_GL="egl"))  # fmt: skip
+                                   env=dict(os.environ, MUJOCO_GL="egl"),
+                                   preexec_fn=default_sigint)  # fmt: skip
         try:
             deadline = time.monotonic() + 60
             while not peer.requests and time.monotonic() < deadline:  # the probe now waits
