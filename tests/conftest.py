@@ -14,6 +14,14 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ["ECD_UPDATE_BACKEND"] = "autograd"
 
 from ecd_robot.config import SACConfig, TrainConfig
+from ecd_robot.control.safety import SafetyConfig
+
+# For the real-time tests against the UR controller emulator that are not about the watchdogs:
+# a loaded 2-core machine can pause the test process for more than the stack's 50 ms loop
+# watchdog and the script's 1/20 s (seen beside two trainings); their own tests keep the real
+# values.
+PATIENT_SAFETY = SafetyConfig(watchdog_timeout=0.5)
+PATIENT_WATCHDOG_HZ = 5.0
 
 
 def tiny_config(**overrides) -> TrainConfig:

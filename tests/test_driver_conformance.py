@@ -9,14 +9,15 @@ import contextlib
 import gc
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import pytest
+from conftest import PATIENT_SAFETY, PATIENT_WATCHDOG_HZ
 from rtde_double import FakeController, rtde_driver_for
 
 from ecd_robot.control.control import ControlStack, SafetyStop
-from ecd_robot.control.safety import tcp_position
+from ecd_robot.control.safety import SafetyConfig, SafetyLayer, tcp_position
 from ecd_robot.drivers.base import DriverError, ProtectiveStopError, RobotDriver
 from ecd_robot.drivers.mujoco_driver import MujocoUR5eDriver
 from ecd_robot.drivers.rtde_driver import RtdeUR5eDriver
@@ -31,6 +32,7 @@ class Rig:
     trigger_protective_stop: Callable[[], None]
     freeze_state: Callable[[], None]  # the link stays up, the state stops changing
     close: Callable[[], None] = lambda: None
+    safety: SafetyConfig = field(default_factory=SafetyConfig)  # the control stack's
     # The driver paces servo_joint by the host's clock: a period is the least a call takes (a
     # loaded machine makes it longer), not an exact figure as on a simulated clock.
     realtime: bool = False
@@ -56,7 +58,9 @@ def rtde_rig() -> Rig:
 def emulator_rig() -> Rig:
     """The unmodified driver, the real ur_rtde, and the emulator in its own process."""
     emulator = EmulatorProcess().start()
-    driver = RtdeUR5eDriver(emulator.host)
+    # Real time in the test process: watchdogs a pause of the loaded host cannot trip (the
+    # watchdogs' own tests are in test_emulator_faults.py).
+    driver = RtdeUR5eDriver(emulator.host, watchdog_hz=PATIENT_WATCHDOG_HZ)
 
     def protective_stop() -> None:
         # A stop on the controller reaches the driver with the next state package (2 ms).
@@ -79,6 +83,7 @@ def emulator_rig() -> Rig:
         lambda: emulator.command("stall receive on"),
         close,
         realtime=True,
+        safety=PATIENT_SAFETY,
     )
 
 
@@ -160,7 +165,7 @@ def test_a_protective_stop_survives_a_reconnect(rig):
 
 def stack_on(rig: Rig) -> ControlStack:
     rig.driver.connect()
-    stack = ControlStack(rig.driver)
+    stack = ControlStack(rig.driver, SafetyLayer(rig.safety))
     stack.start()
     return stack
 

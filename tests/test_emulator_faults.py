@@ -13,9 +13,10 @@ import time
 
 import numpy as np
 import pytest
+from conftest import PATIENT_SAFETY, PATIENT_WATCHDOG_HZ
 
 from ecd_robot.control.control import ControlStack
-from ecd_robot.control.safety import SafetyConfig, SafetyLayer
+from ecd_robot.control.safety import SafetyLayer
 from ecd_robot.drivers.base import DriverError, ProtectiveStopError
 from ecd_robot.drivers.rtde_driver import RtdeUR5eDriver
 from ecd_robot.emulator.process import EmulatorProcess
@@ -27,7 +28,7 @@ def robot():
     """(emulator, a connected driver); the driver lets go before the emulator goes (ur_rtde's
     threads abort the process when a controller vanishes under a live control interface)."""
     emulator = EmulatorProcess().start()
-    driver = RtdeUR5eDriver(emulator.host)
+    driver = RtdeUR5eDriver(emulator.host, watchdog_hz=PATIENT_WATCHDOG_HZ)
     try:
         driver.connect()
     except BaseException:
@@ -41,13 +42,6 @@ def robot():
     # proven, of later tests' real-time loops starving now and then.
     gc.collect()
     emulator.close()
-
-
-# For the tests that are not about the watchdogs: a loaded 2-core machine can pause the test
-# process for more than the stack's 50 ms loop watchdog and the script's 1/20 s (seen beside two
-# trainings); their own tests keep the real values.
-PATIENT_SAFETY = SafetyConfig(watchdog_timeout=0.5)
-PATIENT_WATCHDOG_HZ = 5.0
 
 
 def servo_until_error(driver: RtdeUR5eDriver, inject, at: int = 100, cycles: int = 1500):
@@ -194,7 +188,7 @@ def test_the_program_stopped_from_the_dashboard_ends_the_servo(robot):
 def test_an_expired_watchdog_stops_the_program(robot):
     emulator, driver = robot
     driver.servo_joint(HOME_Q)
-    time.sleep(0.3)  # the host stalls: no servoJ and no kick for 6 watchdog periods (20 Hz)
+    time.sleep(6 / driver.watchdog_hz)  # the host stalls: no servoJ and no kick for 6 periods
     # The emulated controller has stopped the program by now, unless it got no CPU itself.
     wait_for(lambda: emulator.command("state")["program"] is None)
     with pytest.raises(DriverError, match="no longer running"):
