@@ -24,11 +24,12 @@ from ecd_robot.robot.kinematics import HOME_Q
 
 
 @pytest.fixture
-def robot():
+def robot(request):
     """(emulator, a connected driver); the driver lets go before the emulator goes (ur_rtde's
     threads abort the process when a controller vanishes under a live control interface)."""
     emulator = EmulatorProcess().start()
-    driver = RtdeUR5eDriver(emulator.host, watchdog_hz=PATIENT_WATCHDOG_HZ)
+    rate = getattr(request, "param", PATIENT_WATCHDOG_HZ)  # a test may ask for one (indirect)
+    driver = RtdeUR5eDriver(emulator.host, watchdog_hz=rate)
     try:
         driver.connect()
     except BaseException:
@@ -185,6 +186,7 @@ def test_the_program_stopped_from_the_dashboard_ends_the_servo(robot):
     assert "no longer running" in str(error)
 
 
+@pytest.mark.parametrize("robot", [20.0], indirect=True, ids=["real 20 Hz watchdog"])
 def test_an_expired_watchdog_stops_the_program(robot):
     emulator, driver = robot
     driver.servo_joint(HOME_Q)
