@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import time
 
 import pytest
 
@@ -22,6 +23,15 @@ from ecd_robot.control.safety import SafetyConfig
 # values.
 PATIENT_SAFETY = SafetyConfig(watchdog_timeout=0.5)
 PATIENT_WATCHDOG_HZ = 5.0
+
+
+def wait_for(predicate, timeout: float = 3.0) -> None:
+    """Poll `predicate` until it holds; fail the test if it has not within `timeout` s (a bound
+    on a wait for another thread or process, not a timing figure)."""
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        assert time.monotonic() < deadline, "the condition never came"
+        time.sleep(0.02)
 
 
 def tiny_config(**overrides) -> TrainConfig:

@@ -13,7 +13,7 @@ import time
 
 import numpy as np
 import pytest
-from conftest import PATIENT_SAFETY, PATIENT_WATCHDOG_HZ
+from conftest import PATIENT_SAFETY, PATIENT_WATCHDOG_HZ, wait_for
 
 from ecd_robot.control.control import ControlStack
 from ecd_robot.control.safety import SafetyLayer
@@ -55,13 +55,6 @@ def servo_until_error(driver: RtdeUR5eDriver, inject, at: int = 100, cycles: int
             q[0] = HOME_Q[0] + 0.0001 * k
             driver.servo_joint(q)
     return caught.value
-
-
-def wait_for(predicate, timeout: float = 3.0) -> None:
-    deadline = time.monotonic() + timeout
-    while not predicate():
-        assert time.monotonic() < deadline, "the condition never came"
-        time.sleep(0.02)
 
 
 # The driver's side of a dropped link runs in a child process: after the drop, ur_rtde's control

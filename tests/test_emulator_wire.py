@@ -9,6 +9,7 @@ import struct
 import time
 
 import pytest
+from conftest import wait_for
 
 from ecd_robot.emulator import rtde_protocol as rtde
 from ecd_robot.emulator.rtde_server import read_package
@@ -91,16 +92,15 @@ def test_inputs_reach_the_registers_and_are_owned_by_one_client(emulator):
             assert time.monotonic() < deadline
             time.sleep(0.01)
         assert emulator.controller.registers.input_double[24] == 2.5
+
     # Once the writer is gone, its fields are free again (when its session has seen the close:
     # asked again until then, within a bound).
-    deadline = time.monotonic() + 5
-    while True:
+    def fields_free() -> bool:
         with connect(emulator) as c:
             handshake(c)
-            if ask(c, rtde.SETUP_INPUTS, names)[1][0] == 1:
-                break
-        assert time.monotonic() < deadline, "the closed writer's fields stayed taken"
-        time.sleep(0.05)
+            return ask(c, rtde.SETUP_INPUTS, names)[1][0] == 1
+
+    wait_for(fields_free, timeout=5.0)
 
 
 @pytest.mark.parametrize(

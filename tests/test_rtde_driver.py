@@ -11,6 +11,7 @@ import time
 
 import numpy as np
 import pytest
+from conftest import wait_for
 from rtde_double import (
     ROBOT_MODE_IDLE,
     ROBOT_MODE_POWER_OFF,
@@ -156,9 +157,7 @@ def test_the_probe_bounds_and_names_a_peer_that_does_not_speak_rtde(reply, words
             probe_rtde("127.0.0.1", peer.port, timeout=1.0, handshake_timeout=0.3)
         assert time.monotonic() - start < 3.0  # a behaviour check, not a benchmark
         # A silent peer's thread may record the request after the probe has given up on it.
-        deadline = time.monotonic() + 2.0
-        while not peer.requests and time.monotonic() < deadline:
-            time.sleep(0.01)
+        wait_for(lambda: peer.requests, timeout=2.0)
         assert peer.requests == [b"\x00\x05V\x00\x02"]  # RTDE's 'V' package, version 2
 
 
