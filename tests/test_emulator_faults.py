@@ -290,19 +290,24 @@ def test_the_emulator_serves_only_a_loopback_address():
     assert result.exit_code != 0 and "loopback address only" in result.output
 
 
+REALTIME_LOAD_PER_CORE = 2  # runnable tasks per core above which the real-time episode is skipped
+
+
 def skip_on_an_overloaded_host() -> None:
     """A whole episode through the wire is a real-time run: the stack paces its stream by the
     host's clock, the emulated controller's clock falls behind when the host is short of CPU, and
     the arm's moves then run short (or fast) in controller time. Beside four trainings (load ~7
     on 2 cores) the clock ran at 0.68-0.83 of real time and the episode ran out of steps or hit
-    a workspace stop; CI's suite alone passes (two trainings beside the emulator benchmark loaded
-    the host to 3.7). Skipped, saying so, above 3 runnable tasks per core: a condition of the
-    host, read before the test, never of its outcome."""
+    a workspace stop, and once it failed with the load under 6 (three trainings beside it); CI's
+    suite alone passes (two trainings beside the emulator benchmark loaded the host to 3.7,
+    under this guard). Skipped, saying so, above 2 runnable tasks per core: a condition of the host,
+    read before the test, never of its outcome."""
     load, cores = os.getloadavg()[0], os.cpu_count() or 1
-    if load > 3 * cores:
+    if load > REALTIME_LOAD_PER_CORE * cores:
         pytest.skip(
             f"real-time episode: the host's 1-minute load is {load:.1f} on {cores} cores "
-            f"(above {3 * cores}); the emulated controller's clock would lag real time"
+            f"(above {REALTIME_LOAD_PER_CORE * cores}); the emulated controller's clock would "
+            "lag real time"
         )
 
 
